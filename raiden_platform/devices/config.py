@@ -105,6 +105,9 @@ class SimCameraConfig(_CameraBase):
     clock_drift_ppm: float = 0.0
     timestamp_jitter_us: float = Field(default=0.0, ge=0)
     drop_rate: float = Field(default=0.0, ge=0, lt=1)
+    #: Shutters fire on a shared trigger (multiples of the period on host time), as cameras
+    #: wired for hardware sync do; False lets each run free from its own start.
+    trigger_sync: bool = True
 
 
 class RealSenseCameraConfig(_CameraBase):

@@ -36,6 +36,7 @@ def make_camera(
                 clock_drift_ppm=config.clock_drift_ppm,
                 timestamp_jitter_ns=round(config.timestamp_jitter_us * 1e3),
                 drop_rate=config.drop_rate,
+                trigger_sync=config.trigger_sync,
                 pose_source=pose_source,
             )
         case RealSenseCameraConfig():

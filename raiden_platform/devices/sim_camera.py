@@ -97,6 +97,7 @@ class SimCamera(Camera):
         clock_drift_ppm: float = 0.0,
         timestamp_jitter_ns: int = 0,
         drop_rate: float = 0.0,
+        trigger_sync: bool = False,
         pose_source: Callable[[], npt.NDArray[np.float64]] | None = None,
         queue_size: int = 4,
     ) -> None:
@@ -110,6 +111,7 @@ class SimCamera(Camera):
         self._width, self._height, self._fps, self._seed = width, height, fps, seed
         self._clock_offset_ns, self._clock_drift_ppm = clock_offset_ns, clock_drift_ppm
         self._jitter_ns, self._drop_rate = timestamp_jitter_ns, drop_rate
+        self._trigger_sync = trigger_sync
         self._pose_source = pose_source
         self._scene = ArmScene(width, height, seed)
         focal_px = width / (2 * math.tan(math.radians(HORIZONTAL_FOV_DEG) / 2))
@@ -269,6 +271,8 @@ class SimCamera(Camera):
         rng = np.random.default_rng(self._seed)
         period_ns = round(1e9 / self._fps)
         deadline_ns = time.monotonic_ns()
+        if self._trigger_sync:  # the next multiple of the period on host time: a shared trigger
+            deadline_ns += -time.time_ns() % period_ns
         failures = 0
         while True:
             wait_s = (deadline_ns - time.monotonic_ns()) / 1e9

@@ -1,7 +1,5 @@
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
@@ -11,7 +9,6 @@ from raiden_platform.conversion.writers import (
     decode_png,
     depth_to_millimetres,
     encode_png,
-    write_frames,
 )
 
 
@@ -32,12 +29,7 @@ def test_depth_is_rounded_not_truncated_and_invalid_is_zero() -> None:
     assert depth_to_millimetres(np.array([1000]), units_m=0.0001).tolist() == [100]
 
 
-@given(st.integers(1, 6))
-def test_write_frames_numbers_files(count: int) -> None:
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as work:
-        frames = [np.full((4, 4, 3), i, dtype=np.uint8) for i in range(count)]
-        assert write_frames(Path(work) / "rgb", frames, rgb=True) == count
-        names = sorted(p.name for p in (Path(work) / "rgb").iterdir())
-        assert names == [f"{i:06d}.png" for i in range(count)]
+@given(arrays(np.uint8, (8, 8, 3)), st.integers(0, 9))
+def test_every_compression_level_is_lossless(image: np.ndarray, level: int) -> None:
+    encoded = encode_png(image, rgb=True, compression=level)
+    assert np.array_equal(decode_png(encoded, rgb=True), image)

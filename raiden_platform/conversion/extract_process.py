@@ -1,0 +1,90 @@
+"""One camera's extraction in a child process, for readers whose SDK must not be reused.
+
+The ZED SDK is known to crash after many files in one process, so each ZED recording is
+decoded by a fresh interpreter: `python -m raiden_platform.conversion.extract_process`
+reads one JSON request on stdin and writes JSON lines on stdout: `{"progress": n}` as frames
+are done, then `{"result": ExtractedCamera}` or `{"error": message, "path": file}`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
+from raiden_platform.conversion.readers import open_reader
+from raiden_platform.errors import EpisodeDataError
+
+if TYPE_CHECKING:
+    from raiden_platform.conversion.pipeline import ConversionJob, ProgressCallback
+
+
+def extract_in_subprocess(
+    job: ConversionJob, camera: str, progress: ProgressCallback | None = None
+) -> ExtractedCamera:
+    """`job.extract(camera)`, done by a child process; errors come back as EpisodeDataError."""
+    path = job.raw.camera_files[camera]
+    request = {
+        "path": str(path),
+        "camera": camera,
+        "scratch_dir": str(job.scratch_dir(camera)),
+        "compression": job.options.png_compression,
+        "rotate_180": bool(job.raw.camera_configs[camera].get("upside_down", False)),
+        "zed_depth_mode": job.options.zed_depth_mode,
+        "threads": job.options.encode_threads or os.cpu_count() or 2,
+    }
+    child = subprocess.Popen(
+        [sys.executable, "-m", "raiden_platform.conversion.extract_process"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert child.stdin is not None and child.stdout is not None
+    child.stdin.write(json.dumps(request))
+    child.stdin.close()
+    answer: dict[str, Any] = {}
+    with child.stdout:
+        for line in child.stdout:
+            message = json.loads(line)
+            if "progress" in message and progress is not None:
+                progress(camera, int(message["progress"]))
+            answer = message if "progress" not in message else answer
+    code = child.wait()
+    if "result" in answer:
+        return ExtractedCamera.from_json(answer["result"])
+    if "error" in answer:
+        raise EpisodeDataError(str(answer["error"]), path=str(answer.get("path") or path))
+    raise EpisodeDataError(
+        f"{path}: the reader process died (exit code {code}) while decoding it", path=str(path)
+    )
+
+
+def _serve(request: dict[str, Any]) -> dict[str, Any]:
+    path = Path(request["path"])
+
+    def report(done: int) -> None:
+        print(json.dumps({"progress": done}), flush=True)
+
+    with ThreadPoolExecutor(int(request["threads"]), thread_name_prefix="png") as pool:
+        try:
+            extracted = extract_camera(
+                request["camera"],
+                open_reader(path, zed_depth_mode=request["zed_depth_mode"]),
+                Path(request["scratch_dir"]),
+                pool,
+                compression=int(request["compression"]),
+                rotate_180=bool(request["rotate_180"]),
+                progress=report,
+            )
+        except EpisodeDataError as exc:
+            return {"error": str(exc) if exc.path else f"{path}: {exc}", "path": exc.path}
+    return {"result": extracted.to_json()}
+
+
+if __name__ == "__main__":  # the child's side; stdout is the protocol channel
+    print(json.dumps(_serve(json.loads(sys.stdin.read()))), flush=True)

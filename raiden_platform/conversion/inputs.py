@@ -1,0 +1,188 @@
+"""Loading a raw episode's inputs for conversion, each failure one clear line naming the file.
+
+Everything is checked before any frame is decoded, so a bad episode fails in milliseconds
+and leaves nothing behind: the metadata, the manifest (present and complete), each camera
+file (present, size as the manifest says), and the robot data (readable, with timestamps and
+the follower arrays the joints are made of).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import ValidationError
+
+from raiden_platform.episode import (
+    CAMERAS_DIR,
+    MANIFEST_FILE,
+    METADATA_FILE,
+    ROBOT_DATA_FILE,
+    Manifest,
+    RawMetadata,
+)
+from raiden_platform.errors import EpisodeDataError
+
+RobotArrays = dict[str, npt.NDArray[np.generic]]
+
+
+def _bad(path: Path, message: str) -> EpisodeDataError:
+    return EpisodeDataError(f"{path}: {message}", path=str(path))
+
+
+@dataclass(frozen=True, slots=True)
+class Follower:
+    """A follower arm as conversion needs it: which columns it fills in `joints`."""
+
+    name: str
+    side: str
+    lower: list[float]  # 7 values: six joints, then the gripper
+    upper: list[float]
+
+
+@dataclass(frozen=True, slots=True)
+class RawEpisode:
+    raw_dir: Path
+    metadata: RawMetadata
+    manifest_sha256: str  # of manifest.json's bytes: the identity of this raw content
+    camera_files: dict[str, Path]  # reference camera first
+    camera_configs: dict[str, dict[str, Any]]
+    followers: list[Follower]  # left before right
+
+    @property
+    def reference(self) -> str:
+        return self.metadata.reference_camera
+
+
+def _read_json(path: Path) -> Any:
+    if not path.is_file():
+        raise _bad(path, "missing")
+    try:
+        return json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        raise _bad(path, f"not valid JSON ({exc})") from exc
+
+
+def _first_error(exc: ValidationError) -> str:
+    error = exc.errors()[0]
+    where = ".".join(str(p) for p in error["loc"]) or "(top level)"
+    return f"field {where}: {error['msg']}"
+
+
+def _followers(metadata: RawMetadata, path: Path) -> list[Follower]:
+    arms = metadata.rig_config.get("arms", [])
+    found = []
+    for arm in arms:
+        if arm.get("role") != "follower":
+            continue
+        try:
+            lower = [
+                *arm["joint_lower_rad"],
+                min(arm["gripper_open_rad"], arm["gripper_closed_rad"]),
+            ]
+            upper = [
+                *arm["joint_upper_rad"],
+                max(arm["gripper_open_rad"], arm["gripper_closed_rad"]),
+            ]
+            found.append(Follower(arm["name"], arm["side"], lower, upper))
+        except (KeyError, TypeError) as exc:
+            raise _bad(path, f"rig_config arm {arm.get('name')!r} lacks {exc}") from exc
+    if not found:
+        raise _bad(path, "rig_config names no follower arm, so there are no joints to convert")
+    return sorted(found, key=lambda f: (f.side != "left", f.name))
+
+
+def load_raw_episode(raw_dir: Path) -> RawEpisode:
+    metadata_path = raw_dir / METADATA_FILE
+    try:
+        metadata = RawMetadata.model_validate(_read_json(metadata_path))
+    except ValidationError as exc:
+        raise _bad(metadata_path, f"invalid metadata: {_first_error(exc)}") from exc
+    manifest_path = raw_dir / MANIFEST_FILE
+    manifest_bytes = manifest_path.read_bytes() if manifest_path.is_file() else None
+    if manifest_bytes is None:
+        raise _bad(manifest_path, "missing: the episode was never committed (see `raiden recover`)")
+    try:
+        manifest = Manifest.model_validate_json(manifest_bytes)
+    except ValidationError as exc:
+        raise _bad(manifest_path, f"invalid manifest: {_first_error(exc)}") from exc
+    if not manifest.complete or not metadata.complete:
+        raise _bad(manifest_path, "the episode is marked incomplete; it is not converted")
+    if manifest.episode_id != metadata.episode_id:
+        raise _bad(
+            manifest_path,
+            f"episode id {manifest.episode_id} differs from metadata's {metadata.episode_id}",
+        )
+    if metadata.reference_camera not in metadata.cameras:
+        raise _bad(
+            metadata_path,
+            f"reference camera {metadata.reference_camera!r} is not one "
+            f"of the cameras {metadata.cameras}",
+        )
+    configs = {c["name"]: c for c in metadata.camera_config.get("cameras", []) if "name" in c}
+    files: dict[str, Path] = {}
+    order = [metadata.reference_camera] + [
+        c for c in metadata.cameras if c != metadata.reference_camera
+    ]
+    for camera in order:
+        files[camera] = _camera_file(raw_dir, camera, manifest)
+    return RawEpisode(
+        raw_dir=raw_dir,
+        metadata=metadata,
+        manifest_sha256=hashlib.sha256(manifest_bytes).hexdigest(),
+        camera_files=files,
+        camera_configs={c: configs.get(c, {}) for c in order},
+        followers=_followers(metadata, metadata_path),
+    )
+
+
+def _camera_file(raw_dir: Path, camera: str, manifest: Manifest) -> Path:
+    prefix = f"{CAMERAS_DIR}/{camera}."
+    entries = [e for e in manifest.files if e.path.startswith(prefix)]
+    if not entries:
+        raise _bad(raw_dir / CAMERAS_DIR, f"the manifest lists no recording for camera {camera!r}")
+    path = raw_dir / entries[0].path
+    if not path.is_file():
+        raise _bad(path, f"missing (camera {camera!r}; the manifest lists it)")
+    size = path.stat().st_size
+    if size != entries[0].bytes:
+        raise _bad(
+            path,
+            f"is {size} bytes, the manifest says {entries[0].bytes}: "
+            "truncated or changed since recording",
+        )
+    return path
+
+
+def load_robot_data(raw: RawEpisode) -> RobotArrays:
+    """robot_data.npz, checked: timestamps plus each follower's 7-D joints and commands."""
+    path = raw.raw_dir / ROBOT_DATA_FILE
+    if not path.is_file():
+        raise _bad(path, "missing")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays: RobotArrays = {key: data[key] for key in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise _bad(path, f"not a readable .npz ({exc})") from exc
+    required = ["timestamps"] + [key for f in raw.followers for key in joint_keys(f)]
+    missing = [key for key in required if key not in arrays]
+    if missing:
+        raise _bad(path, f"missing keys {missing}")
+    samples = len(arrays["timestamps"])
+    if samples < 2:
+        raise _bad(path, f"holds {samples} robot samples; conversion needs two or more")
+    wrong = [key for key, value in arrays.items() if len(value) != samples]
+    if wrong:
+        raise _bad(path, f"arrays {wrong} do not have one row per timestamp ({samples})")
+    return arrays
+
+
+def joint_keys(follower: Follower) -> tuple[str, str]:
+    """robot_data.npz keys of a follower's measured and commanded 7-D joints."""
+    return f"{follower.name}_joint_pos_7d", f"{follower.name}_joint_cmd"

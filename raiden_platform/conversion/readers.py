@@ -1,0 +1,33 @@
+"""Which reader opens which recording: chosen by the file's extension."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from raiden_platform.conversion.frames import CameraReader
+from raiden_platform.errors import EpisodeDataError
+
+REALSENSE_SUFFIXES = (".db3", ".bag")
+ZED_SUFFIXES = (".svo2", ".svo")
+
+
+def open_reader(path: Path, *, zed_depth_mode: str = "NEURAL") -> CameraReader:
+    """A reader for the recording at `path` (not yet opened; use it as a context manager)."""
+    if path.suffix in REALSENSE_SUFFIXES:
+        from raiden_platform.conversion.realsense_frames import RealSenseReader
+
+        return RealSenseReader(path)
+    if path.suffix in ZED_SUFFIXES:
+        from raiden_platform.conversion.zed_reader import ZedReader
+
+        return ZedReader(path, depth_mode=zed_depth_mode)
+    raise EpisodeDataError(
+        f"{path}: no reader for {path.suffix or 'files without an extension'}"
+        f" (known: {', '.join(REALSENSE_SUFFIXES + ZED_SUFFIXES)})",
+        path=str(path),
+    )
+
+
+def needs_own_process(path: Path) -> bool:
+    """The ZED SDK is known to crash after many files in one process: give each its own."""
+    return path.suffix in ZED_SUFFIXES

@@ -1,0 +1,204 @@
+"""Conversion end to end on episodes from the simulated rig (three cameras with their own
+clocks: offsets, +-50 ppm drift, jitter, dropped frames; one mounted upside down)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from raiden_platform.conversion import layout
+from raiden_platform.conversion.clocks import fit_clock
+from raiden_platform.conversion.extract_process import extract_in_subprocess
+from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode, prepare
+from raiden_platform.conversion.realsense_reader import read_realsense_frames
+from raiden_platform.devices.timecode import read_timecode
+from raiden_platform.episode import Manifest
+from tests.fixtures.episodes import RecordedEpisodes, record_episodes
+
+DRIFTS_PPM = (50.0, -50.0, 30.0)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> RecordedEpisodes:
+    root = tmp_path_factory.mktemp("pipeline")
+    return record_episodes(
+        root,
+        episodes=1,
+        duration_s=2.5,
+        timestamp_jitter_us=300.0,
+        drop_rate=0.04,
+        drifts_ppm=DRIFTS_PPM,
+        upside_down=("right_wrist",),
+    )
+
+
+@pytest.fixture(scope="module")
+def converted(
+    recorded: RecordedEpisodes, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, Path]:
+    data = tmp_path_factory.mktemp("converted")
+    raw = recorded.copy_to(data)[0]
+    out = data / "processed" / raw.parent.name / raw.name
+    result = convert_episode(raw, out)
+    assert not result.skipped and result.frames > 30
+    return raw, out
+
+
+def _load_png(path: Path) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert image is not None, path
+    return image
+
+
+def test_output_layout_is_complete_and_consistent(converted: tuple[Path, Path]) -> None:
+    raw, out = converted
+    metadata = json.loads((out / layout.METADATA_FILE).read_text())
+    frames = metadata["frame_count"]
+    with np.load(out / layout.LOWDIM_FILE, allow_pickle=False) as lowdim:
+        assert lowdim[layout.GRID_KEY].shape == (frames,)
+        assert lowdim[layout.JOINTS_KEY].shape == (frames, 14)
+        assert lowdim[layout.JOINTS_CMD_KEY].shape == (frames, 14)
+        assert np.all(np.diff(lowdim[layout.GRID_KEY]) > 0)
+    for camera in metadata["cameras"]:
+        assert len(list((out / layout.RGB_DIR / camera).iterdir())) == frames
+        assert len(list((out / layout.DEPTH_DIR / camera).iterdir())) == frames
+        assert np.load(out / layout.TIMESTAMPS_DIR / f"{camera}.npy").shape == (frames,)
+    depth = _load_png(out / layout.DEPTH_DIR / "scene" / layout.frame_file(0))
+    assert depth.dtype == np.uint16 and depth.ndim == 2 and depth.max() > 0
+    manifest = Manifest.model_validate_json((out / layout.MANIFEST_FILE).read_text())
+    on_disk = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    assert {e.path for e in manifest.files} == on_disk - {layout.MANIFEST_FILE}
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no staging left
+    raw_manifest_sha = (
+        __import__("hashlib").sha256((raw / "manifest.json").read_bytes()).hexdigest()
+    )
+    assert metadata["source_manifest_sha256"] == raw_manifest_sha
+
+
+def test_upside_down_camera_is_rotated_by_its_flag(converted: tuple[Path, Path]) -> None:
+    _, out = converted
+    cameras = {c["name"]: c for c in json.loads((out / layout.CAMERAS_FILE).read_text())["cameras"]}
+    assert cameras["right_wrist"]["rotation_deg"] == 180 and cameras["scene"]["rotation_deg"] == 0
+    k = cameras["right_wrist"]["K"]
+    assert k[0][2] == pytest.approx(
+        cameras["right_wrist"]["width"] - 1 - cameras["scene"]["K"][0][2]
+    )
+    # The timecode sits in the top-left corner of the sensor image: after the turn it is
+    # readable only once turned back.
+    image = _load_png(out / layout.RGB_DIR / "right_wrist" / layout.frame_file(0))[..., ::-1]
+    assert read_timecode(np.ascontiguousarray(image)) is None
+    assert read_timecode(np.ascontiguousarray(image[::-1, ::-1])) is not None
+
+
+def _true_capture_ns(out: Path, camera: str, frame: int, upside_down: bool) -> int:
+    image = _load_png(out / layout.RGB_DIR / camera / layout.frame_file(frame))[..., ::-1]
+    if upside_down:
+        image = image[::-1, ::-1]
+    value = read_timecode(np.ascontiguousarray(image))
+    assert value is not None
+    return value
+
+
+def test_timestamps_are_the_true_capture_times(converted: tuple[Path, Path]) -> None:
+    raw, out = converted
+    raw_meta = json.loads((raw / "metadata.json").read_text())
+    reference = fit_clock([tuple(s) for s in raw_meta["clock_offset_samples"]["scene"]])
+    for camera in ("scene", "left_wrist", "right_wrist"):
+        stamps = np.load(out / layout.TIMESTAMPS_DIR / f"{camera}.npy")
+        host = reference.to_host(stamps)
+        errors = [
+            abs(int(host[i]) - _true_capture_ns(out, camera, i, camera == "right_wrist"))
+            for i in range(0, len(stamps), 7)
+        ]
+        assert max(errors) < 2_000_000, (camera, max(errors))  # jitter 0.3 ms, fit residual
+
+
+def test_camera_to_camera_sync_error(converted: tuple[Path, Path]) -> None:
+    _, out = converted
+    metadata = json.loads((out / layout.METADATA_FILE).read_text())
+    half_period = metadata["period_ns"] / 2
+    with np.load(out / layout.LOWDIM_FILE) as lowdim:
+        for camera in ("left_wrist", "right_wrist"):
+            error = np.abs(lowdim[layout.SYNC_ERROR_PREFIX + camera])
+            assert error.max() <= half_period
+            assert np.percentile(error, 99) <= 5_000_000
+
+
+def test_every_injected_drop_is_reported(converted: tuple[Path, Path]) -> None:
+    raw, out = converted
+    metadata = json.loads((out / layout.METADATA_FILE).read_text())
+    period = metadata["period_ns"]
+    for camera in ("scene", "left_wrist", "right_wrist"):
+        flipped = camera == "right_wrist"
+        first = _true_capture_ns(out, camera, 0, flipped)
+        last = _true_capture_ns(out, camera, metadata["frame_count"] - 1, flipped)
+        # Ground truth: shutters fire on a shared grid, and the raw file holds what survived.
+        recorded = [
+            read_timecode(f.data)
+            for f in read_realsense_frames(raw / "cameras" / f"{camera}.db3")
+            if f.stream == "color"
+        ]
+        present = sum(1 for t in recorded if t is not None and first <= t <= last)
+        injected = round((last - first) / period) + 1 - present
+        assert metadata["source_gaps"][camera] == injected, camera
+    assert sum(metadata["source_gaps"].values()) > 0  # 4 % drops over ~225 frames
+    # A slot some camera misses is dropped from every camera, and counted.
+    missing = sum(c["missing"] for c in metadata["sync"]["cameras"].values())
+    assert metadata["sync"]["dropped_slots"] >= 1 and missing >= metadata["sync"]["dropped_slots"]
+
+
+def test_joints_are_the_robot_data_on_the_grid(converted: tuple[Path, Path]) -> None:
+    raw, out = converted
+    with np.load(raw / "robot_data.npz") as robot, np.load(out / layout.LOWDIM_FILE) as lowdim:
+        grid = lowdim[layout.GRID_KEY]
+        times = robot["timestamps"]
+        assert times[0] <= grid[0] and grid[-1] <= times[-1]  # never extrapolated
+        names = sorted(
+            {k.removesuffix("_joint_pos_7d") for k in robot.files if k.endswith("_7d")},
+            key=lambda n: "right" in n,
+        )
+        for block, name in enumerate(names):
+            truth = robot[f"{name}_joint_pos_7d"].astype(np.float64)
+            for column in range(7):
+                expected = np.interp(grid - times[0], times - times[0], truth[:, column])
+                got = lowdim[layout.JOINTS_KEY][:, block * 7 + column]
+                assert np.max(np.abs(got - expected)) < 1e-6
+
+
+def test_a_rerun_is_a_no_op_and_a_parameter_change_reconverts(
+    recorded: RecordedEpisodes, tmp_path: Path
+) -> None:
+    raw = recorded.copy_to(tmp_path)[0]
+    out = tmp_path / "processed" / raw.parent.name / raw.name
+    first = convert_episode(raw, out)
+    inode = (out / layout.LOWDIM_FILE).stat().st_ino
+    again = convert_episode(raw, out)
+    assert again.skipped and again.conversion_key == first.conversion_key
+    assert (out / layout.LOWDIM_FILE).stat().st_ino == inode
+    changed = convert_episode(raw, out, ConversionOptions(png_compression=3))
+    assert not changed.skipped and changed.conversion_key != first.conversion_key
+    assert (
+        json.loads((out / "metadata.json").read_text())["conversion_key"] == changed.conversion_key
+    )
+    forced = convert_episode(raw, out, ConversionOptions(png_compression=3), force=True)
+    assert not forced.skipped
+    assert sorted(p.name for p in out.parent.iterdir()) == [raw.name]
+
+
+def test_extraction_in_a_child_process_gives_the_same_frames(
+    recorded: RecordedEpisodes, tmp_path: Path
+) -> None:
+    raw = recorded.copy_to(tmp_path)[0]
+    job = prepare(raw, tmp_path / "out")
+    try:
+        here = job.extract("left_wrist")
+        child = extract_in_subprocess(job, "left_wrist")  # same scratch dir: overwrites
+        assert child.frames == here.frames and child.file_index() == here.file_index()
+        assert np.array_equal(child.source_timestamps(), here.source_timestamps())
+    finally:
+        job.abandon()
+    assert not job.staging.exists()
