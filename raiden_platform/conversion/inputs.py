@@ -166,7 +166,8 @@ def load_robot_data(raw: RawEpisode) -> RobotArrays:
     if not path.is_file():
         raise _bad(path, "missing")
     try:
-        with np.load(path, allow_pickle=False) as data:
+        # An open file of our own, so a corrupt archive cannot leak numpy's handle.
+        with path.open("rb") as file, np.load(file, allow_pickle=False) as data:
             arrays: RobotArrays = {key: data[key] for key in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise _bad(path, f"not a readable .npz ({exc})") from exc

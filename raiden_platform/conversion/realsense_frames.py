@@ -98,9 +98,11 @@ class RealSenseReader:
                 f"{self.path}: the RealSense SDK cannot open it: {exc}", path=str(self.path)
             ) from exc
         if "color" not in profiles:
-            raise EpisodeDataError(
-                f"{self.path}: the recording has no colour stream", path=str(self.path)
+            empty = self.path.suffix == ".db3" and not any(
+                count_container_frames(self.path).values()
             )
+            problem = "holds no frames" if empty else "has no colour stream"
+            raise EpisodeDataError(f"{self.path}: the recording {problem}", path=str(self.path))
         color = profiles["color"]
         color_intrinsics = _intrinsics(color)
         if "depth" in profiles:
