@@ -1,36 +1,43 @@
 """FAKE `pyzed.sl` FOR TESTS. THIS IS NOT THE ZED SDK AND TALKS TO NO CAMERA.
 
-The smallest subset of the ZED SDK's Python API that `raiden_platform.devices.zed` uses, with
-the same names and call shapes (checked against stereolabs/zed-python-api `src/pyzed/sl.pyx`
-and its generated stubs). Tests put `tests/fakes` on sys.path for one test at a time.
+The smallest subset of the ZED SDK's Python API that `raiden_platform.devices.zed` (live,
+recording) and `raiden_platform.conversion.zed_reader` (SVO playback) use, with the same names
+and call shapes (checked against stereolabs/zed-python-api `src/pyzed/sl.pyx` and its
+generated stubs, and its SVO samples). Tests put `tests/fakes` on sys.path for one test at a
+time.
 
 The fake "camera" makes deterministic frames at the configured fps on host time (the real
 SDK's clock is host epoch ns too): frame number N of the camera is drawn into the top rows
-of the image as 32 black/white cells (`frame_counter` reads it back). While recording it
-writes an SVO2-LIKE MCAP file laid out after /work/shared/reference/svo2-container-format.md:
-an `svo_header` JSON message, one `Camera_SN<serial>/side_by_side` message per recorded frame
-(8-byte size prefix, a fake, undecodable bitstream, the 56-byte frame footer), and an
-`svo_footer` JSON message. No IMU channels. Fields the reference marks uncertain are filled
-with guesses and say so. Real SDK files cannot be produced this way.
+of the image as 32 black/white cells (`frame_counter` reads it back; see `_images.py`). While
+recording it writes an SVO2-LIKE MCAP file (`_svo_file.py`, after
+/work/shared/reference/svo2-container-format.md). Real SDK files cannot be produced this way.
+
+SVO playback (`InitParameters.set_from_svo_file`) reads such a file back: the recorded
+frames in file order, each redrawn with the camera frame number and image timestamp that
+were recorded, then END_OF_SVOFILE_REACHED. Like the real SDK with `svo_real_time_mode`
+False, every frame is delivered; get_svo_position() is the position of the frame just
+grabbed. A file cut short plays what is readable (a lenient SDK: readers must check).
 
 Failure knobs live on `hardware` (the fake USB bus, global like the real one): which serials
 are attached, an error code for open(), a grab that fails every Nth call, an error code for
-enable_recording(). A fresh import (the test fixture's job) gives a fresh bus.
+enable_recording(); for playback, error codes grab() returns at given SVO positions and a
+playback that ends early. A fresh import (the test fixture's job) gives a fresh bus.
 """
 
 from __future__ import annotations
 
-import base64
 import enum
-import json
-import struct
 import time
-import zlib
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+
+from ._images import COUNTER_BITS, COUNTER_CELL, frame_counter  # noqa: F401  (for tests)
+from ._images import depth_plane as _depth_plane
+from ._images import draw_frame as _draw_frame
+from ._svo_file import InvalidSvoFile, RecordedSvo, read_svo2_like
+from ._svo_file import Svo2LikeWriter as _Svo2LikeWriter
 
 
 class ERROR_CODE(enum.Enum):
@@ -43,7 +50,10 @@ class ERROR_CODE(enum.Enum):
     SUCCESS = 0
     FAILURE = 1
     CAMERA_NOT_DETECTED = 4
+    INVALID_SVO_FILE = 11
     SVO_RECORDING_ERROR = 12
+    SVO_UNSUPPORTED_COMPRESSION = 13
+    END_OF_SVOFILE_REACHED = 14
     INVALID_FUNCTION_PARAMETERS = 17
     INVALID_FUNCTION_CALL = 21
     CAMERA_FAILED_TO_SETUP = 26
@@ -70,7 +80,7 @@ TIME_REFERENCE = enum.Enum("TIME_REFERENCE", "IMAGE CURRENT")
 SVO_COMPRESSION_MODE = enum.Enum(
     "SVO_COMPRESSION_MODE", "LOSSLESS H264 H265 H264_LOSSLESS H265_LOSSLESS"
 )
-MODEL = enum.Enum("MODEL", "ZED2i")
+MODEL = enum.Enum("MODEL", "ZED ZED_M ZED2 ZED2i ZED_X ZED_XM")
 CAMERA_STATE = enum.Enum("CAMERA_STATE", "AVAILABLE NOT_AVAILABLE")
 
 
@@ -142,9 +152,16 @@ class InitParameters:
         self.depth_mode = DEPTH_MODE.NEURAL
         self.coordinate_units = UNIT.MILLIMETER
         self.serial_number = 0
+        self.svo_real_time_mode = False
+        # The SDK keeps the SVO path in `input` (an InputType); `svo_input_filename` is the
+        # name its older constructor argument had, kept here so tests can read it.
+        self.svo_input_filename = ""
 
     def set_from_serial_number(self, serial_number: int, bus_type: Any = None) -> None:
         self.serial_number = serial_number
+
+    def set_from_svo_file(self, svo_input_filename: str) -> None:
+        self.svo_input_filename = svo_input_filename
 
 
 class RuntimeParameters:
@@ -182,114 +199,24 @@ class FakeHardware:
     grab_fail_every: int = 0  # every Nth grab() call fails; 0 = never
     grab_error: ERROR_CODE = ERROR_CODE.CORRUPTED_FRAME
     recording_error: ERROR_CODE | None = None
+    # SVO playback: grab() at these positions returns the code (the frame is consumed), and
+    # a playback that ends (END_OF_SVOFILE_REACHED) after this many frames.
+    svo_grab_errors: dict[int, ERROR_CODE] = field(default_factory=dict)
+    svo_end_after: int | None = None
     opened_with: list[InitParameters] = field(default_factory=list)
     recordings: list[RecordingParameters] = field(default_factory=list)
 
 
 hardware = FakeHardware()
 
-COUNTER_BITS = 32
-COUNTER_CELL = 16  # px per bit cell, in the top COUNTER_CELL rows
-GOP = 30  # fake keyframe interval [guess]
 FOCAL_PX_PER_WIDTH = 0.55  # a plausible fx / width for a ZED at HD720
-
-
-def frame_counter(image: Any) -> int:
-    """The camera frame number drawn into an RGB, BGR or BGRA frame by this fake."""
-    centres = image[COUNTER_CELL // 2, COUNTER_CELL // 2 :: COUNTER_CELL, 0][:COUNTER_BITS]
-    return sum(1 << bit for bit, value in enumerate(centres) if value > 127)
-
-
-def _draw_frame(width: int, height: int, number: int) -> Any:
-    bgra = np.empty((height, width, 4), np.uint8)
-    bgra[..., 0] = (np.arange(width) % 256).astype(np.uint8)[None, :]  # blue: x ramp
-    bgra[..., 1] = (np.arange(height) % 256).astype(np.uint8)[:, None]  # green: y ramp
-    bgra[..., 2] = number % 256  # red: frame number
-    bgra[..., 3] = 255
-    for bit in range(COUNTER_BITS):
-        cell = 255 if number >> bit & 1 else 0
-        bgra[:COUNTER_CELL, bit * COUNTER_CELL : (bit + 1) * COUNTER_CELL, :3] = cell
-    return bgra
-
-
-def _depth_plane(width: int, height: int, unit: UNIT) -> Any:
-    depth_mm = np.linspace(400.0, 4000.0, width, dtype=np.float32)[None, :].repeat(height, 0)
-    depth_mm[: height // 10, : width // 10] = np.nan  # occluded corner, as real depth has
-    depth_mm[-1, -1] = np.inf  # too far
-    return depth_mm / np.float32(unit.value)
-
-
-class _Svo2LikeWriter:
-    """Writes the SVO2-like MCAP container; see the module docstring for what is faked."""
-
-    def __init__(self, path: str, serial: int, size: Resolution, fps: int, mode: Any) -> None:
-        self._file: IO[bytes] = open(path, "wb")  # noqa: SIM115  (closed in finish())
-        self._mcap = Writer(self._file, compression=CompressionType.NONE)  # NES sample: none
-        # The real library string is "libmcap stereolabs"; the suffix keeps fakes recognisable.
-        self._mcap.start(profile="", library="libmcap stereolabs (raiden fake pyzed.sl)")
-        json_schema = self._mcap.register_schema("sl_type", "jsonschema", b"")
-        self._header_ch = self._mcap.register_channel("svo_header", "json", json_schema)
-        self._footer_ch = self._mcap.register_channel("svo_footer", "json", json_schema)
-        self.topic = f"Camera_SN{serial}/side_by_side"
-        video_schema = self._mcap.register_schema(self.topic, "zed_sdk_encoded", b"")
-        self._video_ch = self._mcap.register_channel(self.topic, "zed_sdk_encoded", video_schema)
-        self._size, self._mode, self._seq = size, mode, 0
-        self._stamps: list[int] = []
-        header = struct.pack(  # 128 bytes, 9I 12f 3I f 7I; only the first four are known
-            "<9I12f3If7I",
-            *(size.width, size.height, serial, fps, 0, 8, 0, 1000, 2001),
-            *(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
-            *(0, 0, 0, 1.0, 5, 0, 0, 0, 0, 1, 0),
-        )
-        self._json(self._header_ch, time.time_ns(), {
-            "header": base64.b64encode(header).decode(),
-            "Calib_acc": base64.b64encode(bytes(72)).decode(),
-            "Calib_gyro": base64.b64encode(bytes(72)).decode(),
-            "IMU_frequency": 0.0,
-            "ZED_SDK_version": "0.0.0-fake",
-            "version": "2.0.5",
-            "fake": "tests/fakes/pyzed/sl.py, not the ZED SDK",
-        })  # fmt: skip
-
-    def _json(self, channel: int, log_time: int, obj: dict[str, Any]) -> None:
-        data = json.dumps(obj).encode()
-        self._mcap.add_message(channel, log_time, data, log_time, self._seq)
-        self._seq += 1
-
-    def add_frame(self, timestamp_ns: int) -> None:
-        index = len(self._stamps)
-        key = index % GOP == 0
-        last_key = index - index % GOP
-        # A fake access unit: Annex-B start code, a NAL header of the right type, a marker.
-        nal = {
-            "H264": b"\x65" if key else b"\x41",
-            "H265": b"\x26\x01" if key else b"\x02\x01",
-        }.get(self._mode.name, b"")
-        payload = b"\x00\x00\x00\x01" + nal + b"RAIDEN-FAKE" + struct.pack("<Q", index)
-        footer = struct.pack(  # 56 bytes; offsets 0x08-0x14 and 0x30 are [U] guesses
-            "<IIIiiiQIiiIi4x",
-            *(2 * self._size.width, self._size.height, 0x5C002C00, 1, 2, -1),
-            *(timestamp_ns, len(payload), 3 if key else 0, last_key, index),
-            zlib.crc32(struct.pack("<I", last_key)) & 0x7FFFFFFF,
-        )
-        prefix = struct.pack("<II", 4 + len(payload) + len(footer), len(payload))
-        self._mcap.add_message(
-            self._video_ch, timestamp_ns, prefix + payload + footer, timestamp_ns, self._seq
-        )
-        self._seq += 1
-        self._stamps.append(timestamp_ns)
-
-    def finish(self) -> None:
-        end = max([time.time_ns(), *self._stamps])
-        self._json(self._footer_ch, end, {self.topic: self._stamps})  # plain list of ns
-        self._mcap.finish()
-        self._file.close()
 
 
 class Camera:
     def __init__(self) -> None:
         self._opened = False
         self._serial = 0
+        self._model = MODEL.ZED2i
         self._size = Resolution()
         self._fps = 30
         self._unit = UNIT.MILLIMETER
@@ -301,6 +228,8 @@ class Camera:
         self._left = np.zeros((0, 0, 4), np.uint8)
         self._image_ns = 0
         self._runtime_depth = True
+        self._svo: RecordedSvo | None = None  # set while playing an SVO file
+        self._svo_position = -1  # position of the frame last grabbed from it
 
     @staticmethod
     def get_device_list() -> list[DeviceProperties]:
@@ -311,12 +240,14 @@ class Camera:
         hardware.opened_with.append(init)
         if hardware.open_error is not None:
             return hardware.open_error
+        if init.svo_input_filename:
+            return self._open_svo(init)
         serial = init.serial_number or next(iter(hardware.attached), 0)
         if serial not in hardware.attached:
             return ERROR_CODE.CAMERA_NOT_DETECTED
         if not isinstance(init.camera_resolution, RESOLUTION):
             return ERROR_CODE.INVALID_FUNCTION_PARAMETERS
-        self._serial, self._opened = serial, True
+        self._serial, self._model, self._opened = serial, hardware.attached[serial], True
         auto = init.camera_resolution is RESOLUTION.AUTO
         self._size = Resolution(*(RESOLUTION.HD720 if auto else init.camera_resolution).value)
         self._fps = init.camera_fps or 30
@@ -325,13 +256,29 @@ class Camera:
         self._t0_ns = time.time_ns()
         return ERROR_CODE.SUCCESS
 
+    def _open_svo(self, init: InitParameters) -> ERROR_CODE:
+        # The file decides size, fps and camera; camera_resolution and camera_fps are ignored.
+        try:
+            svo = read_svo2_like(init.svo_input_filename)
+        except InvalidSvoFile:
+            return ERROR_CODE.INVALID_SVO_FILE
+        self._svo, self._svo_position, self._opened = svo, -1, True
+        self._serial, self._model = svo.serial, MODEL.__members__.get(svo.model, MODEL.ZED2i)
+        self._size, self._fps = Resolution(svo.width, svo.height), svo.fps
+        self._unit = init.coordinate_units
+        self._depth = init.depth_mode is not DEPTH_MODE.NONE
+        return ERROR_CODE.SUCCESS
+
     def close(self) -> None:
         self.disable_recording()
         self._opened = False
+        self._svo = None
 
     def grab(self, py_runtime: RuntimeParameters | None = None) -> ERROR_CODE:
         if not self._opened:
             return ERROR_CODE.CAMERA_NOT_DETECTED
+        if self._svo is not None:
+            return self._grab_svo(self._svo, py_runtime)
         period_ns = 1_000_000_000 // self._fps
         latest = (time.time_ns() - self._t0_ns) // period_ns
         if latest <= self._number:  # wait for the next frame, as the real grab() blocks
@@ -345,8 +292,27 @@ class Camera:
         self._left = _draw_frame(self._size.width, self._size.height, latest)
         self._runtime_depth = py_runtime is None or py_runtime.enable_depth
         if self._writer is not None:
-            self._writer.add_frame(self._image_ns)
+            self._writer.add_frame(self._image_ns, latest)
         return ERROR_CODE.SUCCESS
+
+    def _grab_svo(self, svo: RecordedSvo, py_runtime: RuntimeParameters | None) -> ERROR_CODE:
+        end = len(svo.frames) if hardware.svo_end_after is None else hardware.svo_end_after
+        if self._svo_position + 1 >= min(end, len(svo.frames)):
+            return ERROR_CODE.END_OF_SVOFILE_REACHED
+        self._svo_position += 1
+        if self._svo_position in hardware.svo_grab_errors:
+            return hardware.svo_grab_errors[self._svo_position]
+        frame = svo.frames[self._svo_position]
+        self._number, self._image_ns = frame.number, frame.timestamp_ns
+        self._left = _draw_frame(self._size.width, self._size.height, frame.number)
+        self._runtime_depth = py_runtime is None or py_runtime.enable_depth
+        return ERROR_CODE.SUCCESS
+
+    def get_svo_position(self) -> int:
+        return max(self._svo_position, 0) if self._svo is not None else -1
+
+    def get_svo_number_of_frames(self) -> int:
+        return len(self._svo.frames) if self._svo is not None else -1  # -1: not an SVO
 
     def retrieve_image(self, py_mat: Mat, view: VIEW = VIEW.LEFT, *args: Any) -> ERROR_CODE:
         if not self._opened or self._image_ns == 0 or view is not VIEW.LEFT:
@@ -359,7 +325,8 @@ class Camera:
     ) -> ERROR_CODE:
         if not (self._opened and self._depth and self._runtime_depth and self._image_ns):
             return ERROR_CODE.INVALID_FUNCTION_CALL
-        py_mat._data = _depth_plane(self._size.width, self._size.height, self._unit)
+        w, h = self._size.width, self._size.height
+        py_mat._data = _depth_plane(w, h, self._unit.value, self._number)
         return ERROR_CODE.SUCCESS
 
     def get_timestamp(self, time_reference: TIME_REFERENCE) -> Timestamp:
@@ -368,6 +335,7 @@ class Camera:
         return Timestamp(time.time_ns() if self._opened else 0)
 
     def get_camera_information(self, resizer: Any = None) -> CameraInformation:
+        # `calibration_parameters` describes the rectified images: no distortion.
         w, h = self._size.width, self._size.height
         left = CameraParameters(
             fx=FOCAL_PX_PER_WIDTH * w, fy=FOCAL_PX_PER_WIDTH * w, cx=(w - 1) / 2,
@@ -375,7 +343,7 @@ class Camera:
         )  # fmt: skip
         calib = CalibrationParameters(left_cam=left, right_cam=left)
         config = CameraConfiguration(Resolution(w, h), float(self._fps), calib)
-        return CameraInformation(self._serial, hardware.attached[self._serial], config)
+        return CameraInformation(self._serial, self._model, config)
 
     def enable_recording(self, record: RecordingParameters) -> ERROR_CODE:
         hardware.recordings.append(record)
@@ -386,7 +354,7 @@ class Camera:
         try:
             self._writer = _Svo2LikeWriter(
                 record.video_filename, self._serial, self._size, self._fps,
-                record.compression_mode,
+                record.compression_mode, self._model.name,
             )  # fmt: skip
         except OSError:
             return ERROR_CODE.SVO_RECORDING_ERROR
