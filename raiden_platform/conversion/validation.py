@@ -1,0 +1,228 @@
+"""Validation of a converted episode: named checks against thresholds from config.
+
+    report = validate_episode(raw_dir, processed_dir, ValidationThresholds())
+    report.passed        # no failed `error` check: the episode may be uploaded
+    report.to_json()     # {"passed": ..., "checks": [CheckResult.to_json(), ...]}
+
+Each check gives passed/failed, the measured value, the threshold and a message (the rows of
+the `validation_checks` table). A failed `error` check blocks upload; a `warning` does not.
+Severities default per check (`DEFAULT_SEVERITY`) and can be overridden by name. A check whose
+input is missing or corrupt fails as an `error` naming the file: validation never raises for
+bad data. The checks live in `validation_checks` (data) and `validation_integrity` (files);
+what they expect on disk is in `validation_inputs`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from raiden_platform.conversion import validation_checks as data
+from raiden_platform.conversion import validation_integrity as files
+from raiden_platform.conversion.validation_checks import Finding, JointLimits, Severity
+from raiden_platform.conversion.validation_inputs import EpisodeInputs, InputError
+
+logger = logging.getLogger(__name__)
+
+#: Every check, in report order, with the severity of its failure unless overridden.
+DEFAULT_SEVERITY: dict[str, Severity] = {
+    "frame_counts_equal": "error",
+    "dropped_frames": "error",
+    "sync_error_p99_ms": "error",
+    "sync_error_max_ms": "error",
+    "robot_rate_hz": "error",
+    "joint_coverage": "error",
+    "finite_values": "error",
+    "joint_limits": "error",
+    "depth_valid_ratio": "warning",
+    "timestamps_monotonic": "error",
+    "raw_manifest": "error",
+    "processed_manifest": "error",
+    "source_manifest": "error",
+    "container_integrity": "error",
+}
+CHECK_NAMES = tuple(DEFAULT_SEVERITY)
+SEVERITIES: tuple[Severity, ...] = ("error", "warning")
+
+
+class ValidationThresholds(BaseModel):
+    """The `[validation]` section of the settings."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    #: Grid slots one camera may miss (sync's "missing" count).
+    max_dropped_frames_per_camera: int = Field(default=3, ge=0)
+    sync_error_p99_ms: float = Field(default=5.0, gt=0)
+    #: The largest |sync error|, as a fraction of the frame period (0.5: 16.7 ms at 30 fps).
+    sync_error_max_period_fraction: float = Field(default=0.5, gt=0)
+    min_robot_hz: float = Field(default=95.0, ge=0)
+    #: Fraction of the camera window with robot samples around it (no gap over max_robot_gap_ms).
+    min_joint_coverage: float = Field(default=0.99, ge=0, le=1)
+    max_robot_gap_ms: float = Field(default=50.0, gt=0)
+    #: How far a measured joint may stray beyond its limit (encoder noise, overshoot).
+    joint_limit_margin_rad: float = Field(default=0.05, ge=0)
+    min_depth_valid_ratio: float = Field(default=0.5, ge=0, le=1)
+    depth_samples_per_camera: int = Field(default=5, ge=1)
+    #: Check name -> "error" | "warning", replacing DEFAULT_SEVERITY for that check.
+    severity: dict[str, Severity] = Field(default_factory=dict)
+
+    @field_validator("severity")
+    @classmethod
+    def _known_checks(cls, value: dict[str, Severity]) -> dict[str, Severity]:
+        unknown = sorted(set(value) - set(CHECK_NAMES))
+        if unknown:
+            raise ValueError(f"unknown checks {unknown}; known: {', '.join(CHECK_NAMES)}")
+        return value
+
+
+@dataclass(frozen=True, slots=True)
+class CheckResult:
+    name: str
+    passed: bool
+    severity: Severity
+    measured_value: float | None
+    threshold: float | None
+    message: str
+
+    @property
+    def is_blocking(self) -> bool:
+        return not self.passed and self.severity == "error"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "passed": self.passed, "severity": self.severity,
+                "measured_value": self.measured_value, "threshold": self.threshold,
+                "message": self.message}  # fmt: skip
+
+    @classmethod
+    def from_json(cls, value: Mapping[str, Any]) -> CheckResult:
+        severity = value["severity"]
+        if severity not in SEVERITIES:
+            raise ValueError(f"check {value['name']!r}: unknown severity {severity!r}")
+        return cls(name=str(value["name"]), passed=bool(value["passed"]), severity=severity,
+                   measured_value=_optional_float(value.get("measured_value")),
+                   threshold=_optional_float(value.get("threshold")),
+                   message=str(value.get("message", "")))  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class ValidationReport:
+    checks: tuple[CheckResult, ...]
+
+    @property
+    def blocking(self) -> list[CheckResult]:
+        """Failed `error` checks: any of them blocks upload."""
+        return [check for check in self.checks if check.is_blocking]
+
+    @property
+    def warnings(self) -> list[CheckResult]:
+        return [check for check in self.checks if not check.passed and check.severity == "warning"]
+
+    @property
+    def passed(self) -> bool:
+        return not self.blocking
+
+    def result(self, name: str) -> CheckResult:
+        for check in self.checks:
+            if check.name == name:
+                return check
+        raise KeyError(name)
+
+    def summary(self) -> str:
+        """One line: "validation failed: 14 checks, 1 blocking (sync_error_p99_ms), 0 warnings"."""
+        blocking, warnings = self.blocking, self.warnings
+        parts = [f"validation {'passed' if self.passed else 'failed'}: {len(self.checks)} checks",
+                 _names(blocking, "blocking"),
+                 _names(warnings, "warning" if len(warnings) == 1 else "warnings")]  # fmt: skip
+        return ", ".join(parts)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"passed": self.passed, "checks": [check.to_json() for check in self.checks]}
+
+    @classmethod
+    def from_json(cls, value: Mapping[str, Any]) -> ValidationReport:
+        return cls(tuple(CheckResult.from_json(check) for check in value["checks"]))
+
+
+def _names(checks: list[CheckResult], label: str) -> str:
+    listed = f" ({', '.join(check.name for check in checks)})" if checks else ""
+    return f"{len(checks)} {label}{listed}"
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    # The value goes to JSON and SQL, where NaN and inf do not survive.
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def _limits_argument(
+    joint_limits: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+) -> dict[str, tuple[list[float], list[float]]]:
+    limits = {}
+    for arm, (lower, upper) in joint_limits.items():
+        if len(lower) != len(upper):
+            raise ValueError(f"joint_limits[{arm!r}]: {len(lower)} lower, {len(upper)} upper")
+        limits[arm] = ([float(v) for v in lower], [float(v) for v in upper])
+    return limits
+
+
+def validate_episode(
+    raw_dir: Path,
+    processed_dir: Path,
+    thresholds: ValidationThresholds,
+    *,
+    joint_limits: dict[str, tuple[list[float], list[float]]] | None = None,
+    hash_threads: int = 4,
+) -> ValidationReport:
+    """Run every check on `processed_dir` (and the raw episode it came from). `joint_limits`
+    (per arm, lower and upper in rad) replaces the limits in the processed metadata.json."""
+    inputs = EpisodeInputs(Path(raw_dir), Path(processed_dir))
+    given = _limits_argument(joint_limits) if joint_limits is not None else None
+    t, margin = thresholds, thresholds.joint_limit_margin_rad
+
+    def limits() -> JointLimits:
+        return given if given is not None else data.joint_limits_from_metadata(inputs)
+
+    runs: dict[str, Callable[[], Finding]] = {
+        "frame_counts_equal": lambda: data.check_frame_counts(inputs),
+        "dropped_frames": lambda: data.check_dropped_frames(
+            inputs, t.max_dropped_frames_per_camera),
+        "sync_error_p99_ms": lambda: data.check_sync_p99(inputs, t.sync_error_p99_ms),
+        "sync_error_max_ms": lambda: data.check_sync_max(inputs, t.sync_error_max_period_fraction),
+        "robot_rate_hz": lambda: data.check_robot_rate(inputs, t.min_robot_hz),
+        "joint_coverage": lambda: data.check_joint_coverage(
+            inputs, t.min_joint_coverage, round(t.max_robot_gap_ms * 1e6)),
+        "finite_values": lambda: data.check_finite(inputs),
+        "joint_limits": lambda: data.check_joint_limits(inputs, limits(), margin),
+        "depth_valid_ratio": lambda: data.check_depth_valid(
+            inputs, t.min_depth_valid_ratio, t.depth_samples_per_camera),
+        "timestamps_monotonic": lambda: data.check_monotonic(inputs),
+        "raw_manifest": lambda: files.check_manifest(inputs.raw_dir, hash_threads),
+        "processed_manifest": lambda: files.check_manifest(inputs.processed_dir, hash_threads),
+        "source_manifest": lambda: files.check_source_manifest(inputs),
+        "container_integrity": lambda: files.check_containers(inputs),
+    }  # fmt: skip
+    assert tuple(runs) == CHECK_NAMES  # a new check needs its default severity too
+    report = ValidationReport(tuple(_run(name, run, thresholds) for name, run in runs.items()))
+    logger.info("validated %s: %s", processed_dir, report.summary())
+    return report
+
+
+def _run(name: str, run: Callable[[], Finding], thresholds: ValidationThresholds) -> CheckResult:
+    override = thresholds.severity.get(name)
+    try:
+        finding = run()
+    except InputError as exc:  # only input trouble becomes a result; a bug still raises
+        return CheckResult(name, False, override or "error", None, None,
+                           f"not checked: {exc}")  # fmt: skip
+    severity = override or finding.severity or DEFAULT_SEVERITY[name]
+    return CheckResult(name, finding.passed, severity, _finite_or_none(finding.measured_value),
+                       _finite_or_none(finding.threshold), finding.message)  # fmt: skip

@@ -1,0 +1,144 @@
+"""The file checks of an episode: both manifests against the files, the processed output
+against its source manifest, and the raw camera containers (SVO2, rosbag2 .db3, .bag)."""
+
+from __future__ import annotations
+
+import contextlib
+import sqlite3
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from raiden_platform.atomic_files import sha256_file
+from raiden_platform.conversion.realsense_reader import count_container_frames
+from raiden_platform.conversion.svo2_inspector import inspect_svo2
+from raiden_platform.conversion.validation_checks import Finding
+from raiden_platform.conversion.validation_inputs import (
+    EpisodeInputs,
+    InputError,
+    is_safe_relative,
+    load_manifest_entries,
+    lookup,
+)
+from raiden_platform.episode import CAMERAS_DIR, MANIFEST_FILE, ManifestEntry
+from raiden_platform.errors import EpisodeDataError
+
+_SHOWN_PROBLEMS = 5
+
+
+def _sha256_or_problem(path: Path) -> str:
+    try:
+        return sha256_file(path)
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+
+
+def _summary(problems: list[str], what: str) -> str:
+    shown = "; ".join(problems[:_SHOWN_PROBLEMS])
+    more = (
+        f"; and {len(problems) - _SHOWN_PROBLEMS} more" if len(problems) > _SHOWN_PROBLEMS else ""
+    )
+    count = f"{len(problems)} problem{'s' if len(problems) != 1 else ''}"
+    return f"{count} with {what}: {shown}{more}"
+
+
+def check_manifest(directory: Path, hash_threads: int) -> Finding:
+    """Every file the manifest lists exists with its size and sha256, and nothing else is
+    there. Sizes first (cheap); only files of the right size are hashed, in a thread pool
+    (sha256 releases the GIL, so the threads read and hash in parallel)."""
+    manifest_path = directory / MANIFEST_FILE
+    entries, fields = load_manifest_entries(manifest_path).get()
+    problems: list[str] = []
+    if fields.get("complete") is False:
+        problems.append(f"{MANIFEST_FILE} says the episode is incomplete")
+    to_hash: list[ManifestEntry] = []
+    for entry in entries:
+        if not is_safe_relative(entry.path):
+            problems.append(f"{entry.path}: outside the episode directory")
+            continue
+        try:
+            size = (directory / entry.path).stat().st_size
+        except OSError:
+            problems.append(f"{entry.path}: missing")
+            continue
+        if size != entry.bytes:
+            problems.append(f"{entry.path}: {size} bytes, the manifest says {entry.bytes}")
+        else:
+            to_hash.append(entry)
+    with ThreadPoolExecutor(max_workers=max(1, hash_threads)) as pool:
+        digests = list(pool.map(_sha256_or_problem, [directory / e.path for e in to_hash]))
+    for entry, digest in zip(to_hash, digests, strict=True):
+        if digest != entry.sha256:
+            unreadable = digest.startswith("unreadable")
+            problems.append(f"{entry.path}: {digest if unreadable else 'sha256 differs'}")
+    listed = {entry.path for entry in entries}
+    on_disk = (p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file())
+    problems += [f"{path}: not in the manifest" for path in sorted(on_disk)
+                 if path not in listed and path != MANIFEST_FILE
+                 and not path.endswith(".partial")]  # fmt: skip
+    if not problems:
+        return Finding(True, 0.0, 0.0, f"{len(entries)} files match {manifest_path}")
+    return Finding(False, float(len(problems)), 0.0, _summary(problems, str(manifest_path)))
+
+
+def check_source_manifest(inputs: EpisodeInputs) -> Finding:
+    """The processed metadata's source_manifest_sha256 is the sha256 of the raw manifest.json
+    file: the output was converted from these raw files and no others."""
+    expected = lookup(inputs.metadata, "source_manifest_sha256")
+    raw_manifest = inputs.raw_dir / MANIFEST_FILE
+    if not raw_manifest.is_file():
+        raise InputError(raw_manifest, "missing")
+    actual = _sha256_or_problem(raw_manifest)
+    if actual == expected:
+        return Finding(True, None, None, f"converted from {raw_manifest} (sha256 {actual[:12]})")
+    return Finding(False, None, None, f"{inputs.metadata.path}: source_manifest_sha256 "
+                   f"{str(expected)[:12]}… is not {raw_manifest} ({actual[:12]}…)")  # fmt: skip
+
+
+def _sqlite_problems(path: Path) -> list[str]:
+    try:
+        uri = f"{path.resolve().as_uri()}?mode=ro"
+        with contextlib.closing(sqlite3.connect(uri, uri=True)) as connection:
+            rows = connection.execute("PRAGMA integrity_check").fetchall()
+    except sqlite3.Error as exc:
+        return [f"sqlite: {exc}"]
+    return [] if rows == [("ok",)] else [f"sqlite integrity_check: {rows[0][0]}"]
+
+
+def _container_problems(path: Path) -> tuple[list[str], str]:
+    """What is wrong with one container, and what was found when nothing is."""
+    try:
+        if path.suffix == ".svo2":
+            report = inspect_svo2(path)
+            return report.problems, f"{report.frame_count} frames"
+        if path.suffix == ".db3":
+            problems = _sqlite_problems(path)
+            if problems:  # counting would only repeat the same damage
+                return problems, ""
+            counts = count_container_frames(path)
+            if not counts.get("color"):
+                problems.append("no colour frames")
+            return problems, ", ".join(f"{n} {stream}" for stream, n in counts.items())
+        size = path.stat().st_size  # a .bag: ROS1 bags are not inspected
+    except EpisodeDataError as exc:
+        return [str(exc)], ""
+    except OSError as exc:
+        return [f"unreadable ({exc.strerror or exc})"], ""
+    return ([] if size else ["empty file"]), f"{size} bytes (a .bag is only checked non-empty)"
+
+
+def check_containers(inputs: EpisodeInputs) -> Finding:
+    """Each camera has a container in raw cameras/, and every container reads whole."""
+    containers = inputs.containers()
+    stems = {path.stem for path in containers}
+    problems = [f"{CAMERAS_DIR}/{camera}.*: no recording for camera {camera}"
+                for camera in inputs.cameras if camera not in stems]  # fmt: skip
+    bad, found = len(problems), []
+    for path in containers:
+        trouble, facts = _container_problems(path)
+        name = f"{CAMERAS_DIR}/{path.name}"
+        problems += [f"{name}: {problem}" for problem in trouble]
+        bad += bool(trouble)
+        found.append(f"{name}: {facts}")
+    if not problems:
+        return Finding(True, 0.0, 0.0, "; ".join(found))
+    return Finding(False, float(bad), 0.0, _summary(problems, str(inputs.raw_dir / CAMERAS_DIR)))
