@@ -19,6 +19,7 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
+from raiden_platform.conversion.validation import ValidationThresholds
 from raiden_platform.errors import ConfigError
 
 CONFIG_FILE_ENV = "RAIDEN_CONFIG_FILE"
@@ -40,6 +41,22 @@ class Settings(BaseSettings):
     rig: str = Field(default="sim", description="name of this rig")
     claim_ttl_s: float = Field(default=3600.0, gt=0, description="stale work claims expire")
     log_level: str = Field(default="INFO", description="logging level for raiden loggers")
+    # Conversion (`raiden convert` and the flows): PNG level, ZED depth, and the checks.
+    png_compression: int = Field(default=1, ge=0, le=9, description="PNG zlib level (lossless)")
+    encode_threads: int = Field(default=0, ge=0, description="PNG encoder threads; 0 = cores")
+    zed_depth_mode: str = Field(default="NEURAL", description="ZED SDK depth mode for conversion")
+    validation: ValidationThresholds = Field(
+        default_factory=ValidationThresholds, description="the [validation] thresholds"
+    )
+    # Processing (flows/): schedules, concurrency and retries.
+    sweep_interval_s: float = Field(default=300.0, gt=0, description="how often `sweep` runs")
+    sweep_limit: int = Field(default=50, ge=1, description="episodes one sweep claims at most")
+    episode_concurrency: int = Field(default=2, ge=1, description="episodes processed at once")
+    zed_gpu_slots: int = Field(default=1, ge=1, description="ZED conversions at once per worker")
+    upload_retries: int = Field(default=4, ge=0, description="retries of a failed upload")
+    upload_retry_delay_s: float = Field(default=5.0, ge=0, description="first retry delay")
+    db_retries: int = Field(default=5, ge=0, description="retries of a transient DB error")
+    db_retry_delay_s: float = Field(default=1.0, ge=0, description="first DB retry delay")
 
     @classmethod
     def settings_customise_sources(

@@ -13,6 +13,7 @@ from typer.core import TyperGroup
 from raiden_platform import __version__
 from raiden_platform.cli import (
     catalog_commands,
+    convert_command,
     db_commands,
     demo_command,
     devices_commands,
@@ -58,6 +59,7 @@ app.add_typer(db_commands.app, name="db")
 app.add_typer(catalog_commands.task_app, name="task")
 app.add_typer(catalog_commands.teacher_app, name="teacher")
 status_commands.register(app)
+convert_command.register(app)
 devices_commands.register(app)
 record_commands.register(app)
 demo_command.register(app)

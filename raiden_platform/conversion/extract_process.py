@@ -9,34 +9,38 @@ are done, then `{"result": ExtractedCamera}` or `{"error": message, "path": file
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
 from raiden_platform.conversion.readers import open_reader
 from raiden_platform.errors import EpisodeDataError
 
-if TYPE_CHECKING:
-    from raiden_platform.conversion.pipeline import ConversionJob, ProgressCallback
 
-
-def extract_in_subprocess(
-    job: ConversionJob, camera: str, progress: ProgressCallback | None = None
+def extract_in_child(
+    path: Path,
+    camera: str,
+    scratch_dir: Path,
+    *,
+    compression: int,
+    rotate_180: bool,
+    zed_depth_mode: str,
+    threads: int,
+    progress: Callable[[int], None] | None = None,
 ) -> ExtractedCamera:
-    """`job.extract(camera)`, done by a child process; errors come back as EpisodeDataError."""
-    path = job.raw.camera_files[camera]
+    """`extract_camera` done by a child process; its errors come back as EpisodeDataError."""
     request = {
         "path": str(path),
         "camera": camera,
-        "scratch_dir": str(job.scratch_dir(camera)),
-        "compression": job.options.png_compression,
-        "rotate_180": bool(job.raw.camera_configs[camera].get("upside_down", False)),
-        "zed_depth_mode": job.options.zed_depth_mode,
-        "threads": job.options.encode_threads or os.cpu_count() or 2,
+        "scratch_dir": str(scratch_dir),
+        "compression": compression,
+        "rotate_180": rotate_180,
+        "zed_depth_mode": zed_depth_mode,
+        "threads": threads,
     }
     child = subprocess.Popen(
         [sys.executable, "-m", "raiden_platform.conversion.extract_process"],
@@ -52,7 +56,7 @@ def extract_in_subprocess(
         for line in child.stdout:
             message = json.loads(line)
             if "progress" in message and progress is not None:
-                progress(camera, int(message["progress"]))
+                progress(int(message["progress"]))
             answer = message if "progress" not in message else answer
     code = child.wait()
     if "result" in answer:

@@ -30,6 +30,7 @@ from raiden_platform.episode import (
 from raiden_platform.errors import EpisodeDataError
 
 RobotArrays = dict[str, npt.NDArray[np.generic]]
+GRIPPER_CLOSED, GRIPPER_OPEN = 0.0, 1.0
 
 
 def _bad(path: Path, message: str) -> EpisodeDataError:
@@ -82,14 +83,9 @@ def _followers(metadata: RawMetadata, path: Path) -> list[Follower]:
         if arm.get("role") != "follower":
             continue
         try:
-            lower = [
-                *arm["joint_lower_rad"],
-                min(arm["gripper_open_rad"], arm["gripper_closed_rad"]),
-            ]
-            upper = [
-                *arm["joint_upper_rad"],
-                max(arm["gripper_open_rad"], arm["gripper_closed_rad"]),
-            ]
+            # The 7th column is the gripper as observed: 0 closed .. 1 open (YamArm).
+            lower = [*arm["joint_lower_rad"], GRIPPER_CLOSED]
+            upper = [*arm["joint_upper_rad"], GRIPPER_OPEN]
             found.append(Follower(arm["name"], arm["side"], lower, upper))
         except (KeyError, TypeError) as exc:
             raise _bad(path, f"rig_config arm {arm.get('name')!r} lacks {exc}") from exc

@@ -31,7 +31,7 @@ from raiden_platform.atomic_files import fsync_dir
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.assemble import assemble
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
-from raiden_platform.conversion.extract_process import extract_in_subprocess
+from raiden_platform.conversion.extract_process import extract_in_child
 from raiden_platform.conversion.inputs import RawEpisode, load_raw_episode, load_robot_data
 from raiden_platform.conversion.readers import needs_own_process, open_reader
 from raiden_platform.conversion.sync import CameraSync, MissingPolicy
@@ -244,6 +244,24 @@ class ConversionJob:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
                 self._pool = None
+
+
+def extract_in_subprocess(
+    job: ConversionJob, camera: str, progress: ProgressCallback | None = None
+) -> ExtractedCamera:
+    """`job.extract(camera)` in a fresh child process (for readers whose SDK must not be
+    reused, as the ZED's)."""
+    report = None if progress is None else (lambda done: progress(camera, done))
+    return extract_in_child(
+        job.raw.camera_files[camera],
+        camera,
+        job.scratch_dir(camera),
+        compression=job.options.png_compression,
+        rotate_180=bool(job.raw.camera_configs[camera].get("upside_down", False)),
+        zed_depth_mode=job.options.zed_depth_mode,
+        threads=job.options.encode_threads or os.cpu_count() or 2,
+        progress=report,
+    )
 
 
 def prepare(

@@ -212,7 +212,7 @@ def validate_episode(
     }  # fmt: skip
     assert tuple(runs) == CHECK_NAMES  # a new check needs its default severity too
     report = ValidationReport(tuple(_run(name, run, thresholds) for name, run in runs.items()))
-    logger.info("validated %s: %s", processed_dir, report.summary())
+    logger.debug("validated %s: %s", processed_dir, report.summary())
     return report
 
 

@@ -8,7 +8,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -261,6 +260,8 @@ def check_depth_valid(inputs: EpisodeInputs, min_ratio: float, samples: int) -> 
         picks = sorted({round(i) for i in np.linspace(0, len(files) - 1, samples)})
         fractions = []
         for path in (files[i] for i in picks):
+            import cv2  # loaded only when validating: importing the library stays light
+
             image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if image is None or image.dtype != np.uint16 or image.size == 0:
                 found = "unreadable" if image is None else f"{image.dtype} {image.shape}"
@@ -278,10 +279,16 @@ def check_depth_valid(inputs: EpisodeInputs, min_ratio: float, samples: int) -> 
 
 
 def check_monotonic(inputs: EpisodeInputs) -> Finding:
-    """Grid, camera and robot timestamps strictly increase."""
+    """Grid and robot timestamps strictly increase; a camera's never go back (a frame used
+    for two grid slots repeats its time: sync reports it as a duplicate). Flagged missing
+    slots (-1) are left out."""
     series = {f"{layout.LOWDIM_FILE} {layout.GRID_KEY}": inputs.lowdim_array(layout.GRID_KEY)}
+    repeats_allowed = set()
     for camera in inputs.cameras:
-        series[f"{layout.TIMESTAMPS_DIR}/{camera}.npy"] = inputs.camera_timestamps(camera)
+        name = f"{layout.TIMESTAMPS_DIR}/{camera}.npy"
+        times = inputs.camera_timestamps(camera)
+        series[name] = times[times >= 0] if times.ndim == 1 else times
+        repeats_allowed.add(name)
     skipped = ""
     try:  # robot_rate_hz and joint_coverage already fail on unusable robot data
         series["robot_data.npz timestamps"] = inputs.robot_timestamps()
@@ -294,11 +301,11 @@ def check_monotonic(inputs: EpisodeInputs) -> Finding:
             raise InputError(inputs.processed_dir / source.split(" ")[0],
                              f"timestamps have shape {times.shape}")  # fmt: skip
         steps = np.diff(times.astype(np.int64))
-        if count := int(np.sum(steps <= 0)):
+        wrong = steps < 0 if source in repeats_allowed else steps <= 0
+        if count := int(np.sum(wrong)):
             total += count
             bad.append(f"{source}: {count} steps not increasing (first after index "
-                       f"{int(np.argmax(steps <= 0))})")  # fmt: skip
+                       f"{int(np.argmax(wrong))})")  # fmt: skip
     if not total:
-        return Finding(True, 0.0, 0.0, f"{len(series)} timestamp series strictly increase"
-                       + skipped)  # fmt: skip
+        return Finding(True, 0.0, 0.0, f"{len(series)} timestamp series increase" + skipped)
     return Finding(False, float(total), 0.0, "; ".join(bad) + skipped)

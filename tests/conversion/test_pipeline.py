@@ -12,8 +12,12 @@ import pytest
 
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.clocks import fit_clock
-from raiden_platform.conversion.extract_process import extract_in_subprocess
-from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode, prepare
+from raiden_platform.conversion.pipeline import (
+    ConversionOptions,
+    convert_episode,
+    extract_in_subprocess,
+    prepare,
+)
 from raiden_platform.conversion.realsense_reader import read_realsense_frames
 from raiden_platform.devices.timecode import read_timecode
 from raiden_platform.episode import Manifest
