@@ -8,7 +8,11 @@ from pathlib import Path
 
 import pytest
 
-pytest_plugins = ["tests.fixtures.database"]
+pytest_plugins = [
+    "tests.fixtures.database",
+    "tests.fixtures.s3",
+    "tests.fixtures.processing_episodes",
+]
 
 
 @pytest.fixture(autouse=True)

@@ -31,12 +31,16 @@ def ready_for_processing(
     now: datetime, stale_after_s: float, converter_version: str | None = None
 ) -> ColumnElement[bool]:
     """Recorded, successful episodes that nobody is working on: never processed, claimed by a
-    worker that went quiet for `stale_after_s`, or (given `converter_version`) processed by
-    another converter version."""
+    worker that went quiet for `stale_after_s` or that gave its claim back part-way (an upload
+    that could not reach the store), or (given `converter_version`) processed by another
+    converter version."""
     cutoff = now - timedelta(seconds=stale_after_s)
     candidates = [
         Episode.processing_state.in_(FRESH),
-        and_(Episode.processing_state.in_(states.STALE_CLAIMABLE), Episode.claimed_at < cutoff),
+        and_(
+            Episode.processing_state.in_(states.STALE_CLAIMABLE),
+            or_(Episode.claimed_at < cutoff, Episode.claimed_by.is_(None)),
+        ),
     ]
     if converter_version is not None:
         candidates.append(

@@ -1,13 +1,12 @@
-"""Storage fixtures: a real S3 API on loopback (moto in server mode, once per session), a fresh
-bucket per test, and both stores behind one `StoreCase` for the shared contract tests."""
+"""Storage fixtures: both stores behind one `StoreCase` for the shared contract tests. The S3
+API on loopback (moto in server mode, once per session), its client and a fresh bucket per
+test come from `tests.fixtures.s3`."""
 
 from __future__ import annotations
 
 import errno
 import hashlib
-import logging
 import os
-import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,39 +15,17 @@ from typing import TYPE_CHECKING, Any
 import pytest
 from boto3.s3.transfer import TransferConfig
 from botocore.exceptions import ConnectionClosedError
-from moto.server import ThreadedMotoServer
 
 from raiden_platform.storage import LocalObjectStore, ObjectStore
-from raiden_platform.storage.s3 import S3ObjectStore, make_s3_client
+from raiden_platform.storage.s3 import S3ObjectStore
+from tests.fixtures.s3 import ACCESS_KEY_ID as ACCESS_KEY_ID  # re-exported for the tests
+from tests.fixtures.s3 import SECRET_ACCESS_KEY as SECRET_ACCESS_KEY
 
 if TYPE_CHECKING:
     from mypy_boto3_s3 import S3Client
 
 MIB = 1 << 20
 TEST_PART_BYTES = 5 * MIB  # S3's minimum part size keeps the multipart tests small and fast
-ACCESS_KEY_ID = "AKIARAIDENTESTKEY000"
-SECRET_ACCESS_KEY = "raiden-test-secret-never-in-messages"
-
-
-@pytest.fixture(scope="session")
-def s3_endpoint() -> Iterator[str]:
-    logging.getLogger("werkzeug").setLevel(logging.ERROR)  # moto's access log
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    host, port = server.get_host_and_port()
-    yield f"http://{host}:{port}"
-    server.stop()
-
-
-@pytest.fixture(scope="session")
-def s3_client(s3_endpoint: str) -> S3Client:
-    """One client for the session (building one costs 0.1-0.5 s), made the way the platform
-    makes it: credentials from the standard chain (here the environment), never arguments.
-    Tests that hook its events unregister them (see `client_hooks`)."""
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("AWS_ACCESS_KEY_ID", ACCESS_KEY_ID)
-        patch.setenv("AWS_SECRET_ACCESS_KEY", SECRET_ACCESS_KEY)
-        return make_s3_client(s3_endpoint, "us-east-1", total_attempts=1)
 
 
 @pytest.fixture
@@ -63,22 +40,6 @@ def client_hooks(s3_client: S3Client) -> Iterator[Callable[[str, Callable[..., A
     yield register
     for event, handler in registered:
         s3_client.meta.events.unregister(event, handler)
-
-
-@pytest.fixture
-def bucket(s3_client: S3Client) -> Iterator[str]:
-    name = f"raiden-test-{uuid.uuid4().hex[:12]}"
-    s3_client.create_bucket(Bucket=name)
-    yield name
-    # moto keeps objects in memory: empty and drop the bucket so the session stays small.
-    for upload in s3_client.list_multipart_uploads(Bucket=name).get("Uploads", []):
-        s3_client.abort_multipart_upload(
-            Bucket=name, Key=upload["Key"], UploadId=upload["UploadId"]
-        )
-    for page in s3_client.get_paginator("list_objects_v2").paginate(Bucket=name):
-        for item in page.get("Contents", []):
-            s3_client.delete_object(Bucket=name, Key=item["Key"])
-    s3_client.delete_bucket(Bucket=name)
 
 
 def small_transfer_config() -> TransferConfig:

@@ -1,0 +1,81 @@
+"""The resources a flow run works with, built once per run from the settings: the only place
+the flows make an engine or an object store. Everything below receives them as arguments."""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from raiden_platform import episode as layout
+from raiden_platform.conversion.pipeline import ConversionOptions
+from raiden_platform.db import migrate
+from raiden_platform.db.engine import check_connection, make_engine, make_session_factory
+from raiden_platform.db.processing import EpisodeWork
+from raiden_platform.settings import Settings
+from raiden_platform.storage import MANIFEST_NAME, EpisodeArea, ObjectStore, episode_key
+from raiden_platform.storage.configured import configured_store
+
+
+@dataclass(frozen=True)
+class FlowContext:
+    settings: Settings
+    engine: Engine
+    sessions: sessionmaker[Session]
+    store: ObjectStore
+
+    @property
+    def data_dir(self) -> Path:
+        return self.settings.data_dir
+
+    def raw_dir(self, work: EpisodeWork) -> Path:
+        return self.data_dir / work.raw_path
+
+    def processed_dir(self, work: EpisodeWork) -> Path:
+        return layout.episode_dir(self.data_dir, work.task, work.index, layout.PROCESSED_DIR)
+
+    def key_prefix(self, work: EpisodeWork, area: EpisodeArea) -> str:
+        """`<prefix>/<rig>/<task>/<uuid>/<area>` in the object store."""
+        key = episode_key(self.settings.s3_prefix, work.rig, work.task, work.episode_id, area,
+                          MANIFEST_NAME)  # fmt: skip
+        return key.rsplit("/", 1)[0]
+
+    def episode_uri(self, work: EpisodeWork) -> str:
+        """Where the episode lives in the store: its raw/ and processed/ are under this."""
+        return self.store.uri(self.key_prefix(work, "raw").rsplit("/", 1)[0])
+
+
+def conversion_options(settings: Settings) -> ConversionOptions:
+    return ConversionOptions(png_compression=settings.png_compression,
+                             encode_threads=settings.encode_threads,
+                             zed_depth_mode=settings.zed_depth_mode,
+                             max_robot_gap_ms=settings.validation.max_robot_gap_ms)  # fmt: skip
+
+
+def worker_host() -> str:
+    return socket.gethostname() or "localhost"
+
+
+def worker_name(flow_run_id: str | None) -> str:
+    """Who holds a claim: host, process and flow run, so a person can find it."""
+    run = (flow_run_id or "no-run")[:8]
+    return f"{worker_host()}:{os.getpid()}:{run}"
+
+
+@contextmanager
+def flow_context(settings: Settings) -> Iterator[FlowContext]:
+    """Connect to the database (which must be at the current schema) and the object store."""
+    engine = make_engine(settings.resolved_database_url)
+    try:
+        check_connection(engine)
+        migrate.require_current(engine)
+        store = configured_store(settings.s3_bucket, settings.s3_endpoint_url, settings.data_dir)
+        yield FlowContext(settings, engine, make_session_factory(engine), store)
+    finally:
+        engine.dispose()

@@ -1,0 +1,139 @@
+"""`sweep` and `reprocess`: run `process-episode` for many episodes, a few at a time.
+
+`sweep` is the safety net behind the event trigger: it claims the oldest ready episode
+(recorded, complete, verdict success, not processed, a stale claim, a claim given back after
+a failed upload, or processed by an older converter version), one at a time as a slot frees
+up, so workers sweeping together share the work instead of racing for it. `reprocess` takes
+the episodes of a task (and, optionally, since a time) and converts them again.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections import Counter
+from collections.abc import Callable
+from datetime import datetime
+from typing import Any
+
+from prefect import flow, get_run_logger, task
+from prefect.futures import PrefectFuture, as_completed
+from prefect.runtime import flow_run
+
+from flows import bookkeeping as db
+from flows.context import flow_context, worker_name
+from flows.process_episode import process_episode
+from flows.retry import db_retry_options
+from raiden_platform.conversion.pipeline import CONVERTER_VERSION
+from raiden_platform.settings import load_settings
+
+#: (episode uuid, label) of the next episode to run, or None when there is none.
+NextEpisode = Callable[[], tuple[str, str] | None]
+
+
+@task(name="run-episode", task_run_name="episode-{label}", persist_result=False)
+def run_episode(episode_uuid: str, *, reconvert: bool, claimed_by: str | None,
+                label: str) -> dict[str, Any]:  # fmt: skip
+    """`process-episode` as a subflow; its failure is reported, not raised, so one bad
+    episode does not stop the others."""
+    state = process_episode(episode_uuid, reconvert=reconvert, claimed_by=claimed_by,
+                            return_state=True)  # fmt: skip
+    if state.is_completed():
+        result: dict[str, Any] = state.result()
+        return result
+    return {"episode": episode_uuid, "label": label, "outcome": "failed",
+            "reason": state.message or state.name}  # fmt: skip
+
+
+def run_all(next_episode: NextEpisode, concurrency: int, *, reconvert: bool,
+            claimed_by: str | None) -> list[dict[str, Any]]:  # fmt: skip
+    """Keep up to `concurrency` episodes running, asking for the next as each finishes."""
+    running: list[PrefectFuture[dict[str, Any]]] = []
+    results: list[dict[str, Any]] = []
+    exhausted = False
+    while True:
+        while not exhausted and len(running) < concurrency:
+            item = next_episode()
+            if item is None:
+                exhausted = True
+                break
+            episode_uuid, label = item
+            running.append(run_episode.submit(episode_uuid, reconvert=reconvert,
+                                              claimed_by=claimed_by, label=label))  # fmt: skip
+        if not running:
+            return results
+        done = next(iter(as_completed(running)))
+        running.remove(done)
+        results.append(done.result())
+
+
+def _report(results: list[dict[str, Any]]) -> dict[str, int]:
+    logger = get_run_logger()
+    for result in results:
+        if result["outcome"] != "uploaded":
+            logger.warning("%s: %s (%s)", result.get("label", result["episode"]),
+                           result["outcome"], result.get("reason", ""))  # fmt: skip
+    counts = dict(Counter(str(r["outcome"]) for r in results))
+    logger.info(
+        "processed %d episodes: %s",
+        len(results),
+        ", ".join(f"{n} {outcome}" for outcome, n in sorted(counts.items())) or "none",
+    )
+    return counts
+
+
+@flow(name="sweep", persist_result=False)
+def sweep(limit: int | None = None, concurrency: int | None = None) -> dict[str, int]:
+    """Process up to `limit` ready episodes (default: settings.sweep_limit), `concurrency` at
+    a time (default: settings.episode_concurrency). Returns counts per outcome."""
+    settings = load_settings()
+    limit = limit or settings.sweep_limit
+    worker = worker_name(str(flow_run.id) if flow_run.id else None)
+    options = db_retry_options(settings.db_retries, settings.db_retry_delay_s)
+    with flow_context(settings) as ctx:
+        claimed = 0
+
+        def next_episode() -> tuple[str, str] | None:
+            nonlocal claimed
+            if claimed >= limit:
+                return None
+            picked = db.claim_next.with_options(**options)(
+                ctx.sessions, worker, stale_after_s=settings.claim_ttl_s,
+                converter_version=CONVERTER_VERSION)  # fmt: skip
+            if picked is None:
+                return None
+            claimed += 1
+            label = db.episode_label.with_options(**options)(ctx.sessions, picked)
+            return str(picked), label
+
+        results = run_all(next_episode, concurrency or settings.episode_concurrency,
+                          reconvert=False, claimed_by=worker)  # fmt: skip
+    return _report(results)
+
+
+@flow(name="reprocess", persist_result=False)
+def reprocess(task: str | None = None, since: datetime | None = None,
+              concurrency: int | None = None) -> dict[str, int]:  # fmt: skip
+    """Convert, validate and upload again every successful episode of `task` (all tasks when
+    not given) recorded since `since`, even if it is up to date or failed before."""
+    settings = load_settings()
+    options = db_retry_options(settings.db_retries, settings.db_retry_delay_s)
+    with flow_context(settings) as ctx:
+        found: list[uuid.UUID] = db.find_reprocess.with_options(**options)(
+            ctx.sessions, task_name=task, since=since, stale_after_s=settings.claim_ttl_s
+        )
+        get_run_logger().info("reprocessing %d episodes%s%s", len(found),
+                              f" of task {task}" if task else "",
+                              f" since {since.isoformat()}" if since else "")  # fmt: skip
+        pending = iter(found)
+
+        def next_episode() -> tuple[str, str] | None:
+            episode_id = next(pending, None)
+            if episode_id is None:
+                return None
+            return str(episode_id), db.episode_label.with_options(**options)(
+                ctx.sessions, episode_id
+            )
+
+        results = run_all(next_episode, concurrency or settings.episode_concurrency,
+                          reconvert=True, claimed_by=None)  # fmt: skip
+    return _report(results)

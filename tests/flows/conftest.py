@@ -1,0 +1,85 @@
+"""Flow tests: one Prefect API for the whole session (`prefect_test_harness`, ~15 s), fixture
+episodes recorded once (tests.fixtures.processing_episodes), and a `Processing` environment per
+test: a data dir with its own copy of the episodes, registered in the test's database (both
+backends), with the settings the flows read from the environment."""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from prefect.settings import get_current_settings
+from prefect.testing.utilities import prefect_test_harness
+from sqlalchemy.orm import Session, sessionmaker
+
+from raiden_platform.db.engine import session_scope
+from raiden_platform.db.models import Episode
+from tests.fixtures.episodes import RecordedEpisodes
+from tests.fixtures.processing_episodes import register_copies
+from tests.fixtures.s3 import ACCESS_KEY_ID, SECRET_ACCESS_KEY
+
+
+@pytest.fixture(scope="session", autouse=True)
+def prefect_api() -> Iterator[str]:
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+        patch.setenv("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
+        with prefect_test_harness(server_startup_timeout=90):
+            url = get_current_settings().api.url
+            assert url is not None
+            yield url
+
+
+@dataclass
+class Processing:
+    """One test's data dir, database and settings environment."""
+
+    data_dir: Path
+    db_url: str
+    sessions: sessionmaker[Session]
+    episodes: list[uuid.UUID]
+    monkeypatch: pytest.MonkeyPatch
+    env: dict[str, str] = field(default_factory=dict)
+
+    def set(self, **values: str) -> None:
+        for name, value in values.items():
+            self.env[name] = value
+            self.monkeypatch.setenv(name, value)
+
+    def use_s3(self, endpoint: str, bucket: str) -> None:
+        self.set(RAIDEN_S3_BUCKET=bucket, RAIDEN_S3_ENDPOINT_URL=endpoint,
+                 AWS_ACCESS_KEY_ID=ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY=SECRET_ACCESS_KEY,
+                 AWS_DEFAULT_REGION="us-east-1")  # fmt: skip
+
+    def episode(self, episode_id: uuid.UUID) -> Episode:
+        with session_scope(self.sessions) as session:
+            row = session.get(Episode, episode_id)
+            assert row is not None
+            session.expunge(row)
+            return row
+
+    def subprocess_env(self, prefect_api: str) -> dict[str, str]:
+        """The environment for a worker process: the test's settings and the session's API."""
+        return {**os.environ, **self.env, "PREFECT_API_URL": prefect_api,
+                "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}  # fmt: skip
+
+
+@pytest.fixture
+def processing(
+    fixture_episodes: RecordedEpisodes,
+    sessions: sessionmaker[Session],
+    db_url: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> Processing:
+    data_dir = tmp_path / "data"
+    episodes = register_copies(fixture_episodes, data_dir, sessions)
+    env = Processing(data_dir, db_url, sessions, episodes, monkeypatch)
+    env.set(RAIDEN_DATA_DIR=str(data_dir), RAIDEN_DATABASE_URL=db_url,
+            RAIDEN_UPLOAD_RETRY_DELAY_S="0.5", RAIDEN_DB_RETRY_DELAY_S="0.2",
+            RAIDEN_EPISODE_CONCURRENCY="2")  # fmt: skip
+    return env
