@@ -40,7 +40,7 @@ from raiden_platform.errors import EpisodeDataError
 logger = logging.getLogger(__name__)
 SCRATCH_DIR = ".scratch"  # inside the staging dir: frames by recording position
 
-CONVERTER_VERSION = "1.0"
+CONVERTER_VERSION = "1.1"
 
 #: Called with (camera name, frames done so far) as frames are written.
 ProgressCallback = Callable[[str, int], None]

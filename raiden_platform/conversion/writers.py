@@ -1,9 +1,9 @@
 """Frame writers: lossless PNG colour and 16-bit depth in millimetres.
 
 Depth becomes uint16 millimetres, rounded (not truncated), 0 where invalid (no return, NaN,
-or beyond 65.535 m). PNG level 1 with the SUB filter: on these machines about 1.6x faster than
-the default for colour and the same size within a few percent (feasibility.md §7). cv2
-releases the GIL while encoding, so a thread pool uses every core (see `extract`).
+or beyond 65.535 m). PNG: zlib level 1, RLE strategy, SUB filter, chosen by measuring (the
+README has the table): on noisy camera frames about 2x faster than OpenCV's level 1 default
+and 15 % smaller. cv2 releases the GIL while encoding, so a thread pool uses every core.
 """
 
 from __future__ import annotations
@@ -27,8 +27,11 @@ def depth_to_millimetres(depth: npt.NDArray[np.generic], units_m: float) -> npt.
 
 
 def png_params(compression: int = DEFAULT_PNG_COMPRESSION) -> list[int]:
+    """zlib level `compression` with the RLE strategy and the SUB filter: measured fastest
+    among the small outputs on clean and on noisy frames alike (bench/conversion_bench.py)."""
     return [cv2.IMWRITE_PNG_COMPRESSION, compression,
-            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_DEFAULT]  # fmt: skip
+            cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+            cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]  # fmt: skip
 
 
 def encode_png(image: npt.NDArray[np.generic], *, rgb: bool,

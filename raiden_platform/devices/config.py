@@ -108,6 +108,8 @@ class SimCameraConfig(_CameraBase):
     #: Shutters fire on a shared trigger (multiples of the period on host time), as cameras
     #: wired for hardware sync do; False lets each run free from its own start.
     trigger_sync: bool = True
+    #: Sensor noise in colour and depth, so frames compress like a real camera's.
+    sensor_noise: bool = False
 
 
 class RealSenseCameraConfig(_CameraBase):

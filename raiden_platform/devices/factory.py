@@ -37,6 +37,7 @@ def make_camera(
                 timestamp_jitter_ns=round(config.timestamp_jitter_us * 1e3),
                 drop_rate=config.drop_rate,
                 trigger_sync=config.trigger_sync,
+                sensor_noise=config.sensor_noise,
                 pose_source=pose_source,
             )
         case RealSenseCameraConfig():

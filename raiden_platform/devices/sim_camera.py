@@ -98,6 +98,7 @@ class SimCamera(Camera):
         timestamp_jitter_ns: int = 0,
         drop_rate: float = 0.0,
         trigger_sync: bool = False,
+        sensor_noise: bool = False,
         pose_source: Callable[[], npt.NDArray[np.float64]] | None = None,
         queue_size: int = 4,
     ) -> None:
@@ -113,7 +114,7 @@ class SimCamera(Camera):
         self._jitter_ns, self._drop_rate = timestamp_jitter_ns, drop_rate
         self._trigger_sync = trigger_sync
         self._pose_source = pose_source
-        self._scene = ArmScene(width, height, seed)
+        self._scene = ArmScene(width, height, seed, sensor_noise)
         focal_px = width / (2 * math.tan(math.radians(HORIZONTAL_FOV_DEG) / 2))
         self._intrinsics = Intrinsics(width, height, focal_px, focal_px, width / 2, height / 2)
         self._queue_size = queue_size

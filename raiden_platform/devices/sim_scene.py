@@ -1,5 +1,10 @@
 """The simulated cameras' scene: two arms drawn from their joint positions, cheaply, over a
-precomputed background (colour) and a tilted table plane (depth, millimetres)."""
+precomputed background (colour) and a tilted table plane (depth, millimetres).
+
+With `sensor_noise`, the background and the plane carry a real sensor's noise (colour
+sigma 2, depth sigma 3 mm, 3 % of depth pixels without a return), drawn once into a small bank
+of variants that frames cycle through: frames compress like real ones (a clean render
+compresses far better and faster than any camera's output) at no per-frame cost."""
 
 from __future__ import annotations
 
@@ -11,12 +16,16 @@ import numpy.typing as npt
 
 ARM_COLOURS = ((230, 90, 40), (40, 120, 230))  # RGB, left and right arm
 JOINTS_PER_ARM = 7  # six joints and a gripper
+NOISE_VARIANTS = 8
+COLOUR_NOISE_SIGMA = 2.0
+DEPTH_NOISE_SIGMA_MM = 3.0
+DEPTH_HOLE_FRACTION = 0.03
 
 
 class ArmScene:
     """Two planar arms over a precomputed background; colour and depth drawn with cv2."""
 
-    def __init__(self, width: int, height: int, seed: int) -> None:
+    def __init__(self, width: int, height: int, seed: int, sensor_noise: bool = False) -> None:
         rows = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, np.newaxis]
         cols = np.linspace(0.0, 1.0, width, dtype=np.float32)[np.newaxis, :]
         tint = (seed * 37) % 60
@@ -28,6 +37,21 @@ class ArmScene:
         self.bases = ((0.3 * width, 0.95 * height), (0.7 * width, 0.95 * height))
         self.links_px = (0.24 * height, 0.2 * height, 0.09 * height)
         self.thickness = max(2, width // 80)
+        self._backgrounds = [self.background]
+        self._planes = [self.depth_plane]
+        if sensor_noise:
+            self._add_noise(np.random.default_rng(seed))
+        self._frames = 0
+
+    def _add_noise(self, rng: np.random.Generator) -> None:
+        colour, depth = self.background.astype(np.float32), self.depth_plane.astype(np.float32)
+        self._backgrounds, self._planes = [], []
+        for _ in range(NOISE_VARIANTS):
+            noisy = colour + rng.normal(0.0, COLOUR_NOISE_SIGMA, colour.shape)
+            self._backgrounds.append(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
+            plane = np.rint(depth + rng.normal(0.0, DEPTH_NOISE_SIGMA_MM, depth.shape))
+            plane[rng.random(depth.shape) < DEPTH_HOLE_FRACTION] = 0
+            self._planes.append(plane.astype(np.uint16))
 
     def _arm(self, arm: int, joints: list[float]) -> list[npt.NDArray[np.int32]]:
         """The arm's links and its gripper as two polylines in pixels."""
@@ -58,7 +82,9 @@ class ArmScene:
     ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]:
         """Colour (H x W x 3 RGB) and depth (H x W, mm) for the joint positions of both arms:
         the first 7 values drive the left arm, the next 7 the right; missing values are 0."""
-        color, depth = self.background.copy(), self.depth_plane.copy()
+        variant = self._frames % len(self._backgrounds)
+        self._frames += 1
+        color, depth = self._backgrounds[variant].copy(), self._planes[variant].copy()
         values = [float(v) for v in np.asarray(joints_rad, dtype=np.float64).reshape(-1)]
         values += [0.0] * (2 * JOINTS_PER_ARM - len(values))
         for arm in (0, 1):

@@ -1,0 +1,275 @@
+"""Conversion benchmark: our pipeline against the PNG encoder ceiling and the upstream strategy.
+
+Records one episode on the simulated rig (three 640x480 cameras at 30 fps, `config/rig.sim.toml`),
+then, side by side in one run:
+
+1. end to end: `convert_episode` in a child process (wall time, peak RSS);
+2. ceiling: `cv2.imencode` of the same episode's frames (a sample decoded into memory first)
+   with the same PNG parameters, on every core, in a tight loop;
+3. upstream: the upstream converter's strategy on the same frames: sequential, colour with
+   `cv2.imwrite` defaults, depth with `np.savez_compressed` per frame;
+4. PNG parameters: time and size per frame for each compression level and strategy.
+
+    python bench/conversion_bench.py --duration 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from raiden_platform.conversion.realsense_frames import RealSenseReader  # noqa: E402
+from raiden_platform.conversion.writers import encode_png, png_params  # noqa: E402
+
+CAMERAS = ("scene", "left_wrist", "right_wrist")
+
+
+def _raiden(env: dict[str, str], *args: str) -> None:
+    subprocess.run(
+        [sys.executable, "-m", "raiden_platform.cli", *args],
+        env=env,
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
+
+
+def record(work: Path, duration_s: float, noisy: bool) -> Path:
+    rig = ROOT / "config" / "rig.sim.toml"
+    if noisy:  # real cameras' frames are noisy, which makes every codec slower
+        rig = work / "rig.noisy.toml"
+        text = (ROOT / "config" / "rig.sim.toml").read_text()
+        rig.write_text(text.replace("[[cameras]]\n", "[[cameras]]\nsensor_noise = true\n"))
+    env = {
+        **os.environ,
+        "RAIDEN_DATA_DIR": str(work / "data"),
+        "RAIDEN_DATABASE_URL": f"sqlite:///{work / 'bench.db'}",
+    }
+    _raiden(env, "db", "upgrade")
+    _raiden(env, "task", "add", "bench", "-i", "benchmark episode")
+    _raiden(env, "teacher", "add", "bench")
+    _raiden(
+        env,
+        "record",
+        "--rig",
+        str(rig),
+        "--task",
+        "bench",
+        "--teacher",
+        "bench",
+        "--episodes",
+        "1",
+        "--duration",
+        str(duration_s),
+        "--verdict",
+        "success",
+    )
+    return work / "data" / "raw" / "bench" / "0000"
+
+
+_CHILD = """
+import json, sys, time
+from pathlib import Path
+from raiden_platform.conversion.pipeline import convert_episode
+started = time.perf_counter()
+result = convert_episode(Path(sys.argv[1]), Path(sys.argv[2]), force=True)
+print(json.dumps({"seconds": time.perf_counter() - started, "grid_frames": result.frames}))
+"""
+
+
+def end_to_end(raw: Path, out: Path) -> dict[str, float]:
+    child = subprocess.run(
+        [sys.executable, "-c", _CHILD, str(raw), str(out)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    measured = json.loads(child.stdout.strip().splitlines()[-1])
+    measured["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return measured
+
+
+def load_sample(raw: Path, per_camera: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    pairs = []
+    for camera in CAMERAS:
+        with RealSenseReader(raw / "cameras" / f"{camera}.db3") as reader:
+            for frame in reader.frames():
+                assert frame.depth_mm is not None
+                pairs.append((frame.color, frame.depth_mm.copy()))
+                if len(pairs) % per_camera == 0:
+                    break
+    return pairs
+
+
+def ceiling(pairs: list[tuple[np.ndarray, np.ndarray]], rounds: int) -> float:
+    """Frame pairs (colour + depth) encoded per second on every core."""
+
+    def encode(pair: tuple[np.ndarray, np.ndarray]) -> int:
+        return len(encode_png(pair[0], rgb=True)) + len(encode_png(pair[1], rgb=False))
+
+    with ThreadPoolExecutor(os.cpu_count() or 2) as pool:
+        started = time.perf_counter()
+        for _ in range(rounds):
+            list(pool.map(encode, pairs))
+        return rounds * len(pairs) / (time.perf_counter() - started)
+
+
+def _payloads(raw: Path, per_camera: int) -> list[tuple[bytes, bytes]]:
+    """The PNG payloads of the first frames as the recording stores them (colour, depth)."""
+    pairs = []
+    for camera in CAMERAS:
+        with sqlite3.connect(raw / "cameras" / f"{camera}.db3") as db:
+            blobs = {
+                kind: [
+                    row[0]
+                    for row in db.execute(
+                        "SELECT m.data FROM messages m JOIN topics t ON t.id = m.topic_id"
+                        " WHERE t.name LIKE ? ORDER BY m.timestamp LIMIT ?",
+                        (f"%{kind}_0/image/data%", per_camera),
+                    )
+                ]
+                for kind in ("Color", "Depth")
+            }
+        pairs += [
+            (c[c.find(b"\x89PNG") :], d[d.find(b"\x89PNG") :])
+            for c, d in zip(blobs["Color"], blobs["Depth"], strict=False)
+        ]
+    return pairs
+
+
+def decode_encode_ceiling(payloads: list[tuple[bytes, bytes]], rounds: int) -> float:
+    """Frame pairs per second for the codec work that cannot be avoided: decode the stored
+    PNGs and encode the output PNGs, on every core (feasibility.md §7's fair ceiling)."""
+
+    def work(pair: tuple[bytes, bytes]) -> int:
+        color = cv2.imdecode(np.frombuffer(pair[0], np.uint8), cv2.IMREAD_UNCHANGED)
+        depth = cv2.imdecode(np.frombuffer(pair[1], np.uint8), cv2.IMREAD_UNCHANGED)
+        return len(encode_png(color, rgb=True)) + len(encode_png(depth, rgb=False))
+
+    with ThreadPoolExecutor(os.cpu_count() or 2) as pool:
+        started = time.perf_counter()
+        for _ in range(rounds):
+            list(pool.map(work, payloads))
+        return rounds * len(payloads) / (time.perf_counter() - started)
+
+
+def upstream(raw: Path, work: Path, per_camera: int) -> float:
+    """Seconds per frame pair, upstream style: read, then imwrite and savez_compressed."""
+    work.mkdir(parents=True, exist_ok=True)
+    done = 0
+    started = time.perf_counter()
+    for camera in CAMERAS:
+        with RealSenseReader(raw / "cameras" / f"{camera}.db3") as reader:
+            for i, frame in enumerate(reader.frames()):
+                cv2.imwrite(str(work / f"{camera}_{i:010d}.png"), frame.color[..., ::-1])
+                np.savez_compressed(work / f"{camera}_{i:010d}.npz", depth=frame.depth_mm)
+                done += 1
+                if i + 1 == per_camera:
+                    break
+    return (time.perf_counter() - started) / done
+
+
+def png_table(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[dict[str, float | str]]:
+    """Level x strategy x filter on a sample of the frames, one thread, checked lossless."""
+    sample = pairs[:: max(1, len(pairs) // 40)]
+    strategies = {
+        "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT,
+        "rle": cv2.IMWRITE_PNG_STRATEGY_RLE,
+        "huffman": cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+    }
+    filters = {
+        "adaptive": None,
+        "none": cv2.IMWRITE_PNG_FILTER_NONE,
+        "sub": cv2.IMWRITE_PNG_FILTER_SUB,
+        "up": cv2.IMWRITE_PNG_FILTER_UP,
+        "paeth": cv2.IMWRITE_PNG_FILTER_PAETH,
+    }
+    combos = [(1, s, f) for s in strategies for f in filters]
+    combos += [(level, "default", "adaptive") for level in (0, 3, 6)]
+    combos += [(level, "rle", "sub") for level in (0, 3, 6, 9)]
+    rows: list[dict[str, float | str]] = []
+    for level, strategy, filter_name in combos:
+        params = [
+            cv2.IMWRITE_PNG_COMPRESSION,
+            level,
+            cv2.IMWRITE_PNG_STRATEGY,
+            strategies[strategy],
+        ]
+        if filters[filter_name] is not None:
+            params += [cv2.IMWRITE_PNG_FILTER, int(filters[filter_name] or 0)]
+        row: dict[str, float | str] = {"level": level, "strategy": strategy, "filter": filter_name}
+        for kind, index, bgr in (("color", 0, True), ("depth", 1, False)):
+            images = [
+                np.ascontiguousarray(p[index][..., ::-1] if bgr else p[index]) for p in sample
+            ]
+            started = time.perf_counter()
+            encoded = [cv2.imencode(".png", image, params)[1] for image in images]
+            row[f"{kind}_ms"] = (time.perf_counter() - started) / len(images) * 1e3
+            row[f"{kind}_kb"] = sum(len(e) for e in encoded) / len(images) / 1e3
+            assert np.array_equal(cv2.imdecode(encoded[0], cv2.IMREAD_UNCHANGED), images[0])
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="episode length, s")
+    parser.add_argument("--sample", type=int, default=300, help="frames per camera held in memory")
+    parser.add_argument("--raw", type=Path, help="an existing raw episode instead of recording")
+    parser.add_argument("--clean", action="store_true", help="record without sensor noise")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="raiden-conv-bench-") as tmp:
+        work = Path(tmp)
+        raw = args.raw or record(work, args.duration, noisy=not args.clean)
+        frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
+        ours = end_to_end(raw, work / "processed" / "0000")
+        ours_pairs_per_s = frames / ours["seconds"]
+        pairs = load_sample(raw, args.sample)
+        ceiling_pairs_per_s = ceiling(pairs, rounds=2)
+        fair_pairs_per_s = decode_encode_ceiling(_payloads(raw, args.sample), rounds=2)
+        upstream_s = upstream(raw, work / "upstream", args.sample)
+        table = png_table(pairs)
+    print(
+        f"episode: {frames} frame pairs (colour + depth) from {len(CAMERAS)} cameras, "
+        f"PNG params {png_params()}"
+    )
+    print(
+        f"end to end: {ours['seconds']:.1f} s, {ours_pairs_per_s:.1f} pairs/s, "
+        f"peak RSS {ours['peak_rss_mb']:.0f} MB, {ours['grid_frames']} grid frames"
+    )
+    print(
+        f"encoder ceiling ({os.cpu_count()} threads): {ceiling_pairs_per_s:.1f} pairs/s; "
+        f"end to end / ceiling = {ours_pairs_per_s / ceiling_pairs_per_s:.2f} (target >= 0.80)"
+    )
+    print(
+        f"decode + encode ceiling: {fair_pairs_per_s:.1f} pairs/s; end to end / that = "
+        f"{ours_pairs_per_s / fair_pairs_per_s:.2f}"
+    )
+    print(
+        f"upstream strategy: {upstream_s * 1e3:.1f} ms per pair = {1 / upstream_s:.1f} pairs/s; "
+        f"ours / upstream = {ours_pairs_per_s * upstream_s:.2f}x (target >= 3x)"
+    )
+    print("PNG parameters (one thread, ms and KB per image):")
+    for row in table:
+        print(
+            "  level {level} {strategy:8s} {filter:9s} colour {color_ms:5.1f} ms {color_kb:5.0f} KB"
+            "   depth {depth_ms:5.1f} ms {depth_kb:5.0f} KB".format(**row)
+        )
+
+
+if __name__ == "__main__":
+    main()
