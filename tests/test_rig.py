@@ -112,3 +112,8 @@ def test_file_errors(tmp_path: Path) -> None:
     broken.write_text("name = \n")
     with pytest.raises(ConfigError, match="cannot read rig config"):
         load_rig(broken)
+
+
+def test_sim_camera_too_small_for_its_timecode(raw: dict[str, Any]) -> None:
+    raw["cameras"][0].update(width=64, height=48)
+    assert "64x48 is too small" in _error(raw)

@@ -111,6 +111,16 @@ class SimCameraConfig(_CameraBase):
     #: Sensor noise in colour and depth, so frames compress like a real camera's.
     sensor_noise: bool = False
 
+    @model_validator(mode="after")
+    def _fits_timecode(self) -> Self:
+        # Every frame carries its true capture time as a drawn code (devices.timecode).
+        blocks_per_row = self.width // 8
+        rows = -(-80 // blocks_per_row) if blocks_per_row else 0
+        if not rows or rows * 8 > self.height:
+            raise ValueError(f"camera {self.name}: {self.width}x{self.height} is too small for "
+                             "the simulated camera's timecode; use at least 160x120")  # fmt: skip
+        return self
+
 
 class RealSenseCameraConfig(_CameraBase):
     type: Literal["realsense"] = "realsense"
