@@ -1,0 +1,37 @@
+"""The README's example for loading a processed episode runs as written."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import pytest
+
+from raiden_platform.conversion.pipeline import convert_episode
+from tests.fixtures.episodes import record_episodes
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
+def _example(name: str) -> str:
+    match = re.search(rf"<!-- readme-example: {name} -->\n```python\n(.*?)```", README.read_text(),
+                      re.DOTALL)  # fmt: skip
+    assert match, f"README example {name!r} not found"
+    return match.group(1)
+
+
+def test_loading_a_processed_episode_as_the_readme_shows(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    recorded = record_episodes(tmp_path / "rec", episodes=1, duration_s=1.0)
+    raw = recorded.raw_dirs[0]
+    convert_episode(raw, tmp_path / "data" / "processed" / "pick_cube" / "0000")
+    monkeypatch.chdir(tmp_path)
+    output = io.StringIO()
+    with contextlib.redirect_stdout(output):
+        exec(compile(_example("load-processed"), "README.md", "exec"), {})
+    words = output.getvalue().split()
+    assert words[0] == "pick_cube" and int(words[1]) > 10
+    assert "(120, 160, 3)" in output.getvalue() and "uint16" in output.getvalue()
