@@ -206,3 +206,22 @@ def test_extraction_in_a_child_process_gives_the_same_frames(
     finally:
         job.abandon()
     assert not job.staging.exists()
+
+
+def test_interpolated_joints_are_within_a_milliradian_of_held_out_samples(
+    converted: tuple[Path, Path],
+) -> None:
+    """Ground truth the robot really measured: resample from every other sample (50 Hz) onto
+    the samples left out. Linear interpolation's error grows with the square of the sample
+    spacing, so the error at the recorded 100 Hz is a quarter of what this measures."""
+    from raiden_platform.conversion.align import align
+
+    raw, _ = converted
+    with np.load(raw / "robot_data.npz") as robot:
+        data = {k: robot[k] for k in robot.files if k == "timestamps" or "follower" in k}
+    kept = {k: v[::2] for k, v in data.items()}
+    held_out = data["timestamps"][1:-1:2]
+    resampled = align(kept, held_out)
+    for key in (k for k in data if k.endswith("_joint_pos_7d")):
+        error = np.abs(resampled[key] - data[key][1:-1:2].astype(np.float64))
+        assert error.max() / 4 < 1e-3, (key, error.max())
