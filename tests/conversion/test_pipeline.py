@@ -208,20 +208,39 @@ def test_extraction_in_a_child_process_gives_the_same_frames(
     assert not job.staging.exists()
 
 
-def test_interpolated_joints_are_within_a_milliradian_of_held_out_samples(
-    converted: tuple[Path, Path],
-) -> None:
-    """Ground truth the robot really measured: resample from every other sample (50 Hz) onto
-    the samples left out. Linear interpolation's error grows with the square of the sample
-    spacing, so the error at the recorded 100 Hz is a quarter of what this measures."""
-    from raiden_platform.conversion.align import align
+def _motion(times_ns: np.ndarray, origin_ns: int, column: int) -> np.ndarray:
+    """A known smooth motion: human-like, up to 1 Hz and 1 rad."""
+    t = (times_ns - origin_ns).astype(np.float64) / 1e9
+    return 0.6 * np.sin(2 * np.pi * 0.7 * t + column) + 0.4 * np.sin(2 * np.pi * 1.0 * t)
 
-    raw, _ = converted
+
+def test_interpolated_joints_are_within_a_milliradian_of_ground_truth(
+    recorded: RecordedEpisodes, tmp_path: Path
+) -> None:
+    """The follower joints are replaced by a known function of time, sampled at the
+    recorder's real (jittery) timestamps; the output must match that function on the grid."""
+    import hashlib
+
+    raw = recorded.copy_to(tmp_path)[0]
     with np.load(raw / "robot_data.npz") as robot:
-        data = {k: robot[k] for k in robot.files if k == "timestamps" or "follower" in k}
-    kept = {k: v[::2] for k, v in data.items()}
-    held_out = data["timestamps"][1:-1:2]
-    resampled = align(kept, held_out)
+        data = {k: robot[k] for k in robot.files}
+    times = data["timestamps"]
+    origin = int(times[0])
     for key in (k for k in data if k.endswith("_joint_pos_7d")):
-        error = np.abs(resampled[key] - data[key][1:-1:2].astype(np.float64))
-        assert error.max() / 4 < 1e-3, (key, error.max())
+        data[key] = np.stack([_motion(times, origin, c) for c in range(7)], axis=1)
+    np.savez(raw / "robot_data.npz", **data)
+    manifest = json.loads((raw / "manifest.json").read_text())
+    for entry in manifest["files"]:
+        if entry["path"] == "robot_data.npz":
+            content = (raw / "robot_data.npz").read_bytes()
+            entry["bytes"], entry["sha256"] = len(content), hashlib.sha256(content).hexdigest()
+    (raw / "manifest.json").write_text(json.dumps(manifest))
+    out = tmp_path / "processed" / "0000"
+    convert_episode(raw, out)
+    with np.load(out / layout.LOWDIM_FILE) as lowdim:
+        grid, joints = lowdim[layout.GRID_KEY], lowdim[layout.JOINTS_KEY]
+    for block in range(2):
+        for column in range(7):
+            truth = _motion(grid, origin, column)
+            error = np.abs(joints[:, block * 7 + column] - truth)
+            assert error.max() < 1e-3, (block, column, error.max())
