@@ -35,6 +35,7 @@ from raiden_platform.devices.camera import (
     Intrinsics,
     RecordingSummary,
 )
+from raiden_platform.devices.camera_capture import CameraCapture
 from raiden_platform.devices.config import (
     CameraConfig,
     RealSenseCameraConfig,
@@ -70,33 +71,29 @@ class _Server:
         self.camera = camera
         self.recording = False
         self.closed = False
-        self.grab_errors = 0
-        self._stop = threading.Event()
-        self._drain = threading.Thread(target=self._drain_frames, daemon=True)
-
-    def _drain_frames(self) -> None:
-        while not self._stop.is_set():
-            frame = self.camera.grab(0.5)
-            if frame is None and self.recording:
-                self.grab_errors += 1
+        # Frames must be taken as they come even between episodes; only recording counts.
+        self._capture = CameraCapture(camera)
+        self._capture.counting = False
 
     def handle(self, command: str, args: dict[str, Any]) -> Any:
         camera = self.camera
         if command == "open":
             camera.open()
-            self._drain.start()
+            self._capture.start()
             return {
                 "extension": camera.recording_extension,
                 "intrinsics": dataclasses.asdict(camera.intrinsics()),
             }
         if command == "start_recording":
-            self.grab_errors = 0
+            self._capture.reset(counting=False)
             camera.start_recording(Path(args["path"]))
+            self._capture.reset(counting=True)
             self.recording = True
             return None
         if command == "stop_recording":
             self.recording = False
-            return _summary_json(camera.stop_recording(), self.grab_errors)
+            self._capture.counting = False
+            return _summary_json(camera.stop_recording(), self._capture.grab_errors)
         if command == "clock":
             host_before = time.time_ns()
             camera_ns = camera.timestamp_ns()
@@ -105,9 +102,7 @@ class _Server:
             return [[s.host_ns, s.camera_ns] for s in camera.clock_samples()]
         if command == "close":
             self.closed = True
-            self._stop.set()
-            if self._drain.is_alive():
-                self._drain.join(timeout=2)
+            self._capture.stop()
             if self.recording:  # finish the file rather than leave it partial
                 self.recording = False
                 camera.stop_recording()

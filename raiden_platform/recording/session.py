@@ -29,11 +29,11 @@ from raiden_platform import episode as layout
 from raiden_platform.atomic_files import write_json_atomic
 from raiden_platform.db.states import Verdict
 from raiden_platform.devices.camera import RecordingSummary
+from raiden_platform.devices.camera_capture import CameraCapture
 from raiden_platform.episode import RawMetadata
 from raiden_platform.errors import ConfigError, RaidenError
 from raiden_platform.recording import registration
 from raiden_platform.recording.after_commit import CommittedEpisode
-from raiden_platform.recording.camera_capture import CameraCapture
 from raiden_platform.recording.controls import EpisodeControls
 from raiden_platform.recording.episode_writer import EpisodeWriter
 from raiden_platform.recording.recovery import recover_episode

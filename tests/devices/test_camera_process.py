@@ -76,6 +76,7 @@ def test_ctrl_c_in_the_process_group_does_not_lose_the_recording(tmp_path: Path)
 
 
 def test_a_camera_that_cannot_be_made_is_one_clear_error() -> None:
-    bad = _config(width=8)  # SimCamera refuses streams narrower than 16 px
+    # Past the config's checks (model_copy does not validate): the child's SimCamera refuses it.
+    bad = _config().model_copy(update={"width": 8})
     with pytest.raises(CameraError, match="scene"):
         CameraProcess(bad).open()

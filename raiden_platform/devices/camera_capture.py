@@ -1,5 +1,6 @@
-"""One grab loop per camera while recording: frames are counted, and every failed grab is
-counted, logged (at a limited rate) and recorded in the metadata, never ignored."""
+"""One grab loop per camera: frames are counted, and every failed grab is counted, logged (at a
+limited rate) and recorded in the metadata, never ignored. Used by the recorder for cameras
+in its own process and by each camera's child process (`camera_process`)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ class CameraCapture:
     def __init__(self, camera: Camera, timeout_s: float = 0.5) -> None:
         self.camera = camera
         self.timeout_s = timeout_s
+        #: Whether a missing frame counts as a grab error (only while recording).
+        self.counting = True
         self.frames = 0
         self.grab_errors = 0
         self.last_timestamp_ns: int | None = None
@@ -27,6 +30,11 @@ class CameraCapture:
 
     def start(self) -> None:
         self._thread.start()
+
+    def reset(self, *, counting: bool) -> None:
+        """Start counting afresh (a new recording), or stop counting."""
+        self.frames = self.grab_errors = 0
+        self.counting = counting
 
     def stop(self) -> None:
         self._stop.set()
@@ -42,6 +50,8 @@ class CameraCapture:
                 logger.error("camera %s: grab failed: %s", self.camera.name, exc)
                 return
             if frame is None:
+                if not self.counting:
+                    continue
                 self.grab_errors += 1
                 if time.monotonic() - last_warning > WARN_EVERY_S:
                     last_warning = time.monotonic()
