@@ -225,6 +225,39 @@ def png_table(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[dict[str, floa
     return rows
 
 
+def sync_figures(raw: Path, out: Path, every: int = 10) -> dict[str, float]:
+    """Cam-to-cam sync error from lowdim.npz, and how far each output timestamp is from the
+    true capture time the simulated camera drew into the frame (sampled every `every`)."""
+    from raiden_platform.conversion.clocks import fit_clock
+    from raiden_platform.devices.timecode import read_timecode
+
+    metadata = json.loads((raw / "metadata.json").read_text())
+    reference = fit_clock([tuple(s) for s in metadata["clock_offset_samples"]["scene"]])
+    cameras = json.loads((out / "cameras.json").read_text())["cameras"]
+    sync_errors, stamp_errors = [], []
+    with np.load(out / "lowdim.npz") as lowdim:
+        for camera in cameras:
+            sync_errors.append(np.abs(lowdim[f"sync_error_ns_{camera['name']}"]))
+    for camera in cameras:
+        host = reference.to_host(np.load(out / "timestamps" / f"{camera['name']}.npy"))
+        for i in range(0, len(host), every):
+            image = cv2.imread(str(out / "rgb" / camera["name"] / f"{i:06d}.png"))[..., ::-1]
+            if camera["rotation_deg"] == 180:
+                image = image[::-1, ::-1]
+            truth = read_timecode(np.ascontiguousarray(image))
+            if truth is not None:
+                stamp_errors.append(abs(int(host[i]) - truth))
+    sync = np.concatenate(sync_errors)
+    return {
+        "sync_p99_ms": float(np.percentile(sync, 99)) / 1e6,
+        "sync_max_ms": float(sync.max()) / 1e6,
+        "stamp_p99_ms": float(np.percentile(stamp_errors, 99)) / 1e6,
+        "stamp_max_ms": float(max(stamp_errors)) / 1e6,
+        "stamp_samples": len(stamp_errors),
+        "dropped_slots": json.loads((out / "metadata.json").read_text())["sync"]["dropped_slots"],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="episode length, s")
@@ -237,6 +270,7 @@ def main() -> None:
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
         ours = end_to_end(raw, work / "processed" / "0000")
+        sync = sync_figures(raw, work / "processed" / "0000")
         ours_pairs_per_s = frames / ours["seconds"]
         pairs = load_sample(raw, args.sample)
         ceiling_pairs_per_s = ceiling(pairs, rounds=2)
@@ -250,6 +284,12 @@ def main() -> None:
     print(
         f"end to end: {ours['seconds']:.1f} s, {ours_pairs_per_s:.1f} pairs/s, "
         f"peak RSS {ours['peak_rss_mb']:.0f} MB, {ours['grid_frames']} grid frames"
+    )
+    print(
+        f"sync: cam-to-cam |error| p99 {sync['sync_p99_ms']:.2f} ms, max {sync['sync_max_ms']:.2f}"
+        f" ms (targets 5 ms, half a period); timestamps vs true capture p99 "
+        f"{sync['stamp_p99_ms']:.2f} ms, max {sync['stamp_max_ms']:.2f} ms "
+        f"({sync['stamp_samples']:.0f} frames); {sync['dropped_slots']:.0f} grid slots dropped"
     )
     print(
         f"encoder ceiling ({os.cpu_count()} threads): {ceiling_pairs_per_s:.1f} pairs/s; "
