@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -76,8 +77,8 @@ def info_to_json(info: CameraInfo) -> dict[str, Any]:
 def _encode(
     path: Path, image: npt.NDArray[Any], rgb: bool, compression: int, rotate: bool
 ) -> tuple[int, str]:
-    if rotate:  # mounted upside down: a 180-degree turn
-        image = image[::-1, ::-1]
+    if rotate:  # mounted upside down: a 180-degree turn (cv2: no GIL, no strided copy)
+        image = cv2.flip(image, -1)
     data = encode_png(image, rgb=rgb, compression=compression)
     path.write_bytes(data)
     return len(data), hashlib.sha256(data).hexdigest()

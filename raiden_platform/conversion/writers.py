@@ -36,7 +36,10 @@ def png_params(compression: int = DEFAULT_PNG_COMPRESSION) -> list[int]:
 
 def encode_png(image: npt.NDArray[np.generic], *, rgb: bool,
                compression: int = DEFAULT_PNG_COMPRESSION) -> bytes:  # fmt: skip
-    array = np.ascontiguousarray(image[..., ::-1] if rgb else image)  # cv2 wants BGR
+    # cv2 wants BGR; cvtColor swaps in SIMD without the GIL (a numpy [..., ::-1] copy: 1 ms).
+    array = np.ascontiguousarray(image)  # a no-op for the usual contiguous frame
+    if rgb:
+        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
     ok, encoded = cv2.imencode(".png", array, png_params(compression))
     if not ok:
         raise ValueError(f"PNG encoding failed for an image of shape {image.shape}")
