@@ -12,19 +12,14 @@ from prefect import task
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from raiden_platform.db import processing
+from raiden_platform.db import files, processing, runs
 from raiden_platform.db.claims import claim_episodes
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.episodes import set_processing_state
+from raiden_platform.db.files import FileRecord
 from raiden_platform.db.models import Episode
-from raiden_platform.db.processing import (
-    CheckRecord,
-    ClaimOutcome,
-    EpisodeWork,
-    FileRecord,
-    RunOutcome,
-    Stage,
-)
+from raiden_platform.db.processing import ClaimOutcome, EpisodeWork
+from raiden_platform.db.runs import CheckRecord, RunOutcome, Stage
 from raiden_platform.db.states import FileKind, ProcessingState
 from raiden_platform.db.types import utcnow
 from raiden_platform.errors import ConcurrentUpdateError
@@ -49,34 +44,50 @@ class StageEnd:
 
 
 @task(name="claim", task_run_name="claim-{label}", persist_result=False)
-def claim(sessions: Sessions, episode_id: uuid.UUID, worker: str, *, adopt: bool,
-          stale_after_s: float, converter_version: str, force: bool,
-          label: str) -> ClaimOutcome:  # fmt: skip
+def claim(
+    sessions: Sessions,
+    episode_id: uuid.UUID,
+    worker: str,
+    *,
+    adopt: bool,
+    stale_after_s: float,
+    converter_version: str,
+    force: bool,
+    label: str,
+) -> ClaimOutcome:
     with session_scope(sessions) as session:
         if adopt:
             return processing.adopt_claim(session, episode_id, worker)
         return processing.claim_episode(
-            session, episode_id, worker, stale_after_s=stale_after_s,
-            converter_version=converter_version, force=force,
-        )  # fmt: skip
+            session,
+            episode_id,
+            worker,
+            stale_after_s=stale_after_s,
+            converter_version=converter_version,
+            force=force,
+        )
 
 
 @task(name="claim-next", persist_result=False)
-def claim_next(sessions: Sessions, worker: str, *, stale_after_s: float,
-               converter_version: str) -> uuid.UUID | None:  # fmt: skip
+def claim_next(
+    sessions: Sessions, worker: str, *, stale_after_s: float, converter_version: str
+) -> uuid.UUID | None:
     """The sweep's claim: the oldest ready episode nobody else holds (SKIP LOCKED)."""
     with session_scope(sessions) as session:
-        picked = claim_episodes(session, worker, 1, stale_after_s=stale_after_s,
-                                converter_version=converter_version)  # fmt: skip
+        picked = claim_episodes(
+            session, worker, 1, stale_after_s=stale_after_s, converter_version=converter_version
+        )
     return picked[0] if picked else None
 
 
 @task(name="find-episodes", persist_result=False)
-def find_reprocess(sessions: Sessions, *, task_name: str | None, since: Any,
-                   stale_after_s: float) -> list[uuid.UUID]:  # fmt: skip
+def find_reprocess(
+    sessions: Sessions, *, task_name: str | None, since: Any, stale_after_s: float
+) -> list[uuid.UUID]:
     with session_scope(sessions) as session:
-        return processing.reprocess_candidates(session, task=task_name, since=since,
-                                               stale_after_s=stale_after_s)  # fmt: skip
+        return processing.reprocess_candidates(
+            session, task=task_name, since=since, stale_after_s=stale_after_s
+        )
 
 
 @task(name="label", persist_result=False)
@@ -90,66 +101,110 @@ def episode_label(sessions: Sessions, episode_id: uuid.UUID) -> str:
 
 
 @task(name="begin-stage", task_run_name="{stage}-begin-{label}", persist_result=False)
-def begin_stage(sessions: Sessions, work: EpisodeWork, worker: str, stage: Stage, *,
-                state: ProcessingState | None, flow_run_id: str | None,
-                converter_version: str, parameters: dict[str, Any], label: str) -> int:  # fmt: skip
+def begin_stage(
+    sessions: Sessions,
+    work: EpisodeWork,
+    worker: str,
+    stage: Stage,
+    *,
+    state: ProcessingState | None,
+    flow_run_id: str | None,
+    converter_version: str,
+    parameters: dict[str, Any],
+    label: str,
+) -> int:
     """Move to `state` (if any; else only check the claim) and open the stage's run row."""
     with session_scope(sessions) as session:
         if state is not None:
-            set_processing_state(session, work.episode_id, state, worker=worker,
-                                 claimed_at=utcnow())  # fmt: skip
+            set_processing_state(
+                session, work.episode_id, state, worker=worker, claimed_at=utcnow()
+            )
         elif not processing.touch_claim(session, work.episode_id, worker):
             raise ConcurrentUpdateError(f"episode {work.episode_id}: {worker} lost its claim")
-        return processing.start_run(session, work.episode_id, stage, flow_run_id=flow_run_id,
-                                    converter_version=converter_version,
-                                    parameters=parameters)  # fmt: skip
+        return runs.start_run(
+            session,
+            work.episode_id,
+            stage,
+            flow_run_id=flow_run_id,
+            converter_version=converter_version,
+            parameters=parameters,
+        )
 
 
 @task(name="end-stage", task_run_name="{stage}-end-{label}", persist_result=False)
-def end_stage(sessions: Sessions, work: EpisodeWork, worker: str, stage: Stage, end: StageEnd,
-              *, label: str) -> None:  # fmt: skip
+def end_stage(
+    sessions: Sessions, work: EpisodeWork, worker: str, stage: Stage, end: StageEnd, *, label: str
+) -> None:
     with session_scope(sessions) as session:
         if end.state is not None:
-            set_processing_state(session, work.episode_id, end.state, worker=worker,
-                                 **{"claimed_at": utcnow(), **end.columns})  # fmt: skip
+            set_processing_state(
+                session,
+                work.episode_id,
+                end.state,
+                worker=worker,
+                **{"claimed_at": utcnow(), **end.columns},
+            )
         elif not processing.touch_claim(session, work.episode_id, worker):
             raise ConcurrentUpdateError(f"episode {work.episode_id}: {worker} lost its claim")
         for kind, records in end.files.items():
-            processing.record_files(session, work.episode_id, kind, records)
+            files.record_files(session, work.episode_id, kind, records)
         for kind, keys in end.uploads.items():
-            processing.record_uploads(session, work.episode_id, kind, keys)
+            files.record_uploads(session, work.episode_id, kind, keys)
         if end.checks:
-            processing.store_checks(session, work.episode_id, end.run_id, end.checks)
-        processing.finish_run(
+            runs.store_checks(session, work.episode_id, end.run_id, end.checks)
+        runs.finish_run(
             session, end.run_id, end.outcome, error=end.error, parameters=end.parameters
         )
 
 
 @task(name="mark-failed", task_run_name="mark-failed-{label}", persist_result=False)
-def mark_failed(sessions: Sessions, work: EpisodeWork, worker: str, run_id: int | None,
-                error: str, *, converter_version: str, label: str) -> None:  # fmt: skip
+def mark_failed(
+    sessions: Sessions,
+    work: EpisodeWork,
+    worker: str,
+    run_id: int | None,
+    error: str,
+    *,
+    converter_version: str,
+    label: str,
+) -> None:
     """The episode cannot be processed as it is (bad input, failed blocking checks)."""
     with session_scope(sessions) as session:
-        set_processing_state(session, work.episode_id, ProcessingState.FAILED, error=error,
-                             worker=worker, claimed_by=None, claimed_at=None,
-                             converter_version=converter_version)  # fmt: skip
+        set_processing_state(
+            session,
+            work.episode_id,
+            ProcessingState.FAILED,
+            error=error,
+            worker=worker,
+            claimed_by=None,
+            claimed_at=None,
+            converter_version=converter_version,
+        )
         if run_id is not None:
-            processing.finish_run(session, run_id, RunOutcome.FAILED, error=error)
+            runs.finish_run(session, run_id, RunOutcome.FAILED, error=error)
 
 
 @task(name="release", task_run_name="release-{label}", persist_result=False)
-def release(sessions: Sessions, work: EpisodeWork, worker: str, run_id: int | None, error: str,
-            *, label: str) -> None:  # fmt: skip
+def release(
+    sessions: Sessions,
+    work: EpisodeWork,
+    worker: str,
+    run_id: int | None,
+    error: str,
+    *,
+    label: str,
+) -> None:
     """Give the episode back in its current state, to be retried by a later sweep."""
     with session_scope(sessions) as session:
         if run_id is not None:
-            processing.finish_run(session, run_id, RunOutcome.FAILED, error=error)
+            runs.finish_run(session, run_id, RunOutcome.FAILED, error=error)
         processing.release_in_flight(session, work.episode_id, worker, error)
 
 
 @task(name="close-run", task_run_name="close-run-{label}", persist_result=False)
-def close_run(sessions: Sessions, run_id: int, outcome: RunOutcome, error: str, *,
-              label: str) -> None:  # fmt: skip
+def close_run(
+    sessions: Sessions, run_id: int, outcome: RunOutcome, error: str, *, label: str
+) -> None:
     """Close a run without touching the episode (the claim went to another worker)."""
     with session_scope(sessions) as session:
-        processing.finish_run(session, run_id, outcome, error=error)
+        runs.finish_run(session, run_id, outcome, error=error)

@@ -42,8 +42,9 @@ class FlowContext:
 
     def key_prefix(self, work: EpisodeWork, area: EpisodeArea) -> str:
         """`<prefix>/<rig>/<task>/<uuid>/<area>` in the object store."""
-        key = episode_key(self.settings.s3_prefix, work.rig, work.task, work.episode_id, area,
-                          MANIFEST_NAME)  # fmt: skip
+        key = episode_key(
+            self.settings.s3_prefix, work.rig, work.task, work.episode_id, area, MANIFEST_NAME
+        )
         return key.rsplit("/", 1)[0]
 
     def episode_uri(self, work: EpisodeWork) -> str:
@@ -52,10 +53,12 @@ class FlowContext:
 
 
 def conversion_options(settings: Settings) -> ConversionOptions:
-    return ConversionOptions(png_compression=settings.png_compression,
-                             encode_threads=settings.encode_threads,
-                             zed_depth_mode=settings.zed_depth_mode,
-                             max_robot_gap_ms=settings.validation.max_robot_gap_ms)  # fmt: skip
+    return ConversionOptions(
+        png_compression=settings.png_compression,
+        encode_threads=settings.encode_threads,
+        zed_depth_mode=settings.zed_depth_mode,
+        max_robot_gap_ms=settings.validation.max_robot_gap_ms,
+    )
 
 
 def worker_host() -> str:
@@ -68,6 +71,17 @@ def worker_name(flow_run_id: str | None) -> str:
     return f"{worker_host()}:{os.getpid()}:{run}"
 
 
+def object_store(settings: Settings) -> ObjectStore:
+    """The configured store: S3 (boto3 attempts per request from the settings; the flows
+    retry a failed upload on top) or the local directory store."""
+    if settings.s3_bucket is None:
+        return configured_store(None, None, settings.data_dir)
+    from raiden_platform.storage.s3 import S3ObjectStore, make_s3_client
+
+    client = make_s3_client(settings.s3_endpoint_url, total_attempts=settings.s3_max_attempts)
+    return S3ObjectStore(client, settings.s3_bucket)
+
+
 @contextmanager
 def flow_context(settings: Settings) -> Iterator[FlowContext]:
     """Connect to the database (which must be at the current schema) and the object store."""
@@ -75,7 +89,7 @@ def flow_context(settings: Settings) -> Iterator[FlowContext]:
     try:
         check_connection(engine)
         migrate.require_current(engine)
-        store = configured_store(settings.s3_bucket, settings.s3_endpoint_url, settings.data_dir)
+        store = object_store(settings)
         yield FlowContext(settings, engine, make_session_factory(engine), store)
     finally:
         engine.dispose()

@@ -50,8 +50,9 @@ def prepare_conversion(
 
 
 @task(name="convert-camera", task_run_name="convert-{camera}-{label}", persist_result=False)
-def convert_camera(job: ConversionJob, camera: str, *, label: str,
-                   gpu_limit: str | None) -> ExtractedCamera:  # fmt: skip
+def convert_camera(
+    job: ConversionJob, camera: str, *, label: str, gpu_limit: str | None
+) -> ExtractedCamera:
     """Decode one camera and encode its frames. A camera whose SDK must not be reused (ZED) is
     decoded by a fresh process while holding one slot of the worker's GPU limit."""
     sink = progress()
@@ -68,13 +69,15 @@ def convert_camera(job: ConversionJob, camera: str, *, label: str,
 
 
 @task(name="align", task_run_name="align-{label}", persist_result=False)
-def align_and_write(job: ConversionJob, extracted: dict[str, ExtractedCamera], *,
-                    label: str) -> ConversionResult:  # fmt: skip
+def align_and_write(
+    job: ConversionJob, extracted: dict[str, ExtractedCamera], *, label: str
+) -> ConversionResult:
     """Sync the cameras, align the joints, write the processed episode and rename it in."""
     return job.finish(extracted)
 
 
 @task(name="validate", task_run_name="validate-{label}", persist_result=False)
-def validate(raw_dir: Path, processed_dir: Path, thresholds: ValidationThresholds, *,
-             label: str) -> ValidationReport:  # fmt: skip
+def validate(
+    raw_dir: Path, processed_dir: Path, thresholds: ValidationThresholds, *, label: str
+) -> ValidationReport:
     return validate_episode(raw_dir, processed_dir, thresholds)

@@ -27,25 +27,36 @@ def heartbeat_interval(claim_ttl_s: float) -> float:
 
 
 class ClaimHeartbeat:
-    """A daemon thread touching the claim; `lost` is set once another worker holds it."""
+    """A daemon thread touching the claim on `episode_id` (or, when None, on every episode
+    `worker` holds: a sweep's claims waiting for their turn); `lost` is set once the worker
+    holds nothing any more."""
 
-    def __init__(self, sessions: sessionmaker[Session], episode_id: uuid.UUID, worker: str,
-                 interval_s: float) -> None:  # fmt: skip
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        episode_id: uuid.UUID | None,
+        worker: str,
+        interval_s: float,
+    ) -> None:
         self.sessions = sessions
         self.episode_id = episode_id
         self.worker = worker
         self.interval_s = interval_s
         self.lost = threading.Event()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"claim-{str(episode_id)[:8]}",
-                                        daemon=True)  # fmt: skip
+        name = f"claim-{str(episode_id)[:8] if episode_id else worker}"
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def __enter__(self) -> ClaimHeartbeat:
         self._thread.start()
         return self
 
-    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
-                 traceback: TracebackType | None) -> None:  # fmt: skip
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        value: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
         self._stop.set()
         self._thread.join(timeout=10)
 
@@ -57,7 +68,7 @@ class ClaimHeartbeat:
             except (SQLAlchemyError, RaidenError) as exc:  # the DB may be back next time
                 logger.warning("claim heartbeat for %s failed: %s", self.episode_id, exc)
                 continue
-            if not held:
+            if not held and self.episode_id is not None:
                 logger.warning("%s lost its claim on episode %s", self.worker, self.episode_id)
                 self.lost.set()
                 return

@@ -1,265 +1,28 @@
 """`process-episode`: claim -> convert (a task per camera, in parallel) -> align -> validate ->
-upload -> done, for one episode.
+upload -> done, for one episode (the stages are in `episode_run`).
 
-Every stage moves the episode through the state machine (queued, converting, converted,
-validated, uploaded) and records a `processing_runs` row with this flow run's id. Bad input
-and failed blocking checks mark the episode failed with the reason and are not retried; an
-upload that cannot reach the store is retried with backoff and, when it still fails, leaves
-the episode `validated` for a later sweep. The claim is kept alive by a heartbeat, so an
-episode whose worker dies is taken over once its claim expires.
+A run on an episode that is not ready (already uploaded by this converter version, held by a
+live worker, not a successful recording) is a no-op. The claim is kept alive by a heartbeat,
+so an episode whose worker dies is taken over by another once its claim expires.
 """
 
 from __future__ import annotations
 
-import time
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 from prefect import flow, get_run_logger
 from prefect.client.orchestration import get_client
-from prefect.futures import wait
 from prefect.runtime import flow_run
 
 from flows import bookkeeping as db
-from flows.artifacts import EpisodeSummary, publish_checks, publish_location, publish_summary
-from flows.context import (
-    FlowContext,
-    conversion_options,
-    flow_context,
-    worker_host,
-    worker_name,
-)
-from flows.conversion_tasks import (
-    ZED_TAG,
-    align_and_write,
-    convert_camera,
-    gpu_limit_name,
-    prepare_conversion,
-    validate,
-)
+from flows.context import flow_context, worker_name
+from flows.episode_run import EpisodeRun, run_name
 from flows.heartbeat import ClaimHeartbeat, heartbeat_interval
-from flows.limits import ensure_gpu_limit
 from flows.progress import progress
-from flows.retry import db_retry_options, upload_retry_options
-from flows.upload import TreeToUpload, manifest_files, upload_episode
-from raiden_platform import episode as layout
-from raiden_platform.conversion.extract import ExtractedCamera
-from raiden_platform.conversion.pipeline import CONVERTER_VERSION, ConversionJob
-from raiden_platform.db.processing import CheckRecord, EpisodeWork, RunOutcome, Stage
-from raiden_platform.db.states import FileKind, ProcessingState
-from raiden_platform.errors import ConcurrentUpdateError, EpisodeDataError, StorageError
+from flows.retry import db_retry_options
+from raiden_platform.conversion import pipeline
 from raiden_platform.settings import load_settings
-
-
-class BlockingChecksFailed(Exception):
-    """Validation found failed `error` checks: the episode is not uploaded."""
-
-
-def run_name(work: EpisodeWork) -> str:
-    return f"{work.task}-{work.index:04d}-{str(work.episode_id)[:8]}"
-
-
-class EpisodeRun:
-    """One run of the stages on one claimed episode; the flow function below drives it."""
-
-    def __init__(self, ctx: FlowContext, work: EpisodeWork, worker: str,
-                 flow_run_id: str | None, *, reconvert: bool) -> None:  # fmt: skip
-        self.ctx = ctx
-        self.work = work
-        self.worker = worker
-        self.flow_run_id = flow_run_id
-        self.reconvert = reconvert
-        self.label = work.label
-        self.logger = get_run_logger()
-        settings = ctx.settings
-        self.db_options = db_retry_options(settings.db_retries, settings.db_retry_delay_s)
-        self.upload_options = upload_retry_options(settings.upload_retries,
-                                                   settings.upload_retry_delay_s)  # fmt: skip
-        self.options = conversion_options(settings)
-        self.thresholds = settings.validation
-        self.run_id: int | None = None  # the stage run now open
-        self.extracted: dict[str, ExtractedCamera] = {}
-        self.summary = EpisodeSummary(work.episode_id, self.label, "queued",
-                                      converter_version=CONVERTER_VERSION)  # fmt: skip
-
-    # --- bookkeeping -------------------------------------------------------------------------
-
-    def begin(self, stage: Stage, state: ProcessingState | None, **parameters: Any) -> None:
-        progress().stage(self.label, stage.value)
-        self.run_id = db.begin_stage.with_options(**self.db_options)(
-            self.ctx.sessions, self.work, self.worker, stage, state=state,
-            flow_run_id=self.flow_run_id, converter_version=CONVERTER_VERSION,
-            parameters=parameters, label=self.label,
-        )  # fmt: skip
-
-    def end(self, stage: Stage, end: db.StageEnd) -> None:
-        db.end_stage.with_options(**self.db_options)(self.ctx.sessions, self.work, self.worker,
-                                                     stage, end, label=self.label)  # fmt: skip
-        self.run_id = None
-
-    @contextmanager
-    def timed(self, stage: Stage) -> Iterator[None]:
-        started = time.perf_counter()
-        yield
-        self.summary.stage_seconds[stage.value] = time.perf_counter() - started
-
-    # --- stages ------------------------------------------------------------------------------
-
-    def convert(self) -> ConversionJob:
-        raw_dir, output_dir = self.ctx.raw_dir(self.work), self.ctx.processed_dir(self.work)
-        self.begin(Stage.CONVERT, ProcessingState.CONVERTING, reconvert=self.reconvert,
-                   options=self.options.parameters())  # fmt: skip
-        assert self.run_id is not None
-        job = prepare_conversion(raw_dir, output_dir, self.options, force=self.reconvert,
-                                 leftover_age_s=self.ctx.settings.claim_ttl_s,
-                                 label=self.label)  # fmt: skip
-        self.summary.cameras = list(job.cameras)
-        self.summary.conversion_key = job.conversion_key
-        if job.up_to_date:
-            self.logger.info("%s is already converted (key %s)", self.label, job.conversion_key)
-            self.end(Stage.CONVERT, db.StageEnd(self.run_id, RunOutcome.SKIPPED,
-                                                parameters={"up_to_date": True}))  # fmt: skip
-            self.extracted = {}
-            return job
-        expected = job.raw.metadata.camera_frames
-        progress().episode_started(self.label, {c: int(expected.get(c, 0)) for c in job.cameras})
-        gpu = gpu_limit_name(worker_host())
-        if any(job.own_process(c) for c in job.cameras):
-            ensure_gpu_limit(gpu, self.ctx.settings.zed_gpu_slots)
-        futures = {}
-        for camera in job.cameras:
-            own = job.own_process(camera)
-            runner = convert_camera.with_options(tags=[ZED_TAG] if own else [])
-            futures[camera] = runner.submit(job, camera, label=self.label,
-                                            gpu_limit=gpu if own else None)  # fmt: skip
-        wait(list(futures.values()))
-        try:
-            self.extracted = {camera: future.result() for camera, future in futures.items()}
-        except BaseException:
-            job.abandon()
-            raise
-        frames = {camera: e.frames for camera, e in self.extracted.items()}
-        self.end(Stage.CONVERT, db.StageEnd(self.run_id, RunOutcome.COMPLETED,
-                                            parameters={"frames": frames}))  # fmt: skip
-        return job
-
-    def align(self, job: ConversionJob) -> None:
-        self.begin(Stage.ALIGN, None, conversion_key=job.conversion_key)
-        assert self.run_id is not None
-        result = align_and_write(job, self.extracted, label=self.label)
-        self.summary.frames = result.frames
-        sync = {name: {"missing": s.missing, "max_error_ms": round(s.max_error_ns / 1e6, 3)}
-                for name, s in result.cameras.items()}  # fmt: skip
-        files = manifest_files(result.output_dir)
-        columns = {
-            "processed_path": layout.relative_to_data(self.ctx.data_dir, result.output_dir),
-            "processed_frame_count": result.frames,
-            "converter_version": CONVERTER_VERSION,
-        }
-        self.end(Stage.ALIGN, db.StageEnd(
-            self.run_id, RunOutcome.SKIPPED if result.skipped else RunOutcome.COMPLETED,
-            state=ProcessingState.CONVERTED, columns=columns, files={FileKind.PROCESSED: files},
-            parameters={"frames": result.frames, "seconds": round(result.seconds, 3),
-                        "sync": sync},
-        ))  # fmt: skip
-
-    def validate(self) -> None:
-        self.begin(Stage.VALIDATE, None, thresholds=self.thresholds.model_dump())
-        assert self.run_id is not None
-        report = validate(self.ctx.raw_dir(self.work), self.ctx.processed_dir(self.work),
-                          self.thresholds, label=self.label)  # fmt: skip
-        checks = [CheckRecord(c.name, c.passed, c.severity, c.measured_value, c.threshold,
-                              c.message) for c in report.checks]  # fmt: skip
-        publish_checks(self.work.episode_id, self.label, checks)
-        self.summary.checks_passed = sum(c.passed for c in checks)
-        self.summary.checks_failed = [c.name for c in checks if not c.passed]
-        if not report.passed:
-            reason = "; ".join(f"{c.name}: {c.message}" for c in report.blocking)
-            error = f"validation failed: {reason}"
-            self.end(Stage.VALIDATE, db.StageEnd(
-                self.run_id, RunOutcome.FAILED, error=error, state=ProcessingState.FAILED,
-                columns={"error": error, "claimed_by": None, "claimed_at": None},
-                checks=checks, parameters={"summary": report.summary()},
-            ))  # fmt: skip
-            raise BlockingChecksFailed(error)
-        self.end(Stage.VALIDATE, db.StageEnd(self.run_id, RunOutcome.COMPLETED,
-                                             state=ProcessingState.VALIDATED, checks=checks,
-                                             parameters={"summary": report.summary()}))  # fmt: skip
-
-    def upload(self) -> None:
-        ctx, work = self.ctx, self.work
-        uri = ctx.episode_uri(work)
-        self.begin(Stage.UPLOAD, None, uri=uri)
-        assert self.run_id is not None
-        raw_dir, processed_dir = ctx.raw_dir(work), ctx.processed_dir(work)
-        raw_files = manifest_files(raw_dir)
-        trees = {
-            "raw": TreeToUpload(raw_dir, ctx.key_prefix(work, "raw"), raw_files),
-            "processed": TreeToUpload(processed_dir, ctx.key_prefix(work, "processed"),
-                                      manifest_files(processed_dir)),
-        }  # fmt: skip
-        sent = upload_episode.with_options(**self.upload_options)(ctx.store, trees,
-                                                                   label=self.label)  # fmt: skip
-        self.summary.uri = uri
-        self.summary.uploaded = (sent.sent, sent.skipped, sent.bytes_sent)
-        self.end(Stage.UPLOAD, db.StageEnd(
-            self.run_id, RunOutcome.COMPLETED if sent.sent else RunOutcome.SKIPPED,
-            state=ProcessingState.UPLOADED,
-            columns={"s3_uri": uri, "claimed_by": None, "claimed_at": None},
-            files={FileKind.RAW: raw_files},
-            uploads={FileKind.RAW: sent.keys["raw"], FileKind.PROCESSED: sent.keys["processed"]},
-            parameters={"sent": sent.sent, "skipped": sent.skipped, "bytes_sent": sent.bytes_sent,
-                        "seconds": round(sent.seconds, 3), "manifests": sent.manifest_keys},
-        ))  # fmt: skip
-        publish_location(work.episode_id, self.label, uri)
-
-    # --- the whole run -----------------------------------------------------------------------
-
-    def run(self) -> dict[str, Any]:
-        try:
-            with self.timed(Stage.CONVERT):
-                job = self.convert()
-            with self.timed(Stage.ALIGN):
-                self.align(job)
-            with self.timed(Stage.VALIDATE):
-                self.validate()
-            with self.timed(Stage.UPLOAD):
-                self.upload()
-        except (EpisodeDataError, BlockingChecksFailed) as exc:
-            self.finish_failed(str(exc), mark=isinstance(exc, EpisodeDataError))
-            raise
-        except StorageError as exc:
-            error = f"upload failed, will retry on a later sweep: {exc}"
-            self.logger.error("%s: %s", self.label, error)
-            db.release.with_options(**self.db_options)(
-                self.ctx.sessions, self.work, self.worker, self.run_id, error, label=self.label
-            )
-            self.publish("validated", error)
-            raise
-        except ConcurrentUpdateError as exc:
-            self.logger.warning("%s: %s; leaving it to its new holder", self.label, exc)
-            if self.run_id is not None:
-                db.close_run(self.ctx.sessions, self.run_id, RunOutcome.ABANDONED, str(exc),
-                             label=self.label)  # fmt: skip
-            raise
-        self.publish("uploaded", f"stored at {self.summary.uri}")
-        return {"episode": str(self.work.episode_id), "label": self.label,
-                "outcome": "uploaded", "uri": self.summary.uri}  # fmt: skip
-
-    def finish_failed(self, error: str, *, mark: bool) -> None:
-        self.logger.error("%s failed: %s", self.label, error)
-        if mark:  # (failed blocking checks were marked by the validate stage itself)
-            db.mark_failed.with_options(**self.db_options)(
-                self.ctx.sessions, self.work, self.worker, self.run_id, error,
-                converter_version=CONVERTER_VERSION, label=self.label)  # fmt: skip
-        self.publish("failed", error)
-
-    def publish(self, outcome: str, detail: str) -> None:
-        self.summary.outcome, self.summary.detail = outcome, detail
-        publish_summary(self.summary)
-        progress().episode_finished(self.label, outcome, detail)
 
 
 def _rename_run(flow_run_id: str | None, name: str) -> None:
@@ -270,8 +33,9 @@ def _rename_run(flow_run_id: str | None, name: str) -> None:
 
 
 @flow(name="process-episode", flow_run_name="process-{episode_uuid}", persist_result=False)
-def process_episode(episode_uuid: str, reconvert: bool = False,
-                    claimed_by: str | None = None) -> dict[str, Any]:  # fmt: skip
+def process_episode(
+    episode_uuid: str, reconvert: bool = False, claimed_by: str | None = None
+) -> dict[str, Any]:
     """Process one episode: claim it, convert, align, validate, upload, and record each stage.
 
     `reconvert` converts again even if the output is up to date (and takes an episode that is
@@ -283,20 +47,27 @@ def process_episode(episode_uuid: str, reconvert: bool = False,
     settings = load_settings()
     worker = claimed_by or worker_name(run_id)
     with flow_context(settings) as ctx:
-        outcome = db.claim.with_options(**db_retry_options(settings.db_retries,
-                                                           settings.db_retry_delay_s))(
-            ctx.sessions, episode_id, worker, adopt=claimed_by is not None,
-            stale_after_s=settings.claim_ttl_s, converter_version=CONVERTER_VERSION,
-            force=reconvert, label=str(episode_id)[:8],
-        )  # fmt: skip
+        outcome = db.claim.with_options(
+            **db_retry_options(settings.db_retries, settings.db_retry_delay_s)
+        )(
+            ctx.sessions,
+            episode_id,
+            worker,
+            adopt=claimed_by is not None,
+            stale_after_s=settings.claim_ttl_s,
+            converter_version=pipeline.CONVERTER_VERSION,
+            force=reconvert,
+            label=str(episode_id)[:8],
+        )
         if outcome.work is None:
             logger.info("episode %s left as it is: %s", episode_id, outcome.reason)
             progress().episode_finished(str(episode_id)[:8], "skipped", outcome.reason)
             return {"episode": str(episode_id), "outcome": "skipped", "reason": outcome.reason}
         work = outcome.work
         _rename_run(run_id, run_name(work))
-        logger.info("processing %s (%s) as %s, attempt %d", work.label, episode_id, worker,
-                    work.attempt)  # fmt: skip
+        logger.info(
+            "processing %s (%s) as %s, attempt %d", work.label, episode_id, worker, work.attempt
+        )
         interval = heartbeat_interval(settings.claim_ttl_s)
         with ClaimHeartbeat(ctx.sessions, episode_id, worker, interval):
             return EpisodeRun(ctx, work, worker, run_id, reconvert=reconvert).run()

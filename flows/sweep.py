@@ -9,69 +9,87 @@ the episodes of a task (and, optionally, since a time) and converts them again.
 
 from __future__ import annotations
 
+import contextvars
+import functools
 import uuid
 from collections import Counter
 from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from datetime import datetime
 from typing import Any
 
-from prefect import flow, get_run_logger, task
-from prefect.futures import PrefectFuture, as_completed
+from prefect import flow, get_run_logger
 from prefect.runtime import flow_run
 
 from flows import bookkeeping as db
 from flows.context import flow_context, worker_name
+from flows.heartbeat import ClaimHeartbeat, heartbeat_interval
 from flows.process_episode import process_episode
 from flows.retry import db_retry_options
-from raiden_platform.conversion.pipeline import CONVERTER_VERSION
+from raiden_platform.conversion import pipeline
 from raiden_platform.settings import load_settings
 
 #: (episode uuid, label) of the next episode to run, or None when there is none.
 NextEpisode = Callable[[], tuple[str, str] | None]
 
 
-@task(name="run-episode", task_run_name="episode-{label}", persist_result=False)
-def run_episode(episode_uuid: str, *, reconvert: bool, claimed_by: str | None,
-                label: str) -> dict[str, Any]:  # fmt: skip
+def run_episode(
+    episode_uuid: str, *, reconvert: bool, claimed_by: str | None, label: str
+) -> dict[str, Any]:
     """`process-episode` as a subflow; its failure is reported, not raised, so one bad
     episode does not stop the others."""
-    state = process_episode(episode_uuid, reconvert=reconvert, claimed_by=claimed_by,
-                            return_state=True)  # fmt: skip
+    state = process_episode(
+        episode_uuid, reconvert=reconvert, claimed_by=claimed_by, return_state=True
+    )
     if state.is_completed():
         result: dict[str, Any] = state.result()
         return result
-    return {"episode": episode_uuid, "label": label, "outcome": "failed",
-            "reason": state.message or state.name}  # fmt: skip
+    return {
+        "episode": episode_uuid,
+        "label": label,
+        "outcome": "failed",
+        "reason": state.message or state.name,
+    }
 
 
-def run_all(next_episode: NextEpisode, concurrency: int, *, reconvert: bool,
-            claimed_by: str | None) -> list[dict[str, Any]]:  # fmt: skip
-    """Keep up to `concurrency` episodes running, asking for the next as each finishes."""
-    running: list[PrefectFuture[dict[str, Any]]] = []
+def run_all(
+    next_episode: NextEpisode, concurrency: int, *, reconvert: bool, claimed_by: str | None
+) -> list[dict[str, Any]]:
+    """Keep up to `concurrency` episodes running as subflows, asking for the next as each
+    finishes. Each runs in a thread with a copy of this flow's context (which makes it a
+    subflow of this run, and carries the caller's progress sink)."""
     results: list[dict[str, Any]] = []
-    exhausted = False
-    while True:
-        while not exhausted and len(running) < concurrency:
-            item = next_episode()
-            if item is None:
-                exhausted = True
-                break
-            episode_uuid, label = item
-            running.append(run_episode.submit(episode_uuid, reconvert=reconvert,
-                                              claimed_by=claimed_by, label=label))  # fmt: skip
-        if not running:
-            return results
-        done = next(iter(as_completed(running)))
-        running.remove(done)
-        results.append(done.result())
+    with ThreadPoolExecutor(concurrency, thread_name_prefix="episode") as pool:
+        running: set[Future[dict[str, Any]]] = set()
+        exhausted = False
+        while True:
+            while not exhausted and len(running) < concurrency:
+                item = next_episode()
+                if item is None:
+                    exhausted = True
+                    break
+                episode_uuid, label = item
+                call = functools.partial(
+                    run_episode, episode_uuid, reconvert=reconvert, claimed_by=claimed_by,
+                    label=label,
+                )  # fmt: skip
+                running.add(pool.submit(contextvars.copy_context().run, call))
+            if not running:
+                return results
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            results += [future.result() for future in done]
 
 
 def _report(results: list[dict[str, Any]]) -> dict[str, int]:
     logger = get_run_logger()
     for result in results:
         if result["outcome"] != "uploaded":
-            logger.warning("%s: %s (%s)", result.get("label", result["episode"]),
-                           result["outcome"], result.get("reason", ""))  # fmt: skip
+            logger.warning(
+                "%s: %s (%s)",
+                result.get("label", result["episode"]),
+                result["outcome"],
+                result.get("reason", ""),
+            )
     counts = dict(Counter(str(r["outcome"]) for r in results))
     logger.info(
         "processed %d episodes: %s",
@@ -90,29 +108,43 @@ def sweep(limit: int | None = None, concurrency: int | None = None) -> dict[str,
     worker = worker_name(str(flow_run.id) if flow_run.id else None)
     options = db_retry_options(settings.db_retries, settings.db_retry_delay_s)
     with flow_context(settings) as ctx:
-        claimed = 0
+        taken: set[uuid.UUID] = set()
 
         def next_episode() -> tuple[str, str] | None:
-            nonlocal claimed
-            if claimed >= limit:
+            if len(taken) >= limit:
                 return None
             picked = db.claim_next.with_options(**options)(
-                ctx.sessions, worker, stale_after_s=settings.claim_ttl_s,
-                converter_version=CONVERTER_VERSION)  # fmt: skip
+                ctx.sessions,
+                worker,
+                stale_after_s=settings.claim_ttl_s,
+                converter_version=pipeline.CONVERTER_VERSION,
+            )
             if picked is None:
                 return None
-            claimed += 1
+            if picked in taken:  # our own claim went stale before its turn came: stop here
+                get_run_logger().warning(
+                    "episode %s waited longer than the claim TTL (%g s); raise claim_ttl_s",
+                    picked, settings.claim_ttl_s,
+                )  # fmt: skip
+                return None
+            taken.add(picked)
             label = db.episode_label.with_options(**options)(ctx.sessions, picked)
             return str(picked), label
 
-        results = run_all(next_episode, concurrency or settings.episode_concurrency,
-                          reconvert=False, claimed_by=worker)  # fmt: skip
+        with ClaimHeartbeat(ctx.sessions, None, worker, heartbeat_interval(settings.claim_ttl_s)):
+            results = run_all(
+                next_episode,
+                concurrency or settings.episode_concurrency,
+                reconvert=False,
+                claimed_by=worker,
+            )
     return _report(results)
 
 
 @flow(name="reprocess", persist_result=False)
-def reprocess(task: str | None = None, since: datetime | None = None,
-              concurrency: int | None = None) -> dict[str, int]:  # fmt: skip
+def reprocess(
+    task: str | None = None, since: datetime | None = None, concurrency: int | None = None
+) -> dict[str, int]:
     """Convert, validate and upload again every successful episode of `task` (all tasks when
     not given) recorded since `since`, even if it is up to date or failed before."""
     settings = load_settings()
@@ -121,9 +153,12 @@ def reprocess(task: str | None = None, since: datetime | None = None,
         found: list[uuid.UUID] = db.find_reprocess.with_options(**options)(
             ctx.sessions, task_name=task, since=since, stale_after_s=settings.claim_ttl_s
         )
-        get_run_logger().info("reprocessing %d episodes%s%s", len(found),
-                              f" of task {task}" if task else "",
-                              f" since {since.isoformat()}" if since else "")  # fmt: skip
+        get_run_logger().info(
+            "reprocessing %d episodes%s%s",
+            len(found),
+            f" of task {task}" if task else "",
+            f" since {since.isoformat()}" if since else "",
+        )
         pending = iter(found)
 
         def next_episode() -> tuple[str, str] | None:
@@ -134,6 +169,10 @@ def reprocess(task: str | None = None, since: datetime | None = None,
                 ctx.sessions, episode_id
             )
 
-        results = run_all(next_episode, concurrency or settings.episode_concurrency,
-                          reconvert=True, claimed_by=None)  # fmt: skip
+        results = run_all(
+            next_episode,
+            concurrency or settings.episode_concurrency,
+            reconvert=True,
+            claimed_by=None,
+        )
     return _report(results)

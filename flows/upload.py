@@ -11,7 +11,7 @@ from pathlib import Path
 from prefect import task
 
 from flows.progress import progress
-from raiden_platform.db.processing import FileRecord
+from raiden_platform.db.files import FileRecord
 from raiden_platform.episode import Manifest
 from raiden_platform.storage import MANIFEST_NAME, ObjectStore, PutResult, TreeFile, upload_tree
 
@@ -40,8 +40,9 @@ def manifest_files(directory: Path) -> list[FileRecord]:
 
 
 @task(name="upload", task_run_name="upload-{label}", persist_result=False)
-def upload_episode(store: ObjectStore, trees: dict[str, TreeToUpload], *,
-                   label: str) -> UploadSummary:  # fmt: skip
+def upload_episode(
+    store: ObjectStore, trees: dict[str, TreeToUpload], *, label: str
+) -> UploadSummary:
     """Upload each tree in order; StorageError (retried by the task's options) on failure."""
     started = time.perf_counter()
     sink = progress()
@@ -70,8 +71,10 @@ def upload_episode(store: ObjectStore, trees: dict[str, TreeToUpload], *,
             else:
                 manifests[area] = result.key
     return UploadSummary(
-        keys=keys, manifest_keys=manifests, sent=sum(not r.skipped for r in results),
+        keys=keys,
+        manifest_keys=manifests,
+        sent=sum(not r.skipped for r in results),
         skipped=sum(r.skipped for r in results),
         bytes_sent=sum(r.size_bytes for r in results if not r.skipped),
         seconds=time.perf_counter() - started,
-    )  # fmt: skip
+    )

@@ -49,10 +49,11 @@ class Settings(BaseSettings):
         default_factory=ValidationThresholds, description="the [validation] thresholds"
     )
     # Processing (flows/): schedules, concurrency and retries.
-    sweep_interval_s: float = Field(default=300.0, gt=0, description="how often `sweep` runs")
+    sweep_interval_s: float = Field(default=120.0, gt=0, description="how often `sweep` runs")
     sweep_limit: int = Field(default=50, ge=1, description="episodes one sweep claims at most")
     episode_concurrency: int = Field(default=2, ge=1, description="episodes processed at once")
     zed_gpu_slots: int = Field(default=1, ge=1, description="ZED conversions at once per worker")
+    s3_max_attempts: int = Field(default=5, ge=1, description="boto3 attempts per S3 request")
     upload_retries: int = Field(default=4, ge=0, description="retries of a failed upload")
     upload_retry_delay_s: float = Field(default=5.0, ge=0, description="first retry delay")
     db_retries: int = Field(default=5, ge=0, description="retries of a transient DB error")

@@ -12,6 +12,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from prefect.client.orchestration import get_client
+from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
+from prefect.client.schemas.objects import Artifact as ArtifactResponse
+from prefect.client.schemas.sorting import ArtifactSort
 from prefect.settings import get_current_settings
 from prefect.testing.utilities import prefect_test_harness
 from sqlalchemy.orm import Session, sessionmaker
@@ -51,9 +55,13 @@ class Processing:
             self.monkeypatch.setenv(name, value)
 
     def use_s3(self, endpoint: str, bucket: str) -> None:
-        self.set(RAIDEN_S3_BUCKET=bucket, RAIDEN_S3_ENDPOINT_URL=endpoint,
-                 AWS_ACCESS_KEY_ID=ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY=SECRET_ACCESS_KEY,
-                 AWS_DEFAULT_REGION="us-east-1")  # fmt: skip
+        self.set(
+            RAIDEN_S3_BUCKET=bucket,
+            RAIDEN_S3_ENDPOINT_URL=endpoint,
+            AWS_ACCESS_KEY_ID=ACCESS_KEY_ID,
+            AWS_SECRET_ACCESS_KEY=SECRET_ACCESS_KEY,
+            AWS_DEFAULT_REGION="us-east-1",
+        )
 
     def episode(self, episode_id: uuid.UUID) -> Episode:
         with session_scope(self.sessions) as session:
@@ -64,8 +72,12 @@ class Processing:
 
     def subprocess_env(self, prefect_api: str) -> dict[str, str]:
         """The environment for a worker process: the test's settings and the session's API."""
-        return {**os.environ, **self.env, "PREFECT_API_URL": prefect_api,
-                "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}  # fmt: skip
+        return {
+            **os.environ,
+            **self.env,
+            "PREFECT_API_URL": prefect_api,
+            "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+        }
 
 
 @pytest.fixture
@@ -79,7 +91,22 @@ def processing(
     data_dir = tmp_path / "data"
     episodes = register_copies(fixture_episodes, data_dir, sessions)
     env = Processing(data_dir, db_url, sessions, episodes, monkeypatch)
-    env.set(RAIDEN_DATA_DIR=str(data_dir), RAIDEN_DATABASE_URL=db_url,
-            RAIDEN_UPLOAD_RETRY_DELAY_S="0.5", RAIDEN_DB_RETRY_DELAY_S="0.2",
-            RAIDEN_EPISODE_CONCURRENCY="2")  # fmt: skip
+    env.set(
+        RAIDEN_DATA_DIR=str(data_dir),
+        RAIDEN_DATABASE_URL=db_url,
+        RAIDEN_UPLOAD_RETRY_DELAY_S="0.5",
+        RAIDEN_DB_RETRY_DELAY_S="0.2",
+        RAIDEN_EPISODE_CONCURRENCY="2",
+    )
     return env
+
+
+def latest_artifact(key: str) -> ArtifactResponse | None:
+    """The newest version of the artifact `key` (through a client that is closed after)."""
+    with get_client(sync_client=True) as client:
+        found = client.read_artifacts(
+            artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=[key])),
+            sort=ArtifactSort.CREATED_DESC,
+            limit=1,
+        )
+    return found[0] if found else None
