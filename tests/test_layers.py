@@ -23,7 +23,7 @@ ALLOWED: dict[str, set[str]] = {
 }  # fmt: skip
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
-    "raiden_platform.pacing", "raiden_platform.atomic_files",
+    "raiden_platform.pacing", "raiden_platform.atomic_files", "raiden_platform.optics",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
 FORBIDDEN_EXTERNAL = {"raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"}}

@@ -35,17 +35,7 @@ _PAIRING_BACKLOG = 8  # colour frames held while waiting for depth before giving
 
 
 def _intrinsics(profile: Any) -> Intrinsics:
-    sdk = profile.as_video_stream_profile().get_intrinsics()
-    return Intrinsics(
-        int(sdk.width),
-        int(sdk.height),
-        float(sdk.fx),
-        float(sdk.fy),
-        float(sdk.ppx),
-        float(sdk.ppy),
-        str(sdk.model.name),
-        tuple(float(c) for c in sdk.coeffs),
-    )
+    return Intrinsics.from_realsense(profile.as_video_stream_profile().get_intrinsics())
 
 
 def _device_info(rs: Any, device: Any, key: Any) -> str:

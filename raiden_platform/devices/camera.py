@@ -11,19 +11,9 @@ from typing import Self
 import numpy as np
 import numpy.typing as npt
 
+from raiden_platform.optics import Intrinsics
 
-@dataclass(frozen=True, slots=True)
-class Intrinsics:
-    """Pinhole intrinsics of the colour stream, with distortion, in pixels."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    ppx: float
-    ppy: float
-    distortion_model: str = "brown_conrady"
-    coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+__all__ = ["Camera", "CameraFrame", "ClockSample", "Intrinsics", "RecordingSummary"]
 
 
 @dataclass(frozen=True, slots=True)

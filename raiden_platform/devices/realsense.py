@@ -385,9 +385,4 @@ class RealSenseCamera(Camera):
 
 
 def _intrinsics(video_profile: Any) -> Intrinsics:
-    sdk = video_profile.get_intrinsics()
-    return Intrinsics(
-        width=int(sdk.width), height=int(sdk.height), fx=float(sdk.fx), fy=float(sdk.fy),
-        ppx=float(sdk.ppx), ppy=float(sdk.ppy), distortion_model=str(sdk.model.name),
-        coeffs=tuple(float(c) for c in sdk.coeffs),
-    )  # fmt: skip
+    return Intrinsics.from_realsense(video_profile.get_intrinsics())

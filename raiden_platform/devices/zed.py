@@ -282,7 +282,7 @@ class ZedCamera(Camera):
             fy=float(left.fy),
             ppx=float(left.cx),
             ppy=float(left.cy),
-            distortion_model=model,
+            model=model,
             coeffs=coeffs,
         )
 
