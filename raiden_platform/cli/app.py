@@ -17,7 +17,9 @@ from raiden_platform.cli import (
     db_commands,
     demo_command,
     devices_commands,
+    process_command,
     record_commands,
+    serve_command,
     status_commands,
 )
 from raiden_platform.cli.output import error_line, stderr
@@ -63,6 +65,8 @@ convert_command.register(app)
 devices_commands.register(app)
 record_commands.register(app)
 demo_command.register(app)
+process_command.register(app)
+serve_command.register(app)
 
 
 def _setup_logging(level: str) -> None:

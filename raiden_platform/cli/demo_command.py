@@ -1,4 +1,5 @@
-"""`raiden demo`: the main job on the simulated rig, in one command."""
+"""`raiden demo`: the main job on the simulated rig, in one command: record episodes, process
+them with the Prefect flow (in this process), and show where everything went."""
 
 from __future__ import annotations
 
@@ -8,9 +9,14 @@ from typing import Annotated
 
 import typer
 
-from raiden_platform.cli.output import info, stdout
+from raiden_platform.cli.output import info
+from raiden_platform.cli.processing_view import (
+    describe_api,
+    prepare_prefect_environment,
+    print_outcome,
+    progress_bars,
+)
 from raiden_platform.cli.state import CliState
-from raiden_platform.cli.status_commands import status_command
 from raiden_platform.db import catalog, migrate
 from raiden_platform.db.engine import describe, make_session_factory, session_scope
 from raiden_platform.db.states import Verdict
@@ -21,15 +27,11 @@ from raiden_platform.recording.lock import data_dir_lock
 from raiden_platform.recording.session import RecordingSession
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import open_rig
+from raiden_platform.storage.configured import LOCAL_STORE_DIR
 
 DEMO_TASK = "demo_pick_place"
 DEMO_INSTRUCTION = "pick up the cube and place it in the bowl"
 DEMO_TEACHER = "sim-operator"
-
-NOT_BUILT_YET = (
-    "conversion to PNG frames, depth maps and aligned joints",
-    "the Prefect processing flow and the upload to the object store",
-)
 
 
 def demo_command(
@@ -38,11 +40,12 @@ def demo_command(
     duration: Annotated[float, typer.Option("--duration", "-d", min=0.5)] = 4.0,
     rig: Annotated[Path, typer.Option("--rig", "-r")] = DEFAULT_RIG_FILE,
 ) -> None:
-    """Set up the database, record episodes on the simulated rig, and show their status."""
+    """Set up the database, record episodes on the simulated rig, process them (convert,
+    align, validate, upload to the object store) and show their status."""
     cli: CliState = ctx.obj
     engine = cli.engine(create=True)
     migrate.upgrade(engine)
-    info(f"[1/3] database {describe(engine)} at schema {migrate.current_revision(engine)}")
+    info(f"[1/4] database {describe(engine)} at schema {migrate.current_revision(engine)}")
     sessions = make_session_factory(engine)
     with session_scope(sessions) as db:
         with contextlib.suppress(AlreadyExistsError):  # a second demo run reuses them
@@ -51,7 +54,7 @@ def demo_command(
             catalog.add_teacher(db, DEMO_TEACHER)
     config = load_rig(resolve_rig_file(rig))
     info(
-        f"[2/3] recording {episodes} episodes of {duration:g} s on rig {config.name!r} "
+        f"[2/4] recording {episodes} episodes of {duration:g} s on rig {config.name!r} "
         f"({len(config.arms)} arms, {len(config.cameras)} cameras)"
     )
     data_dir = cli.settings.data_dir
@@ -63,16 +66,29 @@ def demo_command(
         outcomes = session.run(ScriptedControls(episodes, duration, Verdict.SUCCESS))
     if session.failure is not None:
         raise UserError(f"the demo recording stopped: {session.failure}")
-    info("[3/3] status:")
-    status_command(ctx, task=DEMO_TASK, verdict=None, state=None, limit=episodes,
-                   show_all=False, as_json=False)  # fmt: skip
-    info(f"raw episodes: {data_dir / 'raw' / DEMO_TASK}")
-    for outcome in outcomes:
-        info(f"  {outcome.directory}")
-    stdout.print("[yellow]not built yet:[/]")
-    for item in NOT_BUILT_YET:
-        stdout.print(f"  - {item}")
+    recorded = [o.episode_id for o in outcomes if o.registered]
+    prepare_prefect_environment(cli.config_file, quiet_console=True)
+    info(f"[3/4] processing {len(recorded)} episodes with {describe_api()}")
+    from flows.process_episode import process_episode
+
+    with progress_bars():
+        for episode_id in recorded:
+            process_episode(str(episode_id), return_state=True)
+    info("[4/4] status:")
+    print_outcome(sessions, recorded)
+    settings = cli.settings
+    store = object_store_description(settings.s3_bucket, settings.s3_prefix, data_dir)
+    info(f"raw episodes:       {data_dir / 'raw' / DEMO_TASK}")
+    info(f"processed episodes: {data_dir / 'processed' / DEMO_TASK}")
+    info(f"object store:       {store}")
+    info(f"database:           {describe(engine)}  (try: raiden status)")
     info('query by hand: sqlite3 data/raiden.db "select * from episode_status"')
+
+
+def object_store_description(bucket: str | None, prefix: str, data_dir: Path) -> str:
+    if bucket is None:
+        return f"{data_dir / LOCAL_STORE_DIR}/{prefix}/  (set RAIDEN_S3_BUCKET for S3)"
+    return f"s3://{bucket}/{prefix}/"
 
 
 def register(app: typer.Typer) -> None:

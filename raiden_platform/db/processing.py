@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 
 from raiden_platform.db import states
 from raiden_platform.db.claims import ready_for_processing
-from raiden_platform.db.models import Episode, Task
+from raiden_platform.db.models import Episode, ProcessingRun, Task
 from raiden_platform.db.runs import abandon_runs
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.db.types import utcnow
@@ -233,3 +233,9 @@ def reprocess_candidates(
     if since is not None:
         query = query.where(Episode.started_at >= since)
     return list(session.scalars(query.order_by(Episode.created_at, Episode.id)))
+
+
+def episodes_run_since(session: Session, since: datetime) -> list[uuid.UUID]:
+    """Episodes with a processing run started at or after `since`."""
+    query = select(ProcessingRun.episode_id).where(ProcessingRun.started_at >= since)
+    return list(session.scalars(query.distinct()))

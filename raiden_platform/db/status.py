@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from typing import Any
@@ -156,6 +157,20 @@ def list_status(
     )
     if limit is not None:
         query = query.limit(limit)
+    return [
+        EpisodeStatus(**{**row._asdict(), "failed_checks": row.failed_checks or 0})
+        for row in session.execute(query)
+    ]
+
+
+def status_of(session: Session, episode_ids: Sequence[uuid.UUID]) -> list[EpisodeStatus]:
+    """The status rows of the given episodes, by task and index."""
+    view = EPISODE_STATUS.c
+    query = (
+        select(EPISODE_STATUS)
+        .where(view.episode_id.in_(list(episode_ids)))
+        .order_by(view.task, view.episode_index, view.created_at)
+    )
     return [
         EpisodeStatus(**{**row._asdict(), "failed_checks": row.failed_checks or 0})
         for row in session.execute(query)

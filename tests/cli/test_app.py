@@ -166,16 +166,3 @@ def test_version_and_help() -> None:
     help_text = run("--help").stdout
     for command in ("status", "label", "db", "task", "teacher", "demo"):
         assert command in help_text
-
-
-def test_demo_records_on_the_simulated_rig_and_says_what_is_missing() -> None:
-    result = run("demo", "--episodes", "1", "--duration", "1")
-    assert result.exit_code == 0, result.output
-    assert "saved demo_pick_place/0000: success" in result.stdout
-    assert "not built yet" in result.stdout
-    again = run("demo", "--episodes", "1", "--duration", "1")  # a second run adds to the first
-    assert again.exit_code == 0 and "demo_pick_place/0001" in again.stdout
-    payload = json.loads(run("status", "--json").stdout)
-    assert payload["total"] == 2 and all(
-        e["recording_state"] == "recorded" for e in payload["episodes"]
-    )

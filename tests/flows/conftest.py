@@ -38,6 +38,19 @@ def prefect_api() -> Iterator[str]:
             yield url
 
 
+#: What the CLI commands set in os.environ for the flows they run: undone after each test.
+CLI_ENVIRONMENT = ("RAIDEN_CONFIG_FILE", "PREFECT_LOGGING_EXTRA_LOGGERS",
+                   "PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW",
+                   "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL")  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def undo_cli_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in CLI_ENVIRONMENT:
+        monkeypatch.setenv(name, "")  # recorded by monkeypatch, so restored afterwards
+        monkeypatch.delenv(name)
+
+
 @dataclass
 class Processing:
     """One test's data dir, database and settings environment."""

@@ -1,0 +1,97 @@
+"""The deployments of the processing flows, served from one process (`raiden serve`) or
+registered with a process work pool for workers on several machines (`raiden serve --pool`).
+
+- `process-episode/on-recorded`: runs on every `raiden.episode.recorded` event (the recorder
+  emits it after each commit) with the episode's UUID, so an episode is processed seconds
+  after it is recorded;
+- `sweep/sweep`: every `sweep_interval_s`, the safety net for anything the events missed;
+- `reprocess/reprocess`: on demand (UI, `prefect deployment run`), with task and since.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Coroutine
+from datetime import timedelta
+from pathlib import Path
+from typing import Any, TypeVar, cast
+
+from prefect import Flow, serve
+from prefect.deployments.runner import RunnerDeployment
+from prefect.events import DeploymentEventTrigger, DeploymentTriggerTypes, TriggerTypes
+
+from flows.context import worker_host
+from flows.conversion_tasks import gpu_limit_name
+from flows.limits import ensure_gpu_limit
+from flows.process_episode import process_episode
+from flows.sweep import reprocess, sweep
+from raiden_platform.recording.after_commit import RECORDED_EVENT
+from raiden_platform.settings import Settings
+
+TAGS = ["raiden"]
+ENTRYPOINTS = {
+    "process-episode": "flows/process_episode.py:process_episode",
+    "sweep": "flows/sweep.py:sweep",
+    "reprocess": "flows/sweep.py:reprocess",
+}
+
+
+T = TypeVar("T")
+
+
+def _synchronous(value: T | Coroutine[Any, Any, T]) -> T:
+    """Prefect's sync-or-async methods, called from sync code, return the value itself."""
+    assert not inspect.iscoroutine(value), "called from async code"
+    return cast(T, value)
+
+
+def recorded_trigger() -> DeploymentEventTrigger:
+    return DeploymentEventTrigger(
+        name="raiden-episode-recorded",
+        description="process an episode as soon as the recorder commits it",
+        expect={RECORDED_EVENT},
+        match={"prefect.resource.id": "raiden.episode.*"},
+        parameters={"episode_uuid": "{{ event.payload.episode_uuid }}"},
+    )
+
+
+def build_deployments(settings: Settings) -> list[RunnerDeployment]:
+    return [_synchronous(d) for d in (
+        process_episode.to_deployment(name="on-recorded", triggers=[recorded_trigger()],
+                                      tags=TAGS),
+        sweep.to_deployment(name="sweep", interval=timedelta(seconds=settings.sweep_interval_s),
+                            parameters={"limit": settings.sweep_limit}, tags=TAGS),
+        reprocess.to_deployment(name="reprocess", tags=TAGS),
+    )]  # fmt: skip
+
+
+def serve_here(settings: Settings, *, poll_s: float = 2.0) -> None:
+    """Serve every deployment from this process until it is stopped (Ctrl-C, SIGTERM). Runs
+    start in subprocesses; at most one sweep plus `episode_concurrency` episodes at once."""
+    ensure_gpu_limit(gpu_limit_name(worker_host()), settings.zed_gpu_slots)
+    serve(*build_deployments(settings), limit=settings.episode_concurrency + 1,
+          query_seconds=poll_s)  # fmt: skip
+
+
+def deploy_to_pool(settings: Settings, pool: str, source_dir: Path) -> list[str]:
+    """Register the deployments with the process work pool `pool`; workers started with
+    `prefect worker start --pool POOL` run them from `source_dir` (which must exist at the
+    same path on every worker). Returns the deployment names."""
+    names = []
+    triggers: dict[str, list[DeploymentTriggerTypes | TriggerTypes]] = {
+        "process-episode": [recorded_trigger()]
+    }
+    schedules = {"sweep": timedelta(seconds=settings.sweep_interval_s)}
+    deployment_names = {"process-episode": "on-recorded", "sweep": "sweep",
+                        "reprocess": "reprocess"}  # fmt: skip
+    for flow_name, entrypoint in ENTRYPOINTS.items():
+        flow = _synchronous(Flow.from_source(source=str(source_dir), entrypoint=entrypoint))
+        flow.deploy(
+            name=deployment_names[flow_name], work_pool_name=pool, tags=TAGS,
+            triggers=triggers.get(flow_name), interval=schedules.get(flow_name),
+            parameters={"limit": settings.sweep_limit} if flow_name == "sweep" else None,
+            job_variables={"env": {"PREFECT_LOGGING_EXTRA_LOGGERS": "raiden_platform"}},
+            print_next_steps=False, ignore_warnings=True,
+        )  # fmt: skip
+        names.append(f"{flow_name}/{deployment_names[flow_name]}")
+    return names

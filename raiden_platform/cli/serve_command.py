@@ -1,0 +1,70 @@
+"""`raiden serve`: the processing deployments, served from this process or registered with a
+work pool. Needs a Prefect server (`prefect server start`, or PREFECT_API_URL of a lab's)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from raiden_platform.cli.output import info
+from raiden_platform.cli.processing_view import prefect_api_url, prepare_prefect_environment
+from raiden_platform.cli.state import CliState
+from raiden_platform.errors import UserError
+
+SOURCE_DIR = Path(__file__).resolve().parents[2]  # the checkout holding flows/ and the package
+
+
+def serve_command(
+    ctx: typer.Context,
+    pool: Annotated[
+        str | None,
+        typer.Option(
+            "--pool",
+            help="Register the deployments with this process work pool "
+            "(run by `prefect worker start --pool POOL`) and exit.",
+        ),
+    ] = None,
+    source: Annotated[
+        Path,
+        typer.Option(
+            "--source",
+            help="With --pool: the checkout workers run the flows "
+            "from (the same path on every worker).",
+        ),
+    ] = SOURCE_DIR,
+) -> None:
+    """Process episodes as they are recorded: `process-episode` on each raiden.episode.recorded
+    event, `sweep` every sweep_interval_s for anything missed, `reprocess` on demand.
+
+    Watch it at the Prefect UI of $PREFECT_API_URL. Stop with Ctrl-C."""
+    cli: CliState = ctx.obj
+    prepare_prefect_environment(cli.config_file, quiet_console=False)
+    url = prefect_api_url()
+    if url is None:
+        raise UserError(
+            "no Prefect API: start one with `prefect server start` and set "
+            "PREFECT_API_URL=http://127.0.0.1:4200/api (see README)"
+        )
+    cli.sessions()  # the database must be reachable and current before anything is served
+    settings = cli.settings
+    from flows.deployments import deploy_to_pool, serve_here
+
+    if pool is not None:
+        for name in deploy_to_pool(settings, pool, source.absolute()):
+            info(f"deployed {name} to work pool {pool!r}")
+        info(
+            f"start workers with: prefect worker start --pool {pool} --limit "
+            f"{settings.episode_concurrency + 1}"
+        )
+        return
+    info(
+        f"serving process-episode (on {settings.rig!r} recordings), sweep every "
+        f"{settings.sweep_interval_s:g} s and reprocess, against {url}"
+    )
+    serve_here(settings)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("serve")(serve_command)

@@ -1,0 +1,180 @@
+"""`raiden process` and `raiden serve` on fixture episodes: one line and exit 2 for a mistake,
+exit 1 when an episode fails, and `serve` processing an episode on its recorded event and the
+rest on its sweep schedule."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from datetime import timedelta
+from pathlib import Path
+
+from prefect.client.schemas.responses import DeploymentResponse
+from prefect.deployments import run_deployment
+from prefect.events import emit_event
+from typer.testing import CliRunner, Result
+
+from raiden_platform.cli.app import app
+from raiden_platform.db.states import ProcessingState
+from raiden_platform.recording.after_commit import RECORDED_EVENT
+from tests.flows.conftest import Processing
+
+REPO = Path(__file__).resolve().parents[2]
+runner = CliRunner()
+
+
+def run(*args: str) -> Result:
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def _one_line_error(result: Result, fragment: str) -> None:
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], lines
+
+
+def test_process_given_episodes_then_nothing_left_pending(processing: Processing) -> None:
+    first = processing.episode(processing.episodes[0])
+    result = run("process", "pick_cube/0", str(processing.episodes[1])[:8])
+    assert result.exit_code == 0, result.output
+    assert "2 of 2 episodes uploaded" in result.stdout
+    assert f"{str(first.id)[:8]}" in result.stdout and "uploaded" in result.stdout
+    pending = run("process", "--pending")
+    assert pending.exit_code == 0, pending.output
+    assert "1 of 1 episodes uploaded" in pending.stdout
+    assert run("process", "--pending").stdout.strip().endswith("nothing to do: no episode is ready")
+    for episode_id in processing.episodes:
+        assert processing.episode(episode_id).processing_state is ProcessingState.UPLOADED
+
+
+def test_process_exits_1_when_an_episode_fails(processing: Processing) -> None:
+    raw = processing.data_dir / processing.episode(processing.episodes[2]).raw_path
+    (raw / "cameras" / "scene.db3").unlink()
+    result = run("process", "--pending")
+    assert result.exit_code == 1, result.output
+    assert "2 of 3 episodes uploaded" in result.stdout
+    assert "scene.db3" in result.stdout  # the reason, under the table
+
+
+def test_process_mistakes_are_one_line(processing: Processing) -> None:
+    _one_line_error(run("process"), "give episodes to process, or --pending")
+    _one_line_error(run("process", "pick_cube/0", "--pending"), "not both")
+    _one_line_error(run("process", "pick_cube/99"), "unknown episode 'pick_cube/99'")
+    _one_line_error(run("process", "--pending", "--reconvert"), "--reconvert needs episodes")
+
+
+def test_process_reconvert_redoes_an_uploaded_episode(processing: Processing) -> None:
+    assert run("process", "pick_cube/1").exit_code == 0
+    again = run("process", "pick_cube/1")
+    assert again.exit_code == 0 and "already uploaded" not in again.stdout  # a no-op run
+    redo = run("process", "pick_cube/1", "--reconvert")
+    assert redo.exit_code == 0, redo.output
+    assert "1 of 1 episodes uploaded" in redo.stdout
+
+
+def test_serve_without_a_prefect_api_says_how_to_get_one(processing: Processing) -> None:
+    env = {k: v for k, v in processing.subprocess_env("").items() if not k.startswith("PREFECT_")}
+    done = subprocess.run([sys.executable, "-m", "raiden_platform.cli", "serve"], env=env,
+                          cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert "prefect server start" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_serve_processes_on_the_recorded_event_and_sweeps_the_rest(
+    processing: Processing, prefect_api: str
+) -> None:
+    processing.set(RAIDEN_SWEEP_INTERVAL_S="20")
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "raiden_platform.cli", "serve"],
+        env=processing.subprocess_env(prefect_api), cwd=REPO, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    try:
+        target = processing.episodes[1]
+        _wait_for_served(prefect_api, serve)
+        emitted = time.monotonic()
+        emit_event(
+            event=RECORDED_EVENT,
+            resource={"prefect.resource.id": f"raiden.episode.{target}"},
+            payload={"episode_uuid": str(target)},
+        )
+        _wait(lambda: _uploaded(processing, target), serve, 90)
+        latency = time.monotonic() - emitted
+        # The sweep is scheduled every sweep_interval_s by the server's scheduler (which a
+        # test harness does not run), so start one run of it by hand: served here, it takes
+        # the other two.
+        sweep_deployment = _deployment("sweep")
+        assert [s.schedule.interval for s in sweep_deployment.schedules] == [  # type: ignore[union-attr]
+            timedelta(seconds=20)
+        ]
+        run_deployment(name="sweep/sweep", timeout=0)
+        for episode_id in processing.episodes:
+            _wait(lambda e=episode_id: _uploaded(processing, e), serve, 120)
+    finally:
+        os.kill(serve.pid, signal.SIGTERM)
+        output, _ = serve.communicate(timeout=60)
+    assert latency < 30, output[-3000:]
+    assert "serving process-episode" in output
+
+
+def _uploaded(processing: Processing, episode_id: uuid.UUID) -> bool:
+    return processing.episode(episode_id).processing_state is ProcessingState.UPLOADED
+
+
+def _deployment(name: str) -> DeploymentResponse:
+    from prefect.client.orchestration import get_client
+
+    with get_client(sync_client=True) as client:
+        (found,) = [d for d in client.read_deployments() if d.name == name]
+        return found
+
+
+def _wait_for_served(prefect_api: str, serve: subprocess.Popen[str]) -> None:
+    from prefect.client.orchestration import get_client
+
+    def deployed() -> bool:
+        with get_client(sync_client=True) as client:
+            names = {d.name for d in client.read_deployments()}
+            automations = {a.name for a in client.read_automations()}
+        return {"on-recorded", "sweep", "reprocess"} <= names and (
+            "raiden-episode-recorded" in automations
+        )
+
+    _wait(deployed, serve, 120)
+
+
+def _wait(condition: object, serve: subprocess.Popen[str], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():  # type: ignore[operator]
+        if serve.poll() is not None:
+            raise AssertionError(serve.communicate()[0][-3000:])
+        if time.monotonic() > deadline:
+            os.kill(serve.pid, signal.SIGTERM)
+            raise AssertionError("timed out:\n" + serve.communicate(timeout=60)[0][-3000:])
+        time.sleep(0.5)
+
+
+def test_demo_records_processes_and_says_where_everything_is() -> None:
+    result = run("demo", "--episodes", "1", "--duration", "1")
+    assert result.exit_code == 0, result.output
+    assert "saved demo_pick_place/0000: success" in result.stdout
+    data = Path.cwd() / "data"
+    assert f"object store:       {data / 'object-store'}/raiden/" in result.stdout
+    payload = json.loads(run("status", "--json").stdout)
+    (episode,) = payload["episodes"]
+    # On a loaded machine the simulated rig can stall long enough for a real gap in the
+    # joints; then the demo says so instead of uploading (the reason is printed).
+    assert episode["processing_state"] in ("uploaded", "failed"), episode
+    if episode["processing_state"] == "uploaded":
+        assert episode["s3_uri"].startswith(f"file://{data / 'object-store'}/raiden/")
+        assert (data / "processed" / "demo_pick_place" / "0000" / "manifest.json").is_file()
+    else:
+        assert "gap" in episode["processing_error"] and episode["processing_error"] in result.stdout
+    again = run("demo", "--episodes", "1", "--duration", "1")  # a second run adds to the first
+    assert again.exit_code == 0 and "demo_pick_place/0001" in again.stdout
+    assert json.loads(run("status", "--json").stdout)["total"] == 2
