@@ -1,5 +1,6 @@
-"""A whole rig: its arms, cameras, the reference clock, teleoperation settings, and the
-simulator when the buses are virtual. Loaded from `config/<rig>.toml` and validated."""
+"""A whole rig: its arms, cameras, the reference clock, teleoperation settings, the foot
+pedal, and the simulator when the buses are virtual. Loaded from `config/<rig>.toml` and
+validated."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from raiden_platform.devices.config import (
     ArmRole,
     CameraConfig,
     CameraRole,
+    PedalConfig,
     Side,
 )
 from raiden_platform.errors import ConfigError
@@ -63,6 +65,8 @@ class RigConfig(_Frozen):
     calibration_file: Path | None = None
     teleop: TeleopConfig = TeleopConfig()
     simulation: SimulationConfig = SimulationConfig()
+    #: The foot pedal of `raiden record`, if the rig has a `[pedal]` table.
+    pedal: PedalConfig | None = None
 
     @model_validator(mode="after")
     def _check(self) -> Self:

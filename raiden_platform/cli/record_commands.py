@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Annotated
 
@@ -24,7 +25,13 @@ from raiden_platform.errors import RaidenError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording import registration
 from raiden_platform.recording.after_commit import RawUploader, RecordedEvents
-from raiden_platform.recording.controls import KeyReader, OperatorControls, ScriptedControls
+from raiden_platform.recording.controls import (
+    EpisodeControls,
+    KeyReader,
+    OperatorControls,
+    ScriptedControls,
+    attach_pedal,
+)
 from raiden_platform.recording.lock import data_dir_lock
 from raiden_platform.recording.recovery import recover_all
 from raiden_platform.recording.session import RecordingSession
@@ -144,9 +151,10 @@ def record_command(
     upload: Annotated[bool, typer.Option("--upload", help="Upload each raw episode in the "
                       "background as soon as it commits.")] = False,
 ) -> None:  # fmt: skip
-    """Record episodes on the rig. Interactive by default (handle buttons or keys: Enter
-    starts/stops, s/f/p give the verdict, q quits; on the simulated rig t and b press the
-    simulated handle's top and bottom buttons); with --episodes it runs unattended."""
+    """Record episodes on the rig. Interactive by default (handle buttons, the rig's foot
+    pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits; on the simulated rig t
+    and b press the simulated handle's top and bottom buttons); with --episodes it runs
+    unattended."""
     cli: CliState = ctx.obj
     config = load_rig(resolve_rig_file(rig))
     data_dir = cli.settings.data_dir
@@ -158,18 +166,19 @@ def record_command(
             f"opening rig {config.name!r} ({len(config.arms)} arms, "
             f"{len(config.cameras)} cameras)..."
         )
-        with open_rig(config) as devices, key_reader() as keys:
+        with open_rig(config) as devices, key_reader() as keys, ExitStack() as inputs:
             prepare_for_control_loops()
             session = RecordingSession(devices, data_dir, sessions, task=task_name,
                                        instruction=instruction, teacher=teacher_name,
                                        on_event=info)  # fmt: skip
-            controls = (
-                ScriptedControls(episodes, duration, verdict)
-                if episodes is not None
-                else OperatorControls(
+            controls: EpisodeControls
+            if episodes is not None:
+                controls = ScriptedControls(episodes, duration, verdict)
+            else:
+                controls = OperatorControls(
                     lambda: _buttons(devices), _with_sim_buttons(keys, devices), on_prompt=info
                 )
-            )
+                inputs.enter_context(attach_pedal(controls, config.pedal))
             events = RecordedEvents()
             session.after_commit.append(events.submit)
             uploader = None

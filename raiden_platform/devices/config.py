@@ -1,9 +1,10 @@
-"""Configuration of one device: arms and cameras. Frozen pydantic models, discriminated by
-`type` for cameras; `raiden_platform.rig` composes them into a whole rig."""
+"""Configuration of one device: arms, cameras and the foot pedal. Frozen pydantic models,
+discriminated by `type` for cameras; `raiden_platform.rig` composes them into a whole rig."""
 
 from __future__ import annotations
 
 from enum import StrEnum
+from pathlib import Path
 from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -156,3 +157,33 @@ class ZedCameraConfig(_CameraBase):
 CameraConfig = Annotated[
     SimCameraConfig | RealSenseCameraConfig | ZedCameraConfig, Field(discriminator="type")
 ]
+
+
+#: Linux's highest key code (KEY_MAX in input-event-codes.h).
+KEY_MAX = 0x2FF
+
+
+class PedalConfig(_Frozen):
+    """A USB foot switch (e.g. PCsensor "FootSwitch Keyboard"), read as a Linux input device.
+    Its three pedals send keyboard codes; the defaults are the PCsensor's factory A, B, C."""
+
+    #: Part of the input device's name (/sys/class/input/event*/device/name).
+    name: str = Field(default="FootSwitch", min_length=1)
+    left_code: int = Field(default=30, ge=1, le=KEY_MAX)  # KEY_A
+    middle_code: int = Field(default=48, ge=1, le=KEY_MAX)  # KEY_B
+    right_code: int = Field(default=46, ge=1, le=KEY_MAX)  # KEY_C
+    #: True: no pedal (or no permission) is an error instead of a warning.
+    required: bool = False
+    enabled: bool = True
+    #: Take the device for ourselves, so its presses do not also type "a", "b", "c".
+    grab: bool = True
+    #: Where input devices are listed and opened; other roots serve tests and containers.
+    sysfs_dir: Path = Path("/sys/class/input")
+    device_dir: Path = Path("/dev/input")
+
+    @model_validator(mode="after")
+    def _distinct_codes(self) -> Self:
+        codes = (self.left_code, self.middle_code, self.right_code)
+        if len(set(codes)) != len(codes):
+            raise ValueError(f"left_code, middle_code and right_code must differ, not {codes}")
+        return self

@@ -2,17 +2,23 @@
 
 `ScriptedControls` runs fixed-length episodes with a preset verdict (automation, the demo,
 tests). `OperatorControls` takes the leader handle's buttons (top: start/stop, then top =
-success, bottom = failure) and keys from a terminal (Enter: start/stop; s/f/p: verdict; q: quit).
+success, bottom = failure), keys from a terminal (Enter: start/stop; s/f/p: verdict; q: quit)
+and the optional foot pedal (left: start/stop; middle: success, right: failure, which while
+recording also stop the episode).
 """
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Protocol
 
 from raiden_platform.db.states import Verdict
+from raiden_platform.devices.config import PedalConfig
+from raiden_platform.devices.foot_pedal import FootPedal, Pedal, open_foot_pedal
 
 
 class EpisodeControls(Protocol):
@@ -51,10 +57,15 @@ ButtonReader = Callable[[], tuple[bool, bool]]  # (top, bottom) held on any lead
 KeyReader = Callable[[float], str | None]  # one key within the timeout, or None
 
 VERDICT_KEYS = {"s": Verdict.SUCCESS, "f": Verdict.FAILURE, "p": Verdict.PENDING}
+START_STOP = ("top", "\n", "\r", " ", "pedal_left")
+#: During recording the middle and right pedals stop the episode and give its verdict at once
+#: (the operator's hands are on the leaders), as upstream does.
+STOP_WITH_VERDICT = {"pedal_middle": Verdict.SUCCESS, "pedal_right": Verdict.FAILURE}
 
 
 class OperatorControls:
-    """Buttons and keys, whichever comes first. Buttons act on their rising edge."""
+    """Buttons, keys and the foot pedal, whichever comes first. Buttons act on their rising
+    edge; pedal presses arrive from the pedal's thread through a queue (`press_pedal`)."""
 
     def __init__(self, buttons: ButtonReader | None, keys: KeyReader | None,
                  verdict_timeout_s: float = 30.0, poll_s: float = 0.02,
@@ -66,6 +77,18 @@ class OperatorControls:
         self.poll_s = poll_s
         self._previous = (False, False)
         self.quit_requested = False
+        #: The attached pedal, so prompts mention it only while it works (it may be unplugged).
+        self.pedal: FootPedal | None = None
+        self._pedal_presses: queue.Queue[Pedal] = queue.Queue()
+        self._forced_verdict: Verdict | None = None
+
+    def press_pedal(self, pedal: Pedal) -> None:
+        """A pedal went down; called from the pedal's thread, so it only enqueues."""
+        self._pedal_presses.put(pedal)
+
+    @property
+    def _has_pedal(self) -> bool:
+        return self.pedal is not None and self.pedal.is_running
 
     def _edges(self) -> tuple[bool, bool]:
         if self.buttons is None:
@@ -75,8 +98,15 @@ class OperatorControls:
         self._previous = now
         return edges
 
+    def _pedal_event(self, wait_s: float) -> str | None:
+        try:
+            pedal = self._pedal_presses.get(block=wait_s > 0, timeout=wait_s)
+        except queue.Empty:
+            return None
+        return f"pedal_{pedal.value}"
+
     def _next_event(self, abort: threading.Event, timeout_s: float | None = None) -> str | None:
-        """'top', 'bottom', or a key; None on abort or timeout."""
+        """'top', 'bottom', 'pedal_<left|middle|right>' or a key; None on abort or timeout."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not abort.is_set():
             if deadline is not None and time.monotonic() > deadline:
@@ -86,42 +116,84 @@ class OperatorControls:
                 return "top"
             if bottom:
                 return "bottom"
+            pedal = self._pedal_event(0)
+            if pedal is not None:
+                return pedal
             key = self.keys(self.poll_s) if self.keys is not None else None
             if key is not None:
                 return key
             if self.keys is None:
-                time.sleep(self.poll_s)
+                # Without a terminal, wait on the pedal queue instead of sleeping, so a
+                # press answers at once; the buttons are read again after poll_s.
+                pedal = self._pedal_event(self.poll_s)
+                if pedal is not None:
+                    return pedal
         return None
 
     def wait_start(self, abort: threading.Event) -> bool:
-        self.on_prompt("ready: start an episode with the top button or Enter (q quits)")
+        # Presses made while the last episode was being saved are stale: starting a new
+        # episode from one would surprise the operator.
+        while self._pedal_event(0) is not None:
+            pass
+        self._forced_verdict = None
+        pedal = ", the left pedal" if self._has_pedal else ""
+        self.on_prompt(f"ready: start an episode with the top button{pedal} or Enter (q quits)")
         while True:
             event = self._next_event(abort)
             if event is None or event == "q":
                 self.quit_requested = event == "q"
                 return False
-            if event in ("top", "\n", "\r", " "):
+            if event in START_STOP:
                 return True
 
     def wait_stop(self, abort: threading.Event) -> None:
-        self.on_prompt("recording: stop with the top button or Enter")
+        pedal = (", the left pedal or Enter (middle pedal: stop as success, right pedal: "
+                 "stop as failure)" if self._has_pedal else " or Enter")  # fmt: skip
+        self.on_prompt(f"recording: stop with the top button{pedal}")
         while True:
             event = self._next_event(abort)
-            if event is None or event in ("top", "\n", "\r", " "):
+            if event is None or event in START_STOP:
+                return
+            if event in STOP_WITH_VERDICT:
+                self._forced_verdict = STOP_WITH_VERDICT[event]
                 return
 
     def verdict(self) -> Verdict:
-        self.on_prompt(
-            "verdict: top button or s = success, bottom button or f = failure, p = pending"
-        )
+        if self._forced_verdict is not None:
+            verdict, self._forced_verdict = self._forced_verdict, None
+            self.on_prompt(f"verdict: {verdict.value} (given by the pedal that stopped it)")
+            return verdict
+        middle, right = (", middle pedal", ", right pedal") if self._has_pedal else ("", "")
+        self.on_prompt(f"verdict: top button{middle} or s = success, bottom button{right} or "
+                       "f = failure, p = pending")  # fmt: skip
         never = threading.Event()
         while True:
             event = self._next_event(never, self.verdict_timeout_s)
             if event is None:
                 return Verdict.PENDING
-            if event == "top":
+            if event in ("top", "pedal_middle"):
                 return Verdict.SUCCESS
-            if event == "bottom":
+            if event in ("bottom", "pedal_right"):
                 return Verdict.FAILURE
             if event.lower() in VERDICT_KEYS:
                 return VERDICT_KEYS[event.lower()]
+
+
+@contextmanager
+def attach_pedal(controls: OperatorControls, config: PedalConfig | None
+                 ) -> Iterator[FootPedal | None]:  # fmt: skip
+    """The rig's foot pedal, if it has one that answers, feeding `controls` until exit.
+    Absent or unreadable, it is one warning (from open_foot_pedal) and None; a `required` one
+    raises instead."""
+    pedal = open_foot_pedal(config, controls.press_pedal) if config is not None else None
+    if pedal is None:
+        yield None
+        return
+    with pedal:
+        controls.pedal = pedal
+        controls.on_prompt("foot pedal ready: left = start/stop, middle = success, "
+                           "right = failure (middle and right also stop a recording)")  # fmt: skip
+        try:
+            yield pedal
+        finally:
+            controls.pedal = None
