@@ -11,6 +11,9 @@ import pytest
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
 
+from flows import conversion_tasks
+from flows.context import worker_host
+from flows.conversion_tasks import gpu_limit_name
 from flows.process_episode import process_episode
 from flows.sweep import reprocess, sweep
 from raiden_platform.conversion import layout, pipeline
@@ -194,3 +197,35 @@ def test_an_episode_that_is_not_ready_is_left_alone(processing: Processing) -> N
     assert result["outcome"] == "skipped" and "verdict is failure" in result["reason"]
     assert _runs(processing, episode_id) == []
     assert processing.episode(episode_id).processing_state is ProcessingState.NONE
+
+
+def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
+    processing: Processing, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No ZED here: the scene camera is treated as one (own process), which exercises the
+    child-process extraction, the per-worker GPU limit and the zed-gpu tag."""
+    real_own_process = pipeline.ConversionJob.own_process
+    monkeypatch.setattr(
+        pipeline.ConversionJob,
+        "own_process",
+        lambda self, camera: camera == "scene" or real_own_process(self, camera),
+    )
+    children: list[str] = []
+    real_extract = pipeline.extract_in_subprocess
+
+    def spy(job: pipeline.ConversionJob, camera: str, progress: object = None) -> object:
+        children.append(camera)
+        return real_extract(job, camera, progress)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(conversion_tasks, "extract_in_subprocess", spy)
+    episode_id = processing.episodes[0]
+    assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    assert children == ["scene"]
+    limit_name = gpu_limit_name(worker_host())
+    with get_client(sync_client=True) as client:
+        limit = client.read_global_concurrency_limit_by_name(limit_name)
+        run_id = uuid.UUID(_runs(processing, episode_id)[0].flow_run_id or "")
+        tagged = {t.name: t.tags for t in client.read_task_runs() if t.flow_run_id == run_id}
+    assert limit.limit == 1
+    assert "zed-gpu" in tagged["convert-scene-pick_cube/0000"]
+    assert "zed-gpu" not in tagged["convert-left_wrist-pick_cube/0000"]
