@@ -123,3 +123,12 @@ def latest_artifact(key: str) -> ArtifactResponse | None:
             limit=1,
         )
     return found[0] if found else None
+
+
+def process_each(processing: Processing) -> None:
+    """Process every episode, one flow run each (a sweep's subflows cost the test harness's
+    SQLite server ~2 s each in lock retries; tests that are not about sweeping use this)."""
+    from flows.process_episode import process_episode
+
+    for episode_id in processing.episodes:
+        assert process_episode(str(episode_id))["outcome"] == "uploaded"

@@ -15,7 +15,6 @@ from sqlalchemy.exc import OperationalError
 
 import flows.retry
 from flows.process_episode import process_episode
-from flows.sweep import sweep
 from raiden_platform.conversion import pipeline
 from raiden_platform.db import files, runs
 from raiden_platform.db.engine import make_engine, session_scope
@@ -24,7 +23,7 @@ from raiden_platform.db.states import FileKind, ProcessingState
 from raiden_platform.storage import PutResult
 from raiden_platform.storage.s3 import S3ObjectStore
 from tests.fixtures.s3 import SECRET_ACCESS_KEY, MotoServer
-from tests.flows.conftest import Processing
+from tests.flows.conftest import Processing, process_each
 
 if TYPE_CHECKING:
     from mypy_boto3_s3 import S3Client
@@ -49,7 +48,7 @@ def test_objects_in_the_bucket_carry_the_recorded_checksums(
     processing: Processing, s3_endpoint: str, bucket: str, s3_client: S3Client
 ) -> None:
     processing.use_s3(s3_endpoint, bucket)
-    assert sweep() == {"uploaded": 3}
+    process_each(processing)
     versions = _versions(s3_client, bucket)
     for episode_id in processing.episodes:
         row = processing.episode(episode_id)
@@ -131,9 +130,12 @@ def test_an_unreachable_store_leaves_the_episode_validated_for_a_later_sweep(
         upload = runs.runs_of(session, episode_id)[-1]
     assert (upload.stage, upload.outcome) == ("upload", "failed")
 
-    processing.use_s3(s3_endpoint, bucket)  # the store is back
-    assert sweep() == {"uploaded": 3}
-    assert processing.episode(episode_id).processing_state is ProcessingState.UPLOADED
+    processing.use_s3(s3_endpoint, bucket)  # the store is back: the next run takes it again
+    assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    with session_scope(processing.sessions) as session:
+        stages = [(r.stage, r.outcome) for r in runs.runs_of(session, episode_id)]
+    assert stages[4:] == [("convert", "skipped"), ("align", "skipped"),
+                          ("validate", "completed"), ("upload", "completed")]  # fmt: skip
 
 
 def test_a_missing_bucket_is_one_clear_line(processing: Processing, s3_endpoint: str) -> None:
@@ -191,7 +193,7 @@ def test_a_database_that_stays_away_leaves_the_claim_to_expire(
                               converter_version=pipeline.CONVERTER_VERSION)  # fmt: skip
     assert taken.work is None and "is processing it" in taken.reason
     time.sleep(3.2)  # the claim expires
-    assert sweep() == {"uploaded": 3}
+    assert process_episode(str(episode_id))["outcome"] == "uploaded"
     with session_scope(processing.sessions) as session:
         outcomes = [(r.stage, r.outcome) for r in runs.runs_of(session, episode_id)]
     # Taken over after the claim expired; everything was already stored, so nothing is sent.

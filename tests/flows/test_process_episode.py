@@ -24,7 +24,7 @@ from raiden_platform.db.models import Episode, ProcessingRun
 from raiden_platform.db.states import FileKind, ProcessingState
 from raiden_platform.storage import LocalObjectStore, sha256_file
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
-from tests.flows.conftest import Processing, latest_artifact
+from tests.flows.conftest import Processing, latest_artifact, process_each
 
 
 def _runs(processing: Processing, episode_id: uuid.UUID) -> list[ProcessingRun]:
@@ -102,7 +102,7 @@ def test_flow_runs_and_artifacts_name_the_episode(processing: Processing) -> Non
 
 
 def test_a_rerun_is_a_no_op(processing: Processing) -> None:
-    assert sweep() == {"uploaded": 3}
+    process_each(processing)
     before = {e: (processing.episode(e).updated_at, len(_runs(processing, e)))
               for e in processing.episodes}  # fmt: skip
     store = processing.data_dir / LOCAL_STORE_DIR
@@ -119,7 +119,7 @@ def test_a_rerun_is_a_no_op(processing: Processing) -> None:
 def test_a_converter_version_bump_reprocesses(
     processing: Processing, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    assert sweep() == {"uploaded": 3}
+    process_each(processing)
     first_key = json.loads(
         (processing.data_dir / "processed/pick_cube/0000" / layout.METADATA_FILE).read_text()
     )["conversion_key"]
@@ -178,7 +178,7 @@ def test_a_missing_file_fails_with_its_name(processing: Processing) -> None:
 
 
 def test_reprocess_converts_again_what_is_done_or_failed(processing: Processing) -> None:
-    assert sweep() == {"uploaded": 3}
+    process_each(processing)
     with session_scope(processing.sessions) as session:
         session.get_one(Episode, processing.episodes[2]).processing_state = ProcessingState.FAILED
     assert reprocess(task="pick_cube") == {"uploaded": 3}

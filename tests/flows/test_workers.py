@@ -83,7 +83,7 @@ def test_a_killed_worker_is_taken_over_once_its_claim_expires(
                               converter_version=pipeline.CONVERTER_VERSION)  # fmt: skip
         assert early.work is None and "is processing it" in early.reason
     time.sleep(3.5)
-    assert sweep() == {"uploaded": 3}
+    assert sweep(limit=1) == {"uploaded": 1}  # the stale claim is the oldest ready episode
     with session_scope(processing.sessions) as session:
         stages = [(r.stage, r.outcome) for r in runs.runs_of(session, episode_id)]
         keys = {row.s3_key for kind in (FileKind.RAW, FileKind.PROCESSED)
@@ -94,7 +94,7 @@ def test_a_killed_worker_is_taken_over_once_its_claim_expires(
         ("validate", "completed"), ("upload", "completed"),
     ]  # fmt: skip
     processed = processing.data_dir / "processed" / "pick_cube"
-    assert sorted(p.name for p in processed.iterdir()) == ["0000", "0001", "0002"]
+    assert sorted(p.name for p in processed.iterdir()) == ["0000"]  # no staging dir left
     store = LocalObjectStore(processing.data_dir / LOCAL_STORE_DIR)
     prefix = f"raiden/sim-test/pick_cube/{episode_id}/"
     stored = {info.key for info in store.list(prefix)}
