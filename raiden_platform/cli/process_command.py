@@ -69,12 +69,16 @@ def process_command(
     from flows.process_episode import process_episode
     from flows.sweep import sweep
 
+    skipped: list[str] = []
     with progress_bars():
         if pending:
             sweep(limit=limit)
         else:
             for episode_id in targets:
-                process_episode(str(episode_id), reconvert=reconvert, return_state=True)
+                state = process_episode(str(episode_id), reconvert=reconvert, return_state=True)
+                result = state.result(raise_on_failure=False) if state.is_completed() else None
+                if isinstance(result, dict) and result.get("outcome") == "skipped":
+                    skipped.append(f"{str(episode_id)[:8]}: left as it is: {result['reason']}")
     if pending:
         with session_scope(sessions) as session:
             targets = processing.episodes_run_since(session, since)
@@ -82,6 +86,8 @@ def process_command(
         info("nothing to do: no episode is ready")
         return
     print_outcome(sessions, targets)
+    for line in skipped:
+        info(line)
     with session_scope(sessions) as session:
         states = [session.get_one(Episode, e).processing_state for e in targets]
     done = sum(state is ProcessingState.UPLOADED for state in states)

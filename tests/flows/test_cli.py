@@ -70,8 +70,8 @@ def test_process_mistakes_are_one_line(processing: Processing) -> None:
 
 def test_process_reconvert_redoes_an_uploaded_episode(processing: Processing) -> None:
     assert run("process", "pick_cube/1").exit_code == 0
-    again = run("process", "pick_cube/1")
-    assert again.exit_code == 0 and "already uploaded" not in again.stdout  # a no-op run
+    again = run("process", "pick_cube/1")  # a no-op run, which says why
+    assert again.exit_code == 0 and "left as it is: it is already uploaded" in again.stdout
     redo = run("process", "pick_cube/1", "--reconvert")
     assert redo.exit_code == 0, redo.output
     assert "1 of 1 episodes uploaded" in redo.stdout
