@@ -44,7 +44,12 @@ from raiden_platform.conversion.pipeline import ConversionJob
 from raiden_platform.db.processing import EpisodeWork
 from raiden_platform.db.runs import CheckRecord, RunOutcome, Stage
 from raiden_platform.db.states import FileKind, ProcessingState
-from raiden_platform.errors import ConcurrentUpdateError, EpisodeDataError, StorageError
+from raiden_platform.errors import (
+    ChecksumMismatchError,
+    ConcurrentUpdateError,
+    EpisodeDataError,
+    StorageError,
+)
 
 
 class BlockingChecksFailed(Exception):
@@ -300,6 +305,10 @@ class EpisodeRun:
             self.finish_failed(str(exc), mark=isinstance(exc, EpisodeDataError))
             raise
         except StorageError as exc:
+            if isinstance(exc, ChecksumMismatchError) and exc.found_in == "local file":
+                # A file changed on disk since it was recorded: a retry would not help.
+                self.finish_failed(f"{exc} (its files changed on disk)", mark=True)
+                raise
             error = f"upload failed, will retry on a later sweep: {exc}"
             self.logger.error("%s: %s", self.label, error)
             db.release.with_options(**self.db_options)(

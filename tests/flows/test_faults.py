@@ -231,3 +231,23 @@ def test_postgres_connections_killed_mid_flow(processing: Processing) -> None:
         admin.dispose()
     assert result["outcome"] == "uploaded"
     assert sum(killed) >= 1
+
+
+def test_a_file_changed_on_disk_fails_the_episode(
+    processing: Processing, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from raiden_platform.errors import ChecksumMismatchError
+    from raiden_platform.storage import LocalObjectStore
+
+    def changed(self: LocalObjectStore, local_path: Any, key: str, **kwargs: Any) -> PutResult:
+        raise ChecksumMismatchError(f"{local_path} has sha256 0, not 1", key=key, expected="1",
+                                    actual="0", found_in="local file")  # fmt: skip
+
+    monkeypatch.setattr(LocalObjectStore, "put_file", changed)
+    episode_id = processing.episodes[0]
+    assert process_episode(str(episode_id), return_state=True).is_failed()
+    row = processing.episode(episode_id)
+    assert row.processing_state is ProcessingState.FAILED and row.claimed_by is None
+    assert row.processing_error is not None and "changed on disk" in row.processing_error
+    with session_scope(processing.sessions) as session:
+        assert runs.runs_of(session, episode_id)[-1].outcome == "failed"
