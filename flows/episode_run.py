@@ -61,7 +61,7 @@ def run_name(work: EpisodeWork) -> str:
 
 
 class EpisodeRun:
-    """One run of the stages on one claimed episode; the flow function below drives it."""
+    """One run of the stages on one claimed episode (driven by `process_episode`)."""
 
     def __init__(
         self,
@@ -88,6 +88,7 @@ class EpisodeRun:
         self.thresholds = settings.validation
         self.run_id: int | None = None  # the stage run now open
         self.extracted: dict[str, ExtractedCamera] = {}
+        self.job: ConversionJob | None = None
         self.summary = EpisodeSummary(
             work.episode_id, self.label, "queued", converter_version=pipeline.CONVERTER_VERSION
         )
@@ -139,6 +140,7 @@ class EpisodeRun:
             leftover_age_s=self.ctx.settings.claim_ttl_s,
             label=self.label,
         )
+        self.job = job
         self.summary.cameras = list(job.cameras)
         self.summary.conversion_key = job.conversion_key
         if job.up_to_date:
@@ -291,16 +293,23 @@ class EpisodeRun:
 
     # --- the whole run -----------------------------------------------------------------------
 
-    def run(self) -> dict[str, Any]:
+    def stages(self) -> None:
         try:
             with self.timed(Stage.CONVERT):
                 job = self.convert()
             with self.timed(Stage.ALIGN):
                 self.align(job)
-            with self.timed(Stage.VALIDATE):
-                self.validate()
-            with self.timed(Stage.UPLOAD):
-                self.upload()
+        finally:
+            if self.job is not None:  # a no-op once finished; else no staging dir stays behind
+                self.job.abandon()
+        with self.timed(Stage.VALIDATE):
+            self.validate()
+        with self.timed(Stage.UPLOAD):
+            self.upload()
+
+    def run(self) -> dict[str, Any]:
+        try:
+            self.stages()
         except (EpisodeDataError, BlockingChecksFailed) as exc:
             self.finish_failed(str(exc), mark=isinstance(exc, EpisodeDataError))
             raise
