@@ -4,6 +4,7 @@ local object store: the success path, bad input, re-runs and a converter version
 from __future__ import annotations
 
 import json
+import os
 import uuid
 from pathlib import Path
 
@@ -24,6 +25,8 @@ from raiden_platform.db.models import Episode, ProcessingRun
 from raiden_platform.db.states import FileKind, ProcessingState
 from raiden_platform.storage import LocalObjectStore, sha256_file
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
+from tests.conversion.test_pipeline_zed import _add_zed as add_zed_camera
+from tests.fixtures.pyzed_fake import FAKES
 from tests.flows.conftest import Processing, latest_artifact, process_each
 
 
@@ -202,14 +205,12 @@ def test_an_episode_that_is_not_ready_is_left_alone(processing: Processing) -> N
 def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
     processing: Processing, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """No ZED here: the scene camera is treated as one (own process), which exercises the
-    child-process extraction, the per-worker GPU limit and the zed-gpu tag."""
-    real_own_process = pipeline.ConversionJob.own_process
-    monkeypatch.setattr(
-        pipeline.ConversionJob,
-        "own_process",
-        lambda self, camera: camera == "scene" or real_own_process(self, camera),
-    )
+    """A ZED recording added to an episode, decoded by the FAKE pyzed.sl (no ZED SDK here) in
+    a child process, while the worker's GPU limit is held; its task is tagged zed-gpu."""
+    episode_id = processing.episodes[0]
+    add_zed_camera(processing.data_dir / processing.episode(episode_id).raw_path)
+    search_path = os.pathsep.join([str(FAKES), os.environ.get("PYTHONPATH", "")])
+    monkeypatch.setenv("PYTHONPATH", search_path)  # the child finds the fake SDK
     children: list[str] = []
     real_extract = pipeline.extract_in_subprocess
 
@@ -218,14 +219,18 @@ def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
         return real_extract(job, camera, progress)  # type: ignore[arg-type]
 
     monkeypatch.setattr(conversion_tasks, "extract_in_subprocess", spy)
-    episode_id = processing.episodes[0]
     assert process_episode(str(episode_id))["outcome"] == "uploaded"
-    assert children == ["scene"]
+    assert children == ["top"]
+    with session_scope(processing.sessions) as session:
+        paths = {f.relative_path for f in files.files_of(session, episode_id, FileKind.PROCESSED)}
+        raw = {f.relative_path for f in files.files_of(session, episode_id, FileKind.RAW)}
+    assert "rgb/top/000000.png" in paths and "depth/top/000000.png" in paths
+    assert "cameras/top.svo2" in raw  # the raw rows follow the manifest that was uploaded
     limit_name = gpu_limit_name(worker_host())
     with get_client(sync_client=True) as client:
         limit = client.read_global_concurrency_limit_by_name(limit_name)
         run_id = uuid.UUID(_runs(processing, episode_id)[0].flow_run_id or "")
         tagged = {t.name: t.tags for t in client.read_task_runs() if t.flow_run_id == run_id}
     assert limit.limit == 1
-    assert "zed-gpu" in tagged["convert-scene-pick_cube/0000"]
-    assert "zed-gpu" not in tagged["convert-left_wrist-pick_cube/0000"]
+    assert "zed-gpu" in tagged["convert-top-pick_cube/0000"]
+    assert "zed-gpu" not in tagged["convert-scene-pick_cube/0000"]
