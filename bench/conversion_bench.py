@@ -84,20 +84,23 @@ def record(work: Path, duration_s: float, noisy: bool) -> Path:
 _CHILD = """
 import json, sys, time
 from pathlib import Path
-from raiden_platform.conversion.pipeline import convert_episode
+from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode
 started = time.perf_counter()
-result = convert_episode(Path(sys.argv[1]), Path(sys.argv[2]), force=True)
+# A loaded 2-core VM can stall the recorder past the 50 ms gap check; speed is measured here.
+options = ConversionOptions(max_robot_gap_ms=float(sys.argv[3]))
+result = convert_episode(Path(sys.argv[1]), Path(sys.argv[2]), options, force=True)
 print(json.dumps({"seconds": time.perf_counter() - started, "grid_frames": result.frames}))
 """
 
 
-def end_to_end(raw: Path, out: Path) -> dict[str, float]:
+def end_to_end(raw: Path, out: Path, max_gap_ms: float) -> dict[str, float]:
     child = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(raw), str(out)],
-        check=True,
+        [sys.executable, "-c", _CHILD, str(raw), str(out), str(max_gap_ms)],
         capture_output=True,
         text=True,
     )
+    if child.returncode:
+        sys.exit(f"conversion failed: {child.stderr.strip().splitlines()[-1]}")
     measured = json.loads(child.stdout.strip().splitlines()[-1])
     measured["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     return measured
@@ -264,12 +267,19 @@ def main() -> None:
     parser.add_argument("--sample", type=int, default=300, help="frames per camera held in memory")
     parser.add_argument("--raw", type=Path, help="an existing raw episode instead of recording")
     parser.add_argument("--clean", action="store_true", help="record without sensor noise")
+    parser.add_argument("--work", type=Path, help="keep the recording and outputs here")
+    parser.add_argument(
+        "--max-gap-ms",
+        type=float,
+        default=200.0,
+        help="robot gap the conversion accepts (the pipeline's default is 50)",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="raiden-conv-bench-") as tmp:
-        work = Path(tmp)
+        work = args.work or Path(tmp)
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
-        ours = end_to_end(raw, work / "processed" / "0000")
+        ours = end_to_end(raw, work / "processed" / "0000", args.max_gap_ms)
         sync = sync_figures(raw, work / "processed" / "0000")
         ours_pairs_per_s = frames / ours["seconds"]
         pairs = load_sample(raw, args.sample)
