@@ -35,7 +35,7 @@ def process_command(
     refs: Annotated[
         list[str] | None,
         typer.Argument(
-            metavar="[EPISODE]...", help="Episodes: UUID, unique UUID prefix, or task/index."
+            metavar="EPISODE", help="Episodes: UUID, unique UUID prefix, or task/index."
         ),
     ] = None,
     pending: Annotated[
