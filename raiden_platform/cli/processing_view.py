@@ -42,6 +42,8 @@ def prepare_prefect_environment(config_file: Path | None, *, quiet_console: bool
         os.environ["RAIDEN_CONFIG_FILE"] = str(config_file.absolute())
     os.environ.setdefault("PREFECT_LOGGING_EXTRA_LOGGERS", "raiden_platform")
     os.environ.setdefault("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
+    # A temporary API's telemetry cannot reach the internet from a lab's network: no noise.
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     if quiet_console:
         os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
 

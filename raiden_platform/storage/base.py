@@ -273,7 +273,7 @@ def upload_tree(
             tracker.add(size_bytes)
         results.append(result)
     sent = sum(r.size_bytes for r in results if not r.skipped)
-    logger.info(
+    logger.debug(  # callers report it (artifacts, run rows, progress bars)
         "uploaded %d files under %s (%d skipped as already present, %d bytes sent)",
         len(results), store.uri(prefix) if prefix else "the store root",
         sum(r.skipped for r in results), sent,
