@@ -53,6 +53,20 @@ def record(work: Path, duration_s: float) -> dict[str, str]:
     return env
 
 
+def usable(work: Path) -> bool:
+    """Converts once (which also warms the caches): False if the recording has a joint gap
+    the converter rejects."""
+    from raiden_platform.errors import EpisodeDataError
+
+    (raw_dir,) = (work / "data" / "raw" / "bench").iterdir()
+    try:
+        pure_run(raw_dir, work)
+    except EpisodeDataError as exc:
+        print(f"re-recording: {exc}", file=sys.stderr)
+        return False
+    return True
+
+
 def pure_run(raw_dir: Path, work: Path) -> dict[str, float]:
     from flows.upload import manifest_files
     from raiden_platform.conversion.pipeline import convert_episode
@@ -162,10 +176,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--work", type=Path, default=None, help="keep files here")
+    parser.add_argument("--work", type=Path, default=None, help="keep files under this dir")
     args = parser.parse_args()
-    work = args.work or Path(tempfile.mkdtemp(prefix="flow-bench-"))
-    env = record(work, args.duration)
+    for _attempt in range(3):  # a loaded machine can stall the recorder past the gap limit
+        work = Path(tempfile.mkdtemp(prefix="flow-bench-", dir=args.work))
+        env = record(work, args.duration)
+        if usable(work):
+            break
+    else:
+        raise SystemExit("three recordings in a row had robot-data gaps; is the machine busy?")
     for name in ("RAIDEN_DATA_DIR", "RAIDEN_DATABASE_URL"):
         os.environ[name] = env[name]
     os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import uuid
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar, cast
 
 from prefect import task
+from prefect.utilities.annotations import quote
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -25,6 +26,14 @@ from raiden_platform.db.types import utcnow
 from raiden_platform.errors import ConcurrentUpdateError
 
 Sessions = sessionmaker[Session]
+T = TypeVar("T")
+
+
+def opaque(value: T) -> T:
+    """`value` as a task argument Prefect passes through without walking it (it looks into
+    every element of a task's arguments for upstream futures: ~0.1 s for an episode's 5,000
+    file records, per call)."""
+    return cast(T, quote(value))
 
 
 @dataclass(frozen=True)

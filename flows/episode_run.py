@@ -111,7 +111,7 @@ class EpisodeRun:
 
     def end(self, stage: Stage, end: db.StageEnd) -> None:
         db.end_stage.with_options(**self.db_options)(
-            self.ctx.sessions, self.work, self.worker, stage, end, label=self.label
+            self.ctx.sessions, self.work, self.worker, stage, db.opaque(end), label=self.label
         )
         self.run_id = None
 
@@ -264,7 +264,7 @@ class EpisodeRun:
             ),
         }
         sent = upload_episode.with_options(**self.upload_options)(
-            ctx.store, trees, label=self.label
+            ctx.store, db.opaque(trees), label=self.label
         )
         self.summary.uri = uri
         self.summary.uploaded = (sent.sent, sent.skipped, sent.bytes_sent)
