@@ -14,7 +14,6 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from raiden_platform import episode as layout
-from raiden_platform.conversion.pipeline import ConversionOptions
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import check_connection, make_engine, make_session_factory
 from raiden_platform.db.processing import EpisodeWork
@@ -50,15 +49,6 @@ class FlowContext:
     def episode_uri(self, work: EpisodeWork) -> str:
         """Where the episode lives in the store: its raw/ and processed/ are under this."""
         return self.store.uri(self.key_prefix(work, "raw").rsplit("/", 1)[0])
-
-
-def conversion_options(settings: Settings) -> ConversionOptions:
-    return ConversionOptions(
-        png_compression=settings.png_compression,
-        encode_threads=settings.encode_threads,
-        zed_depth_mode=settings.zed_depth_mode,
-        max_robot_gap_ms=settings.validation.max_robot_gap_ms,
-    )
 
 
 def worker_host() -> str:

@@ -22,7 +22,6 @@ from flows import bookkeeping as db
 from flows.artifacts import EpisodeSummary, publish_checks, publish_location, publish_summary
 from flows.context import (
     FlowContext,
-    conversion_options,
     worker_host,
 )
 from flows.conversion_tasks import (
@@ -84,7 +83,7 @@ class EpisodeRun:
         self.upload_options = upload_retry_options(
             settings.upload_retries, settings.upload_retry_delay_s
         )
-        self.options = conversion_options(settings)
+        self.options = settings.conversion_options()
         self.thresholds = settings.validation
         self.run_id: int | None = None  # the stage run now open
         self.extracted: dict[str, ExtractedCamera] = {}

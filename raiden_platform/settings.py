@@ -10,7 +10,7 @@ import os
 import re
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import Field, SecretStr, ValidationError
 from pydantic_settings import (
@@ -20,6 +20,9 @@ from pydantic_settings import (
 )
 
 from raiden_platform.conversion.validation import ValidationThresholds
+
+if TYPE_CHECKING:  # the converter (and OpenCV) loads only when converting
+    from raiden_platform.conversion.pipeline import ConversionOptions
 from raiden_platform.errors import ConfigError
 
 CONFIG_FILE_ENV = "RAIDEN_CONFIG_FILE"
@@ -70,6 +73,17 @@ class Settings(BaseSettings):
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         # Init values carry the TOML file, so the environment overrides them.
         return (env_settings, init_settings)
+
+    def conversion_options(self) -> ConversionOptions:
+        """The converter's options these settings ask for (`raiden convert` and the flows)."""
+        from raiden_platform.conversion.pipeline import ConversionOptions
+
+        return ConversionOptions(
+            png_compression=self.png_compression,
+            encode_threads=self.encode_threads,
+            zed_depth_mode=self.zed_depth_mode,
+            max_robot_gap_ms=self.validation.max_robot_gap_ms,
+        )
 
     @property
     def resolved_database_url(self) -> str:

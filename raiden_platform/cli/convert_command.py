@@ -39,7 +39,7 @@ from raiden_platform.errors import EpisodeDataError, UserError
 from raiden_platform.settings import Settings
 
 if TYPE_CHECKING:  # conversion loads OpenCV and the camera SDKs: only when converting
-    from raiden_platform.conversion.pipeline import ConversionOptions, ConversionResult
+    from raiden_platform.conversion.pipeline import ConversionResult
     from raiden_platform.conversion.validation import ValidationReport
 
 logger = logging.getLogger(__name__)
@@ -106,17 +106,6 @@ def select_raw_episodes(
     return found
 
 
-def options_from(settings: Settings) -> ConversionOptions:
-    from raiden_platform.conversion.pipeline import ConversionOptions
-
-    return ConversionOptions(
-        png_compression=settings.png_compression,
-        encode_threads=settings.encode_threads,
-        zed_depth_mode=settings.zed_depth_mode,
-        max_robot_gap_ms=settings.validation.max_robot_gap_ms,
-    )
-
-
 def processed_dir_for(data_dir: Path, raw_dir: Path) -> Path:
     return data_dir / PROCESSED_DIR / raw_dir.parent.name / raw_dir.name
 
@@ -149,7 +138,7 @@ def _convert_one(
     output_dir = processed_dir_for(settings.data_dir, raw_dir)
     try:
         outcome.result = convert_episode(
-            raw_dir, output_dir, options_from(settings), force=reconvert, progress=report
+            raw_dir, output_dir, settings.conversion_options(), force=reconvert, progress=report
         )
         progress.update(bar, completed=progress.tasks[bar].total)
         outcome.report = validate_episode(raw_dir, output_dir, settings.validation)

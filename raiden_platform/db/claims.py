@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime, timedelta
+from typing import Any
 
 from sqlalchemy import ColumnElement, and_, or_, select, update
 from sqlalchemy.orm import Session
@@ -59,6 +60,18 @@ def ready_for_processing(
     )
 
 
+def claim_values(worker: str, now: datetime) -> dict[str, Any]:
+    """The columns a claim sets: queued, held by `worker` since `now`, one more attempt."""
+    return {
+        "processing_state": ProcessingState.QUEUED,
+        "claimed_by": worker,
+        "claimed_at": now,
+        "attempt_count": Episode.attempt_count + 1,
+        "processing_error": None,
+        "updated_at": now,
+    }
+
+
 def claim_episodes(
     session: Session,
     worker: str,
@@ -93,14 +106,7 @@ def claim_episodes(
     session.execute(
         update(Episode)
         .where(Episode.id.in_(picked))
-        .values(
-            processing_state=ProcessingState.QUEUED,
-            claimed_by=worker,
-            claimed_at=now,
-            attempt_count=Episode.attempt_count + 1,
-            processing_error=None,
-            updated_at=now,
-        )
+        .values(claim_values(worker, now))
         .execution_options(synchronize_session=False)
     )
     return picked

@@ -19,7 +19,7 @@ from sqlalchemy import and_, or_, select, update
 from sqlalchemy.orm import Session
 
 from raiden_platform.db import states
-from raiden_platform.db.claims import ready_for_processing
+from raiden_platform.db.claims import claim_values, ready_for_processing
 from raiden_platform.db.models import Episode, ProcessingRun, Task
 from raiden_platform.db.runs import abandon_runs
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
@@ -137,14 +137,7 @@ def claim_episode(
     result = session.execute(
         update(Episode)
         .where(Episode.id == episode_id, ready)
-        .values(
-            processing_state=ProcessingState.QUEUED,
-            claimed_by=worker,
-            claimed_at=now,
-            attempt_count=Episode.attempt_count + 1,
-            processing_error=None,
-            updated_at=now,
-        )
+        .values(claim_values(worker, now))
         .execution_options(synchronize_session=False)
     )
     episode = _get(session, episode_id)
