@@ -32,7 +32,12 @@ from raiden_platform.conversion import layout
 from raiden_platform.conversion.assemble import assemble
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
 from raiden_platform.conversion.extract_process import extract_in_child
-from raiden_platform.conversion.inputs import RawEpisode, load_raw_episode, load_robot_data
+from raiden_platform.conversion.inputs import (
+    RawEpisode,
+    RobotArrays,
+    load_raw_episode,
+    load_robot_data,
+)
 from raiden_platform.conversion.readers import needs_own_process, open_reader
 from raiden_platform.conversion.sync import CameraSync, MissingPolicy
 from raiden_platform.errors import EpisodeDataError
@@ -114,9 +119,15 @@ class ConversionJob:
     """One episode's conversion in progress (see the module doc for the three steps)."""
 
     def __init__(
-        self, raw: RawEpisode, output_dir: Path, options: ConversionOptions, up_to_date: bool
+        self,
+        raw: RawEpisode,
+        robot: RobotArrays,
+        output_dir: Path,
+        options: ConversionOptions,
+        up_to_date: bool,
     ) -> None:
         self.raw = raw
+        self.robot = robot  # loaded and checked once, by prepare()
         self.raw_dir = raw.raw_dir
         self.output_dir = output_dir
         self.options = options
@@ -176,10 +187,9 @@ class ConversionJob:
         if self.up_to_date:
             return self.existing_result()
         try:
-            robot = load_robot_data(self.raw)
             assembled = assemble(
                 self.raw,
-                robot,
+                self.robot,
                 extracted,
                 self.staging,
                 parameters=self.options.parameters(),
@@ -276,11 +286,11 @@ def prepare(
     EpisodeDataError naming the file for bad input; writes nothing."""
     options = options or ConversionOptions()
     raw = load_raw_episode(raw_dir)
-    load_robot_data(raw)  # fail fast, before any frame is decoded
+    robot = load_robot_data(raw)  # fail fast, before any frame is decoded
     _remove_leftovers(output_dir, leftover_age_s)
     key = conversion_key(raw.manifest_sha256, options)
     up_to_date = not force and _current_key(output_dir) == key
-    return ConversionJob(raw, output_dir, options, up_to_date)
+    return ConversionJob(raw, robot, output_dir, options, up_to_date)
 
 
 def convert_episode(
