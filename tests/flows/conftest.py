@@ -6,6 +6,7 @@ backends), with the settings the flows read from the environment."""
 from __future__ import annotations
 
 import os
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -13,8 +14,14 @@ from pathlib import Path
 
 import pytest
 from prefect.client.orchestration import get_client
-from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
+from prefect.client.schemas.filters import (
+    ArtifactFilter,
+    ArtifactFilterKey,
+    TaskRunFilter,
+    TaskRunFilterFlowRunId,
+)
 from prefect.client.schemas.objects import Artifact as ArtifactResponse
+from prefect.client.schemas.objects import TaskRun
 from prefect.client.schemas.sorting import ArtifactSort
 from prefect.settings import get_current_settings
 from prefect.testing.utilities import prefect_test_harness
@@ -123,6 +130,27 @@ def latest_artifact(key: str) -> ArtifactResponse | None:
             limit=1,
         )
     return found[0] if found else None
+
+
+def task_runs_of(
+    flow_run_id: uuid.UUID, expected: set[str], timeout_s: float = 15.0
+) -> dict[str, TaskRun]:
+    """The task runs of one flow run by name, once all of `expected` are there. Task-run states
+    reach the API as events, after the flow returns, so a read right away can miss the last ones;
+    and an unfiltered read is capped at the API's default page (200), which a test session
+    outgrows."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with get_client(sync_client=True) as client:
+            found = client.read_task_runs(
+                task_run_filter=TaskRunFilter(
+                    flow_run_id=TaskRunFilterFlowRunId(any_=[flow_run_id])
+                )
+            )
+        by_name = {t.name: t for t in found}
+        if expected <= set(by_name) or time.monotonic() > deadline:
+            return by_name
+        time.sleep(0.2)
 
 
 def process_each(processing: Processing) -> None:

@@ -27,7 +27,7 @@ from raiden_platform.storage import LocalObjectStore, sha256_file
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
 from tests.conversion.test_pipeline_zed import _add_zed as add_zed_camera
 from tests.fixtures.pyzed_fake import FAKES
-from tests.flows.conftest import Processing, latest_artifact, process_each
+from tests.flows.conftest import Processing, latest_artifact, process_each, task_runs_of
 
 
 def _runs(processing: Processing, episode_id: uuid.UUID) -> list[ProcessingRun]:
@@ -90,10 +90,10 @@ def test_flow_runs_and_artifacts_name_the_episode(processing: Processing) -> Non
             flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[uuid.UUID(flow_run_id)]))
         )
         assert flow_run.name == f"pick_cube-{row.episode_index:04d}-{str(episode_id)[:8]}"
-        names = {t.name for t in client.read_task_runs() if t.flow_run_id == flow_run.id}
     label = f"pick_cube/{row.episode_index:04d}"
-    assert {f"convert-{c}-{label}" for c in ("scene", "left_wrist")} <= names
-    assert {f"align-{label}", f"validate-{label}", f"upload-{label}"} <= names
+    expected = {f"convert-{c}-{label}" for c in ("scene", "left_wrist")}
+    expected |= {f"align-{label}", f"validate-{label}", f"upload-{label}"}
+    assert expected <= set(task_runs_of(flow_run.id, expected))
     summary = latest_artifact(f"episode-{episode_id}")
     assert summary is not None and summary.data is not None
     assert "uploaded" in str(summary.data) and label in str(summary.data)
@@ -230,7 +230,8 @@ def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
     with get_client(sync_client=True) as client:
         limit = client.read_global_concurrency_limit_by_name(limit_name)
         run_id = uuid.UUID(_runs(processing, episode_id)[0].flow_run_id or "")
-        tagged = {t.name: t.tags for t in client.read_task_runs() if t.flow_run_id == run_id}
+    expected = {"convert-top-pick_cube/0000", "convert-scene-pick_cube/0000"}
+    tagged = {name: t.tags for name, t in task_runs_of(run_id, expected).items()}
     assert limit.limit == 1
     assert "zed-gpu" in tagged["convert-top-pick_cube/0000"]
     assert "zed-gpu" not in tagged["convert-scene-pick_cube/0000"]
