@@ -46,6 +46,9 @@ class Settings(BaseSettings):
     log_level: str = Field(default="INFO", description="logging level for raiden loggers")
     # Conversion (`raiden convert` and the flows): PNG level, ZED depth, and the checks.
     png_compression: int = Field(default=1, ge=0, le=9, description="PNG zlib level (lossless)")
+    keep_source_png: bool = Field(
+        default=True, description="write colour PNGs a recording stores (lossless) as they are"
+    )
     encode_threads: int = Field(default=0, ge=0, description="PNG encoder threads; 0 = cores")
     zed_depth_mode: str = Field(default="NEURAL", description="ZED SDK depth mode for conversion")
     validation: ValidationThresholds = Field(
@@ -80,6 +83,7 @@ class Settings(BaseSettings):
 
         return ConversionOptions(
             png_compression=self.png_compression,
+            keep_source_png=self.keep_source_png,
             encode_threads=self.encode_threads,
             zed_depth_mode=self.zed_depth_mode,
             max_robot_gap_ms=self.validation.max_robot_gap_ms,

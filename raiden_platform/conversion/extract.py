@@ -79,7 +79,17 @@ def _encode(
 ) -> tuple[int, str]:
     if rotate:  # mounted upside down: a 180-degree turn (cv2: no GIL, no strided copy)
         image = cv2.flip(image, -1)
-    data = encode_png(image, rgb=rgb, compression=compression)
+    return _write(path, encode_png(image, rgb=rgb, compression=compression))
+
+
+def _encode_color(
+    path: Path, frame: CameraFrame, compression: int, rotate: bool
+) -> tuple[int, str]:
+    # On a pool thread: decoding a kept PNG (`frame.color`) runs in parallel too.
+    return _encode(path, frame.color, True, compression, rotate)
+
+
+def _write(path: Path, data: bytes) -> tuple[int, str]:
     path.write_bytes(data)
     return len(data), hashlib.sha256(data).hexdigest()
 
@@ -106,9 +116,13 @@ def extract_camera(
     *,
     compression: int,
     rotate_180: bool,
+    keep_source_png: bool = True,
     max_in_flight: int = 16,
     progress: Callable[[int], None] | None = None,
 ) -> ExtractedCamera:
+    """Every frame of `reader` written under `scratch_dir` (see the module doc). With
+    `keep_source_png`, a colour frame the recording stores as a lossless 8-bit RGB PNG is
+    written as stored unless it must be rotated (same pixels, no decode and no encode)."""
     started = time.perf_counter()
     (scratch_dir / COLOR).mkdir(parents=True, exist_ok=True)
     (scratch_dir / DEPTH).mkdir(parents=True, exist_ok=True)
@@ -123,8 +137,7 @@ def extract_camera(
             reader,
             scratch_dir,
             bounded,
-            compression,
-            rotate_180,
+            _Encoding(compression, rotate_180, keep_source_png),
             progress,
             times,
             numbers,
@@ -157,13 +170,19 @@ def extract_camera(
     )
 
 
+@dataclass(frozen=True, slots=True)
+class _Encoding:
+    compression: int
+    rotate: bool
+    keep_source_png: bool
+
+
 def _read_all(
     camera: str,
     reader: CameraReader,
     scratch_dir: Path,
     bounded: _Bounded,
-    compression: int,
-    rotate_180: bool,
+    encoding: _Encoding,
     progress: Callable[[int], None] | None,
     times: list[int],
     numbers: list[int],
@@ -178,11 +197,15 @@ def _read_all(
         for position, frame in enumerate(reader.frames()):
             _check_shape(camera, reader, frame, info)
             name = frame_file(position)
-            color_files.append(
-                bounded.submit(
-                    _encode, scratch_dir / COLOR / name, frame.color, True, compression, rotate_180
+            color_path = scratch_dir / COLOR / name
+            if frame.color_png is not None and encoding.keep_source_png and not encoding.rotate:
+                color_files.append(bounded.submit(_write, color_path, frame.color_png))
+            else:
+                color_files.append(
+                    bounded.submit(
+                        _encode_color, color_path, frame, encoding.compression, encoding.rotate
+                    )
                 )
-            )
             if info.has_depth:
                 depth = frame.depth_mm
                 if depth is None:  # keep the frame; its depth is all "invalid"
@@ -192,7 +215,12 @@ def _read_all(
                     depth = blank
                 depth_files.append(
                     bounded.submit(
-                        _encode, scratch_dir / DEPTH / name, depth, False, compression, rotate_180
+                        _encode,
+                        scratch_dir / DEPTH / name,
+                        depth,
+                        False,
+                        encoding.compression,
+                        encoding.rotate,
                     )
                 )
             times.append(frame.timestamp_ns)
@@ -204,11 +232,9 @@ def _read_all(
 
 def _check_shape(camera: str, reader: CameraReader, frame: CameraFrame, info: CameraInfo) -> None:
     size = (info.color.height, info.color.width)
-    if frame.color.shape[:2] != size or (
-        frame.depth_mm is not None and frame.depth_mm.shape != size
-    ):
+    if frame.color_size != size or (frame.depth_mm is not None and frame.depth_mm.shape != size):
         raise EpisodeDataError(
-            f"camera {camera!r}: frame {frame.frame_number} is {frame.color.shape[:2]}, the "
+            f"camera {camera!r}: frame {frame.frame_number} is {frame.color_size}, the "
             f"stream says {size}",
             path=str(getattr(reader, "path", "")),
         )

@@ -28,6 +28,7 @@ def extract_in_child(
     *,
     compression: int,
     rotate_180: bool,
+    keep_source_png: bool,
     zed_depth_mode: str,
     threads: int,
     progress: Callable[[int], None] | None = None,
@@ -39,6 +40,7 @@ def extract_in_child(
         "scratch_dir": str(scratch_dir),
         "compression": compression,
         "rotate_180": rotate_180,
+        "keep_source_png": keep_source_png,
         "zed_depth_mode": zed_depth_mode,
         "threads": threads,
     }
@@ -83,6 +85,7 @@ def _serve(request: dict[str, Any]) -> dict[str, Any]:
                 pool,
                 compression=int(request["compression"]),
                 rotate_180=bool(request["rotate_180"]),
+                keep_source_png=bool(request["keep_source_png"]),
                 progress=report,
             )
         except EpisodeDataError as exc:

@@ -43,8 +43,32 @@ class CameraInfo:
 class CameraFrame:
     frame_number: int  # the camera's own counter; gaps are frames the camera dropped
     timestamp_ns: int  # on the clock `CameraInfo.clock` names
-    color: npt.NDArray[np.uint8]  # H x W x 3, RGB
+    pixels: npt.NDArray[np.uint8] | None  # H x W x 3 RGB; None when only `color_png` is held
     depth_mm: npt.NDArray[np.uint16] | None  # H x W, aligned to colour; 0 = invalid
+    #: The colour image as the recording stores it: an 8-bit RGB PNG, lossless, so it can be
+    #: written out as is (RealSense `.db3`); None when the reader decoded it.
+    color_png: bytes | None = None
+
+    @property
+    def color(self) -> npt.NDArray[np.uint8]:
+        """H x W x 3 RGB, decoded from `color_png` when the reader kept it encoded."""
+        if self.pixels is not None:
+            return self.pixels
+        from raiden_platform.conversion.writers import decode_png  # cv2 only when needed
+
+        assert self.color_png is not None, "a frame holds pixels or a PNG"
+        return np.ascontiguousarray(decode_png(self.color_png, rgb=True), dtype=np.uint8)
+
+    @property
+    def color_size(self) -> tuple[int, int]:
+        """(height, width) of the colour image, without decoding it."""
+        if self.pixels is not None:
+            return self.pixels.shape[0], self.pixels.shape[1]
+        from raiden_platform.conversion.writers import png_rgb_size
+
+        size = png_rgb_size(self.color_png or b"")
+        assert size is not None, "readers keep only 8-bit RGB PNGs encoded"
+        return size
 
 
 class CameraReader(Protocol):

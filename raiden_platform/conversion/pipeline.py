@@ -45,7 +45,7 @@ from raiden_platform.errors import EpisodeDataError
 logger = logging.getLogger(__name__)
 SCRATCH_DIR = ".scratch"  # inside the staging dir: frames by recording position
 
-CONVERTER_VERSION = "1.1"
+CONVERTER_VERSION = "1.2"
 
 #: Called with (camera name, frames done so far) as frames are written.
 ProgressCallback = Callable[[str, int], None]
@@ -55,6 +55,8 @@ ProgressCallback = Callable[[str, int], None]
 class ConversionOptions:
     missing_policy: MissingPolicy = MissingPolicy.DROP
     png_compression: int = 1
+    #: Write colour PNGs the recording already stores (lossless, 8-bit RGB) as they are.
+    keep_source_png: bool = True
     encode_threads: int = 0  # 0 = one per core
     max_robot_gap_ms: float = 50.0
     zed_depth_mode: str = "NEURAL"  # the ZED SDK's depth mode for conversion
@@ -64,6 +66,7 @@ class ConversionOptions:
         return {
             "missing_policy": self.missing_policy.value,
             "png_compression": self.png_compression,
+            "keep_source_png": self.keep_source_png,
             "max_robot_gap_ms": self.max_robot_gap_ms,
             "zed_depth_mode": self.zed_depth_mode,
         }
@@ -175,6 +178,7 @@ class ConversionJob:
                 self._encoder_pool(),
                 compression=self.options.png_compression,
                 rotate_180=bool(config.get("upside_down", False)),
+                keep_source_png=self.options.keep_source_png,
                 progress=report,
             )
         except EpisodeDataError as exc:
@@ -268,6 +272,7 @@ def extract_in_subprocess(
         job.scratch_dir(camera),
         compression=job.options.png_compression,
         rotate_180=bool(job.raw.camera_configs[camera].get("upside_down", False)),
+        keep_source_png=job.options.keep_source_png,
         zed_depth_mode=job.options.zed_depth_mode,
         threads=job.options.encode_threads or os.cpu_count() or 2,
         progress=report,

@@ -6,10 +6,16 @@ within half a period of a colour frame is its partner; a colour frame without on
 depth (counted), and a depth frame without a colour frame is dropped (counted). Depth is
 then mapped onto the colour image's pixel grid with the recording's intrinsics and
 extrinsics, and converted to millimetres.
+
+Where a `.db3` stores colour as 8-bit RGB PNG (the 2.59 recorder does), colour frames come
+straight from the container, still encoded (`rosbag_color`), and only depth is played back:
+the stored PNG can be written out as is (`CameraFrame.color_png`), and is decoded only if
+something needs the pixels.
 """
 
 from __future__ import annotations
 
+import heapq
 import logging
 from collections import deque
 from collections.abc import Generator, Iterator
@@ -26,6 +32,7 @@ from raiden_platform.conversion.realsense_reader import (
     count_container_frames,
     read_realsense_frames,
 )
+from raiden_platform.conversion.rosbag_color import read_container_color, stores_rgb_png
 from raiden_platform.errors import EpisodeDataError
 
 logger = logging.getLogger(__name__)
@@ -103,7 +110,7 @@ class RealSenseReader:
                 _intrinsics(depth), color_intrinsics, extrinsics, self._depth_units
             )
         # The first frame tells which clock the timestamps are on; it is kept for frames().
-        self._frames = read_realsense_frames(self.path)
+        self._frames = self._read_frames(has_depth="depth" in profiles)
         self._first = next(self._frames, None)
         if self._first is None:
             raise EpisodeDataError(
@@ -126,6 +133,21 @@ class RealSenseReader:
                 "timestamp_domain": self._first.timestamp_domain,
             },
         )
+
+    def _read_frames(self, has_depth: bool) -> Generator[RealSenseFrame, None, None]:
+        """Colour and depth frames in timestamp order (see the module doc)."""
+        if not stores_rgb_png(self.path):
+            yield from read_realsense_frames(self.path)
+            return
+        colors = read_container_color(self.path)
+        if not has_depth:
+            yield from colors
+            return
+        depths = read_realsense_frames(self.path, streams=("depth",))
+        try:
+            yield from heapq.merge(colors, depths, key=lambda frame: frame.timestamp_ms)
+        finally:
+            depths.close()  # stops the SDK playback when the reader is closed early
 
     @staticmethod
     def _read_depth_units(rs: Any, device: Any) -> float:
@@ -178,13 +200,14 @@ class RealSenseReader:
 
     def _camera_frame(self, color: RealSenseFrame, depth: RealSenseFrame | None) -> CameraFrame:
         depth_mm: npt.NDArray[np.uint16] | None = None
-        if depth is not None and self._aligner is not None:
+        if depth is not None and depth.data is not None and self._aligner is not None:
             depth_mm = self._aligner.align(depth.data.astype(np.uint16, copy=False))
         return CameraFrame(
             frame_number=color.frame_number,
             timestamp_ns=round(color.timestamp_ms * 1_000_000),
-            color=color.data.astype(np.uint8, copy=False),
+            pixels=None if color.data is None else color.data.astype(np.uint8, copy=False),
             depth_mm=depth_mm,
+            color_png=color.png,
         )
 
     def close(self) -> None:

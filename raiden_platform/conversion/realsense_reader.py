@@ -52,8 +52,9 @@ class RealSenseFrame:
     frame_number: int
     timestamp_ms: float
     timestamp_domain: str  # "hardware_clock", "system_time" or "global_time"
-    data: npt.NDArray[np.uint8] | npt.NDArray[np.uint16]
+    data: npt.NDArray[np.uint8] | npt.NDArray[np.uint16] | None  # None: only `png` is held
     depth_units: float | None = None
+    png: bytes | None = None  # colour as the container stores it (`rosbag_color`)
 
 
 def count_container_frames(path: Path) -> dict[str, int]:
@@ -117,7 +118,7 @@ class _Playback:
     callback blocks while the queue is full, which paces non-real-time playback to the
     reader (a full `rs.frame_queue` instead deadlocks it)."""
 
-    def __init__(self, rs: Any, path: Path, queue_size: int) -> None:
+    def __init__(self, rs: Any, path: Path, queue_size: int, streams: tuple[str, ...]) -> None:
         self.frames: queue.Queue[RealSenseFrame] = queue.Queue(maxsize=queue_size)
         self.error: BaseException | None = None
         self.lost_on_close = 0
@@ -126,7 +127,12 @@ class _Playback:
         self._context = rs.context()
         self.device = self._context.load_device(str(path)).as_playback()
         self.device.set_real_time(False)
-        self.sensors = list(self.device.query_sensors())
+        # Only the sensors of the wanted streams: a sensor left closed decodes nothing.
+        self.sensors = [
+            sensor
+            for sensor in self.device.query_sensors()
+            if any(p.stream_type().name in streams for p in sensor.get_stream_profiles())
+        ]
         self._opened: list[Any] = []
         self._started: list[Any] = []
 
@@ -179,9 +185,13 @@ class _Playback:
 
 
 def read_realsense_frames(
-    path: Path, *, stall_timeout_s: float = 10.0, queue_size: int = 16
+    path: Path,
+    *,
+    streams: tuple[str, ...] = STREAMS,
+    stall_timeout_s: float = 10.0,
+    queue_size: int = 16,
 ) -> Generator[RealSenseFrame, None, None]:
-    """Every colour and depth frame of the recording at `path`, in playback order. For a
+    """Every frame of `streams` in the recording at `path`, in playback order. For a
     `.db3`, raises EpisodeDataError at the end unless exactly the frames it holds came
     back; a playback that delivers nothing for `stall_timeout_s` raises too."""
     import pyrealsense2 as rs  # the vendor SDK loads only when a recording is read
@@ -190,7 +200,7 @@ def read_realsense_frames(
         raise _unreadable(path, "no such file")
     expected = count_container_frames(path) if path.suffix == ".db3" else None
     try:
-        playback = _Playback(rs, path, queue_size)
+        playback = _Playback(rs, path, queue_size, streams)
     except RuntimeError as exc:
         raise _unreadable(path, f"the RealSense SDK cannot play it: {exc}") from exc
     try:
@@ -212,7 +222,7 @@ def read_realsense_frames(
                 # The end: a stopped playback that delivered all the file holds, or (for a
                 # .bag, or a file the SDK gives up on) whose callbacks went quiet.
                 complete = expected is not None and all(
-                    delivered[s] >= expected.get(s, 0) for s in STREAMS
+                    delivered[s] >= expected.get(s, 0) for s in streams
                 )
                 if playback.is_stopped() and (complete or quiet_s > _END_GRACE_S):
                     break
@@ -230,10 +240,10 @@ def read_realsense_frames(
         playback.close()
     if playback.lost_on_close:
         raise _unreadable(path, f"{playback.lost_on_close} frames lost at the end")
-    if expected is not None and any(delivered[s] != expected.get(s, 0) for s in STREAMS):
+    if expected is not None and any(delivered[s] != expected.get(s, 0) for s in streams):
         found = ", ".join(
             f"{delivered[s]} of {expected.get(s, 0)} {s} (numbers {numbers.get(s)})"
-            for s in STREAMS
+            for s in streams
         )
         raise _unreadable(path, f"the SDK delivered {found} frames in the file")
     logger.debug("read %s: %s", path, dict(delivered))

@@ -8,6 +8,9 @@ and 15 % smaller. cv2 releases the GIL while encoding, so a thread pool uses eve
 
 from __future__ import annotations
 
+import struct
+import zlib
+
 import cv2
 import numpy as np
 import numpy.typing as npt
@@ -51,3 +54,45 @@ def decode_png(data: bytes, *, rgb: bool) -> npt.NDArray[np.generic]:
     if image is None:
         raise ValueError("not a PNG image")
     return image[..., ::-1] if rgb and image.ndim == 3 else image
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_RGB_TRUECOLOUR = 2  # PNG colour type for 8-bit-per-channel RGB without alpha
+
+
+def png_rgb_size(data: bytes) -> tuple[int, int] | None:
+    """(height, width) when `data` starts like an 8-bit RGB PNG (our colour output format),
+    else None. Reads only the IHDR header."""
+    if len(data) < 33 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        return None
+    width, height = struct.unpack(">II", data[16:24])
+    bit_depth, colour_type = data[24], data[25]
+    if bit_depth != 8 or colour_type != _RGB_TRUECOLOUR:
+        return None
+    return height, width
+
+
+def check_png_chunks(data: bytes) -> None:
+    """Raise ValueError unless every chunk of the PNG is whole and its CRC matches, from IHDR
+    to IEND: a copied PNG is then exactly the bytes its encoder wrote. Costs a CRC pass (a
+    fraction of a millisecond per frame), far less than decoding."""
+    view = memoryview(data)
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ValueError("not a PNG image")
+    offset, first = len(_PNG_SIGNATURE), True
+    while True:
+        if offset + 12 > len(data):
+            raise ValueError(f"PNG cut short at byte {offset} of {len(data)}")
+        (length,) = struct.unpack_from(">I", data, offset)
+        kind = bytes(view[offset + 4 : offset + 8])
+        end = offset + 12 + length
+        if end > len(data):
+            raise ValueError(f"PNG chunk {kind!r} at byte {offset} runs past the end")
+        (crc,) = struct.unpack_from(">I", data, end - 4)
+        if zlib.crc32(view[offset + 4 : end - 4]) != crc:
+            raise ValueError(f"PNG chunk {kind!r} at byte {offset} fails its CRC")
+        if first and kind != b"IHDR":
+            raise ValueError("PNG does not start with IHDR")
+        first, offset = False, end
+        if kind == b"IEND":
+            return

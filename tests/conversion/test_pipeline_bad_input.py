@@ -49,6 +49,21 @@ def _zero_frames(raw: Path) -> None:
     _remanifest(raw, "cameras/left_wrist.db3")
 
 
+def _damage_colour_frame(raw: Path) -> None:
+    """One bit of one stored colour PNG flipped; the manifest agrees (a corrupt recorder)."""
+    path = raw / "cameras" / "scene.db3"
+    with sqlite3.connect(path) as db:
+        (message_id, data) = db.execute(
+            "SELECT m.id, m.data FROM messages m JOIN topics t ON t.id = m.topic_id"
+            " WHERE t.name LIKE '%Color_0/image/data/compressed' ORDER BY m.id LIMIT 1 OFFSET 4"
+        ).fetchone()
+        damaged = bytearray(data)
+        damaged[len(damaged) // 2] ^= 0x01
+        db.execute("UPDATE messages SET data = ? WHERE id = ?", (bytes(damaged), message_id))
+    db.close()
+    _remanifest(raw, "cameras/scene.db3")
+
+
 def _robot_missing_key(raw: Path) -> None:
     with np.load(raw / "robot_data.npz") as data:
         arrays = {k: data[k] for k in data.files if not k.endswith("_joint_pos_7d")}
@@ -67,6 +82,8 @@ CASES: dict[str, tuple[Callable[[Path], None], str, str]] = {
     "missing camera file": (lambda r: (r / "cameras" / "scene.db3").unlink(), "scene.db3",
                             "missing"),
     "camera with zero frames": (_zero_frames, "left_wrist.db3", "frames"),
+    "damaged colour frame, manifest agrees": (_damage_colour_frame, "scene.db3",
+                                              "frame 4 is damaged"),
     "robot data corrupt": (lambda r: (r / "robot_data.npz").write_bytes(b"PK\x03\x04junk"),
                            "robot_data.npz", "readable"),
     "robot data missing keys": (_robot_missing_key, "robot_data.npz", "missing keys"),

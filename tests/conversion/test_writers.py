@@ -1,14 +1,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from raiden_platform.conversion.writers import (
+    check_png_chunks,
     decode_png,
     depth_to_millimetres,
     encode_png,
+    png_rgb_size,
 )
 
 
@@ -33,3 +36,20 @@ def test_depth_is_rounded_not_truncated_and_invalid_is_zero() -> None:
 def test_every_compression_level_is_lossless(image: np.ndarray, level: int) -> None:
     encoded = encode_png(image, rgb=True, compression=level)
     assert np.array_equal(decode_png(encoded, rgb=True), image)
+
+
+def test_png_inspection_reads_the_header_and_checks_every_chunk() -> None:
+    color = encode_png(np.full((6, 10, 3), 7, np.uint8), rgb=True)
+    depth = encode_png(np.full((6, 10), 700, np.uint16), rgb=False)
+    assert png_rgb_size(color) == (6, 10)
+    assert png_rgb_size(depth) is None  # 16-bit grey is not a colour frame
+    check_png_chunks(color)
+    check_png_chunks(depth)
+    flipped = bytearray(color)
+    flipped[40] ^= 1
+    with pytest.raises(ValueError, match="CRC"):
+        check_png_chunks(bytes(flipped))
+    with pytest.raises(ValueError, match=r"cut short|past the end"):
+        check_png_chunks(color[:-6])
+    with pytest.raises(ValueError, match="not a PNG"):
+        check_png_chunks(b"GIF89a")
