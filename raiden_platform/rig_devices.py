@@ -53,6 +53,17 @@ class RigDevices:
                 parts.append(observation.gripper_pos)
         return np.concatenate(parts) if parts else np.zeros(0)
 
+    def handle_buttons(self) -> tuple[bool, bool]:
+        """(top, bottom): whether each teaching-handle button is held on any leader, as last
+        reported over CAN (the recording controls' button reader)."""
+        top = bottom = False
+        for arm in self.arms.values():
+            if arm.is_leader:
+                handle = arm.get_observations().handle
+                if handle is not None:
+                    top, bottom = top or handle.top_button, bottom or handle.bottom_button
+        return top, bottom
+
     def teleops(self) -> list[Teleop]:
         settings = self.config.teleop
         return [

@@ -12,7 +12,8 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from raiden_platform.cli.output import info, stdout, table
-from raiden_platform.devices.probe import probe_arm, probe_camera
+from raiden_platform.devices.config import PedalConfig
+from raiden_platform.devices.probe import probe_arm, probe_camera, probe_pedal
 from raiden_platform.devices.sim_rig import RigSimulator
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
@@ -23,8 +24,25 @@ RigOption = Annotated[
 ]
 
 
+def _pedal_row(pedal: PedalConfig | None) -> tuple[str, str, str, str, str]:
+    """The foot pedal's line: what the rig says it is and, if enabled, whether it opens."""
+    if pedal is None:
+        return ("none", "-", "-", "-", "no [pedal] table in the rig config: start, stop "
+                "and verdicts come from the handle buttons and keys")  # fmt: skip
+    keys = f"{pedal.left_code}/{pedal.middle_code}/{pedal.right_code}"
+    required = "yes" if pedal.required else "no"
+    kind = f"input device named like {pedal.name!r}"
+    if not pedal.enabled:
+        return (kind, keys, required, "-", "disabled in the rig config (enabled = false)")
+    probe = probe_pedal(pedal)
+    detail = probe.detail if probe.reachable or pedal.required else (
+        f"{probe.detail} (optional: recording goes on without it)")  # fmt: skip
+    return (kind, keys, required, "yes" if probe.reachable else "NO", detail)
+
+
 def devices_command(ctx: typer.Context, rig: RigOption = DEFAULT_RIG_FILE) -> None:
-    """List the arms and cameras the rig config names, and whether each answers."""
+    """List the arms, cameras and foot pedal the rig config names, and whether each answers.
+    Exits 1 if an arm, a camera or a required pedal does not."""
     config = load_rig(resolve_rig_file(rig))
     simulator = RigSimulator(config.arms, seed=config.simulation.seed).start()
     try:
@@ -53,9 +71,15 @@ def devices_command(ctx: typer.Context, rig: RigOption = DEFAULT_RIG_FILE) -> No
                             "yes" if probe.reachable else "NO", probe.detail))  # fmt: skip
     stdout.print(table("Cameras", ["camera", "type", "role", "serial", "mode", "upside down",
                                    "reachable", "message"], camera_rows))  # fmt: skip
-    unreachable = sum(row[5] == "NO" for row in arm_rows) + sum(
-        row[6] == "NO" for row in camera_rows
-    )
+    pedal_row = _pedal_row(config.pedal)
+    stdout.print(table("Foot pedal", ["pedal", "keys left/middle/right", "required",
+                                      "reachable", "message"], [pedal_row]))  # fmt: skip
+    # An optional pedal that is missing is what `raiden record` tolerates with a warning, so
+    # it does not fail the check either; a required one does.
+    unreachable = (sum(row[5] == "NO" for row in arm_rows)
+                   + sum(row[6] == "NO" for row in camera_rows)
+                   + (config.pedal is not None and config.pedal.required
+                      and pedal_row[3] == "NO"))  # fmt: skip
     if unreachable:
         raise typer.Exit(1)
 

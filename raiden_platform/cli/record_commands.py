@@ -107,16 +107,6 @@ def _resolve_task_teacher(sessions: sessionmaker[Session] | None, task: str | No
         return found.name, found.instruction, teacher
 
 
-def _buttons(devices: RigDevices) -> tuple[bool, bool]:
-    top = bottom = False
-    for arm in devices.arms.values():
-        if arm.is_leader:
-            handle = arm.get_observations().handle
-            if handle is not None:
-                top, bottom = top or handle.top_button, bottom or handle.bottom_button
-    return top, bottom
-
-
 #: On a simulated rig these keys press the simulated leaders' handle buttons, so the whole
 #: button path (handle report -> CAN -> driver -> controls) runs as on a real rig.
 SIM_BUTTON_KEYS = {"t": "top", "b": "bottom"}
@@ -152,9 +142,9 @@ def record_command(
                       "background as soon as it commits.")] = False,
 ) -> None:  # fmt: skip
     """Record episodes on the rig. Interactive by default (handle buttons, the rig's foot
-    pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits; on the simulated rig t
-    and b press the simulated handle's top and bottom buttons); with --episodes it runs
-    unattended."""
+    pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits; the bottom button
+    while recording stops the episode as a failure; on the simulated rig t and b press the
+    simulated handle's top and bottom buttons); with --episodes it runs unattended."""
     cli: CliState = ctx.obj
     config = load_rig(resolve_rig_file(rig))
     data_dir = cli.settings.data_dir
@@ -176,7 +166,7 @@ def record_command(
                 controls = ScriptedControls(episodes, duration, verdict)
             else:
                 controls = OperatorControls(
-                    lambda: _buttons(devices), _with_sim_buttons(keys, devices), on_prompt=info
+                    devices.handle_buttons, _with_sim_buttons(keys, devices), on_prompt=info
                 )
                 inputs.enter_context(attach_pedal(controls, config.pedal))
             events = RecordedEvents()

@@ -73,7 +73,8 @@ def find_pedal_device(config: PedalConfig) -> Path | None:
     return None
 
 
-def _udev_hint(config: PedalConfig) -> str:
+def udev_hint(config: PedalConfig) -> str:
+    """How to let a user without root read the pedal (also shown by `raiden devices`)."""
     return (f'add the udev rule SUBSYSTEM=="input", ATTRS{{name}}=="*{config.name}*", '
             'MODE="0660", GROUP="input" and join group input (sudo usermod -aG input $USER, '
             "then log in again)")  # fmt: skip
@@ -185,7 +186,7 @@ def open_foot_pedal(config: PedalConfig, on_press: Callable[[Pedal], None]) -> F
     except OSError as exc:
         denied = exc.errno in (errno.EACCES, errno.EPERM)
         problem = f"foot pedal {path}: cannot open it ({exc.strerror})"
-        fix = _udev_hint(config) if denied else "check that it is plugged in"
+        fix = udev_hint(config) if denied else "check that it is plugged in"
         if config.required:
             error = UserError if denied else DeviceNotFoundError
             raise error(f"{problem}; to fix: {fix}") from exc

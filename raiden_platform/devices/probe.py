@@ -1,8 +1,11 @@
 """Is each configured device there? Harmless checks only: motors are pinged with a refresh
-request (which commands nothing), cameras are looked up by serial without opening them."""
+request (which commands nothing), cameras are looked up by serial without opening them, and
+the foot pedal's input device is opened for reading and closed again, without grabbing it."""
 
 from __future__ import annotations
 
+import errno
+import os
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -12,11 +15,13 @@ from raiden_platform.devices.config import (
     ArmConfig,
     ArmRole,
     CameraConfig,
+    PedalConfig,
     RealSenseCameraConfig,
     SimCameraConfig,
     ZedCameraConfig,
 )
 from raiden_platform.devices.dm_bus import DmMotorBus
+from raiden_platform.devices.foot_pedal import find_pedal_device, udev_hint
 from raiden_platform.errors import RaidenError
 
 
@@ -54,6 +59,28 @@ def probe_camera(config: CameraConfig) -> Probe:
         case ZedCameraConfig():
             return _by_serial(config.name, config.serial, _zed_serials)
     raise AssertionError(f"unhandled camera config {config!r}")
+
+
+def probe_pedal(config: PedalConfig) -> Probe:
+    """Whether an enabled pedal's input device is listed and this user may open it: the two
+    things `raiden record` needs. Whether it sends presses only a foot can tell."""
+    path = find_pedal_device(config)
+    if path is None:
+        return Probe("foot pedal", False, f"no input device named like {config.name!r} "
+                     f"(with key {config.left_code}) under {config.sysfs_dir}")  # fmt: skip
+    try:
+        name = (config.sysfs_dir / path.name / "device" / "name").read_text().strip()
+    except OSError:
+        name = "?"
+    try:
+        # Non-blocking, as the reader opens it: an open must not wait for a press.
+        os.close(os.open(path, os.O_RDONLY | os.O_NONBLOCK))
+    except OSError as exc:
+        fix = (udev_hint(config) if exc.errno in (errno.EACCES, errno.EPERM)
+               else "check that it is plugged in")  # fmt: skip
+        return Probe("foot pedal", False, f"{path} ({name}): cannot open it ({exc.strerror}); "
+                     f"to fix: {fix}")  # fmt: skip
+    return Probe("foot pedal", True, f"{path} ({name}) opens for reading")
 
 
 def _by_serial(name: str, serial: str, list_serials: Callable[[], list[str]]) -> Probe:

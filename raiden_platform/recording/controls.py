@@ -2,9 +2,9 @@
 
 `ScriptedControls` runs fixed-length episodes with a preset verdict (automation, the demo,
 tests). `OperatorControls` takes the leader handle's buttons (top: start/stop, then top =
-success, bottom = failure), keys from a terminal (Enter: start/stop; s/f/p: verdict; q: quit)
-and the optional foot pedal (left: start/stop; middle: success, right: failure, which while
-recording also stop the episode).
+success, bottom = failure; bottom while recording stops the episode as a failure), keys from a
+terminal (Enter: start/stop; s/f/p: verdict; q: quit) and the optional foot pedal (left:
+start/stop; middle: success, right: failure, which while recording also stop the episode).
 """
 
 from __future__ import annotations
@@ -58,9 +58,14 @@ KeyReader = Callable[[float], str | None]  # one key within the timeout, or None
 
 VERDICT_KEYS = {"s": Verdict.SUCCESS, "f": Verdict.FAILURE, "p": Verdict.PENDING}
 START_STOP = ("top", "\n", "\r", " ", "pedal_left")
-#: During recording the middle and right pedals stop the episode and give its verdict at once
-#: (the operator's hands are on the leaders), as upstream does.
-STOP_WITH_VERDICT = {"pedal_middle": Verdict.SUCCESS, "pedal_right": Verdict.FAILURE}
+#: During recording these stop the episode and give its verdict at once, as upstream does: the
+#: operator's hands are on the leaders, and a take that went wrong needs no second decision.
+#: The top button cannot do the same for success: it is the plain stop.
+STOP_WITH_VERDICT = {
+    "bottom": (Verdict.FAILURE, "the bottom button"),
+    "pedal_middle": (Verdict.SUCCESS, "the middle pedal"),
+    "pedal_right": (Verdict.FAILURE, "the right pedal"),
+}
 
 
 class OperatorControls:
@@ -80,7 +85,8 @@ class OperatorControls:
         #: The attached pedal, so prompts mention it only while it works (it may be unplugged).
         self.pedal: FootPedal | None = None
         self._pedal_presses: queue.Queue[Pedal] = queue.Queue()
-        self._forced_verdict: Verdict | None = None
+        #: The verdict given by the input that stopped the episode, and which input that was.
+        self._forced_verdict: tuple[Verdict, str] | None = None
 
     def press_pedal(self, pedal: Pedal) -> None:
         """A pedal went down; called from the pedal's thread, so it only enqueues."""
@@ -147,8 +153,9 @@ class OperatorControls:
                 return True
 
     def wait_stop(self, abort: threading.Event) -> None:
-        pedal = (", the left pedal or Enter (middle pedal: stop as success, right pedal: "
-                 "stop as failure)" if self._has_pedal else " or Enter")  # fmt: skip
+        pedal = (", the left pedal or Enter (bottom button or right pedal: stop as failure, "
+                 "middle pedal: stop as success)" if self._has_pedal
+                 else " or Enter (bottom button: stop as failure)")  # fmt: skip
         self.on_prompt(f"recording: stop with the top button{pedal}")
         while True:
             event = self._next_event(abort)
@@ -160,8 +167,8 @@ class OperatorControls:
 
     def verdict(self) -> Verdict:
         if self._forced_verdict is not None:
-            verdict, self._forced_verdict = self._forced_verdict, None
-            self.on_prompt(f"verdict: {verdict.value} (given by the pedal that stopped it)")
+            (verdict, given_by), self._forced_verdict = self._forced_verdict, None
+            self.on_prompt(f"verdict: {verdict.value} (given by {given_by}, which stopped it)")
             return verdict
         middle, right = (", middle pedal", ", right pedal") if self._has_pedal else ("", "")
         self.on_prompt(f"verdict: top button{middle} or s = success, bottom button{right} or "

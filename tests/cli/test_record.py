@@ -137,6 +137,23 @@ def test_simulated_handle_buttons_from_keys(tmp_path: Path) -> None:
         terminal.send(b"q")
 
 
+@pytest.mark.slow
+def test_simulated_bottom_button_while_recording_stops_as_failure(tmp_path: Path) -> None:
+    _prepare()
+    with _interactive_record(_small_rig(tmp_path)) as terminal:
+        terminal.expect("ready: start an episode")
+        terminal.send(b"t")
+        terminal.expect("recording: stop")
+        time.sleep(0.6)
+        terminal.send(b"b")  # stops and fails it: no verdict question
+        terminal.expect("verdict: failure (given by the bottom button")
+        terminal.expect("saved pick_cube/0000: failure")
+        terminal.expect("ready: start an episode")
+        terminal.send(b"q")
+    status = json.loads(runner.invoke(app, ["status", "--json"]).stdout)
+    assert [e["verdict"] for e in status["episodes"]] == ["failure"]
+
+
 def test_a_camera_that_is_not_there_is_one_line_naming_it(tmp_path: Path) -> None:
     _prepare()
     rig = _small_rig(tmp_path)

@@ -1,5 +1,7 @@
-"""OperatorControls with the foot pedal: a press is the matching button or key. The pedal is
-the real reader on a fake input device (tests/fakes/input_device.py)."""
+"""OperatorControls: the foot pedal, where a press is the matching button or key (the real
+reader on a fake input device, tests/fakes/input_device.py), and the leader handle's buttons,
+pressed by the simulated person on the simulated rig (scripted or on demand) and read over
+CAN by the real driver."""
 
 from __future__ import annotations
 
@@ -7,17 +9,23 @@ import json
 import queue
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
 from raiden_platform.db.states import Verdict
+from raiden_platform.devices.camera import RecordingSummary
+from raiden_platform.devices.config import ArmRole
 from raiden_platform.devices.foot_pedal import Pedal
+from raiden_platform.devices.sim_demonstration import ButtonPress
+from raiden_platform.devices.yam_arm import YamArm
+from raiden_platform.recording import session as session_module
 from raiden_platform.recording.controls import OperatorControls, attach_pedal
 from raiden_platform.recording.session import RecordingSession
 from raiden_platform.rig_devices import open_rig
 from tests.fakes.input_device import KEY_A, KEY_B, KEY_C, FakeInputDevices
+from tests.fixtures.sim_rig import arm_config, simulated_arms
 from tests.fixtures.sim_rig_config import small_sim_rig
 
 
@@ -104,7 +112,7 @@ def test_left_then_middle_pedal_records_one_successful_episode(
     first_words = [p.split(":")[0] for p in operator.prompts]
     assert first_words == ["foot pedal ready", "ready", "recording", "verdict", "ready"]
     assert "left pedal" in operator.prompts[1] and "middle pedal" in operator.prompts[2]
-    assert "given by the pedal" in operator.prompts[3]
+    assert "given by the middle pedal" in operator.prompts[3]
     assert controls.pedal is None  # detached on exit
 
 
@@ -212,3 +220,106 @@ def test_no_pedal_table_means_no_pedal() -> None:
     with attach_pedal(controls, None) as pedal:
         assert pedal is None and controls.pedal is None
     assert operator.prompts == []
+
+
+def test_bottom_button_while_recording_stops_the_episode_as_failure(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On the simulated rig, the simulated person presses the handle's top button to start
+    and the bottom one to stop: the episode ends complete, robot data and cameras stop before
+    the verdict, and the verdict is `failure` at once, with no verdict wait."""
+    keys = Keys()
+    order: list[str] = []
+    real_stop = session_module.RobotRecorder.stop
+
+    def recorder_stop(self: session_module.RobotRecorder) -> object:
+        order.append("robot data stopped")
+        return real_stop(self)
+
+    monkeypatch.setattr(session_module.RobotRecorder, "stop", recorder_stop)
+    with open_rig(small_sim_rig()) as rig:
+        simulator = rig.simulator
+        assert simulator is not None
+        camera = rig.cameras["scene"]
+        camera_stop = camera.stop_recording
+
+        def stop_camera() -> RecordingSummary:
+            summary = camera_stop()
+            order.append("camera stopped")
+            return summary
+
+        monkeypatch.setattr(camera, "stop_recording", stop_camera)
+
+        def prompt(message: str) -> None:
+            order.append(message.split(":")[0])
+            operator(message)
+
+        operator = Operator({
+            "ready": [lambda: simulator.press("top", 0.2), lambda: keys.typed.put("q")],
+            "recording": [lambda: simulator.press("bottom", 0.2)],
+        })  # fmt: skip
+        # A verdict wait would outlast the watchdog: only a verdict given at stop passes.
+        controls = OperatorControls(rig.handle_buttons, keys, verdict_timeout_s=60.0,
+                                    on_prompt=prompt)  # fmt: skip
+        session = RecordingSession(rig, tmp_path / "data", None, task="pick_cube",
+                                   instruction="pick it", teacher="ada")  # fmt: skip
+        watchdog = _watchdog(lambda: session._fail(TimeoutError("the buttons did not drive it")))
+        began = time.monotonic()
+        outcomes = session.run(controls)
+        watchdog.cancel()
+    assert session.failure is None
+    assert [(o.complete, o.verdict) for o in outcomes] == [(True, Verdict.FAILURE)]
+    assert outcomes[0].stop_reason == "stopped by the operator"
+    assert outcomes[0].robot_samples > 5  # it really recorded between the two presses
+    assert time.monotonic() - began < 15.0
+    metadata = json.loads((outcomes[0].directory / "metadata.json").read_text())
+    assert metadata["verdict"] == "failure" and metadata["complete"] is True
+    assert order == ["ready", "recording", "robot data stopped", "camera stopped", "verdict",
+                     "ready"]  # fmt: skip
+    assert "bottom button: stop as failure" in operator.prompts[1]
+    assert "given by the bottom button" in operator.prompts[2]
+    assert controls.quit_requested
+
+
+def _handle_reader(arm: YamArm) -> Callable[[], tuple[bool, bool]]:
+    def read() -> tuple[bool, bool]:
+        handle = arm.get_observations().handle
+        assert handle is not None
+        return handle.top_button, handle.bottom_button
+
+    return read
+
+
+def test_scripted_presses_bottom_is_ignored_when_ready_and_stops_as_failure_when_recording(
+) -> None:  # fmt: skip
+    """The simulated person's script, on the simulator's clock: bottom while READY (ignored),
+    top (start), bottom (stop, failure). Through the real handle report over CAN."""
+    script = (ButtonPress("bottom", 0.3, 0.2), ButtonPress("top", 1.0, 0.2),
+              ButtonPress("bottom", 2.0, 0.2))  # fmt: skip
+    with simulated_arms(arm_config(ArmRole.LEADER), buttons=script) as (simulator, (arm,)):
+        (bus,) = simulator.buses.values()
+        controls = OperatorControls(_handle_reader(arm), None, verdict_timeout_s=60.0,
+                                    poll_s=0.01)  # fmt: skip
+        abort = threading.Event()
+        _watchdog(abort.set)
+        assert controls.wait_start(abort)
+        assert 1.0 <= bus.elapsed_s() < 1.5  # the first bottom press did not start it
+        controls.wait_stop(abort)
+        assert not abort.is_set() and 2.0 <= bus.elapsed_s() < 2.5
+        asked = time.monotonic()
+        assert controls.verdict() is Verdict.FAILURE
+        assert time.monotonic() - asked < 0.1  # given at stop, not waited for
+        # The next episode asks again: the forced verdict does not carry over.
+        controls.verdict_timeout_s = 0.1
+        assert controls.verdict() is Verdict.PENDING
+
+
+def test_top_button_while_recording_is_a_plain_stop() -> None:
+    held = [(False, False)]
+    controls = OperatorControls(lambda: held[0], None, verdict_timeout_s=0.2, poll_s=0.01)
+    abort = threading.Event()
+    _watchdog(abort.set)
+    held[0] = (True, False)
+    controls.wait_stop(abort)
+    held[0] = (False, False)
+    assert controls.verdict() is Verdict.PENDING  # asked for, and nobody answered

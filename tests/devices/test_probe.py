@@ -1,0 +1,69 @@
+"""`probe_pedal` on a fake input device (tests/fakes/input_device.py): found and openable,
+absent, not permitted, unplugged."""
+
+from __future__ import annotations
+
+import errno
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from raiden_platform.devices import probe
+from raiden_platform.devices.probe import probe_pedal
+from tests.fakes.input_device import FakeInputDevices
+
+
+@pytest.fixture
+def devices(tmp_path: Path) -> Iterator[FakeInputDevices]:
+    fake = FakeInputDevices(tmp_path)
+    yield fake
+    fake.unplug()
+
+
+def test_a_pedal_that_is_there_opens(devices: FakeInputDevices) -> None:
+    result = probe_pedal(devices.config())
+    assert result.reachable
+    # The keyboard node, not the mouse node of the same name nor the built-in keyboard.
+    assert result.detail == f"{devices.node} (PCsensor FootSwitch Keyboard) opens for reading"
+
+
+def test_the_probe_leaves_the_device_closed(devices: FakeInputDevices) -> None:
+    before = set(os.listdir("/proc/self/fd"))
+    assert probe_pedal(devices.config()).reachable
+    assert set(os.listdir("/proc/self/fd")) <= before
+
+
+def test_an_absent_pedal_names_what_was_looked_for(devices: FakeInputDevices) -> None:
+    result = probe_pedal(devices.config(name="Logitech"))
+    assert not result.reachable
+    assert "'Logitech'" in result.detail and str(devices.sysfs) in result.detail
+
+
+def test_a_pedal_listed_with_other_keys_is_not_taken(devices: FakeInputDevices) -> None:
+    # The right name but not the left pedal's code: e.g. a switch reprogrammed to other keys.
+    result = probe_pedal(devices.config(left_code=2, middle_code=3, right_code=4))
+    assert not result.reachable and "with key 2" in result.detail
+
+
+def test_permission_denied_names_the_fix(
+    devices: FakeInputDevices, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def refuse(path: object, flags: int, *args: object) -> int:
+        # As root a chmod would not stop the open, so the refusal is injected.
+        raise PermissionError(errno.EACCES, "Permission denied", str(path))
+
+    monkeypatch.setattr(probe.os, "open", refuse)
+    result = probe_pedal(devices.config())
+    assert not result.reachable
+    assert "Permission denied" in result.detail and "udev rule" in result.detail
+
+
+def test_a_listed_node_that_is_gone_is_not_reachable(devices: FakeInputDevices) -> None:
+    # sysfs still lists it, but the /dev node went away (unplugged between the two reads).
+    devices.unplug()
+    devices.node.unlink()
+    result = probe_pedal(devices.config())
+    assert not result.reachable
+    assert "No such file" in result.detail and "plugged in" in result.detail
