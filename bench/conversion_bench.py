@@ -3,7 +3,9 @@
 Records one episode on the simulated rig (three 640x480 cameras at 30 fps, `config/rig.sim.toml`),
 then, side by side in one run:
 
-1. end to end: `convert_episode` in a child process (wall time, peak RSS);
+1. end to end: `convert_episode` in a child process (wall time, peak RSS), as configured by
+   default (colour PNGs the recording stores are written as they are) and re-encoding every
+   colour frame (`keep_source_png=False`);
 2. ceiling: `cv2.imencode` of the same episode's frames (a sample decoded into memory first)
    with the same PNG parameters, on every core, in a tight loop;
 3. upstream: the upstream converter's strategy on the same frames: sequential, colour with
@@ -34,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from raiden_platform.conversion.realsense_frames import RealSenseReader  # noqa: E402
+from raiden_platform.conversion.realsense_reader import read_realsense_frames  # noqa: E402
 from raiden_platform.conversion.writers import encode_png, png_params  # noqa: E402
 
 CAMERAS = ("scene", "left_wrist", "right_wrist")
@@ -87,15 +90,23 @@ from pathlib import Path
 from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode
 started = time.perf_counter()
 # A loaded 2-core VM can stall the recorder past the 50 ms gap check; speed is measured here.
-options = ConversionOptions(max_robot_gap_ms=float(sys.argv[3]))
+options = ConversionOptions(max_robot_gap_ms=float(sys.argv[3]), keep_source_png=sys.argv[4] == "1")
 result = convert_episode(Path(sys.argv[1]), Path(sys.argv[2]), options, force=True)
 print(json.dumps({"seconds": time.perf_counter() - started, "grid_frames": result.frames}))
 """
 
 
-def end_to_end(raw: Path, out: Path, max_gap_ms: float) -> dict[str, float]:
+def end_to_end(raw: Path, out: Path, max_gap_ms: float, keep_source_png: bool) -> dict[str, float]:
     child = subprocess.run(
-        [sys.executable, "-c", _CHILD, str(raw), str(out), str(max_gap_ms)],
+        [
+            sys.executable,
+            "-c",
+            _CHILD,
+            str(raw),
+            str(out),
+            str(max_gap_ms),
+            "1" if keep_source_png else "0",
+        ],
         capture_output=True,
         text=True,
     )
@@ -171,18 +182,25 @@ def decode_encode_ceiling(payloads: list[tuple[bytes, bytes]], rounds: int) -> f
 
 
 def upstream(raw: Path, work: Path, per_camera: int) -> float:
-    """Seconds per frame pair, upstream style: read, then imwrite and savez_compressed."""
+    """Seconds per frame pair, upstream style: the SDK decodes both streams, then imwrite
+    and savez_compressed, one frame after the other."""
     work.mkdir(parents=True, exist_ok=True)
     done = 0
     started = time.perf_counter()
     for camera in CAMERAS:
-        with RealSenseReader(raw / "cameras" / f"{camera}.db3") as reader:
-            for i, frame in enumerate(reader.frames()):
-                cv2.imwrite(str(work / f"{camera}_{i:010d}.png"), frame.color[..., ::-1])
-                np.savez_compressed(work / f"{camera}_{i:010d}.npz", depth=frame.depth_mm)
-                done += 1
-                if i + 1 == per_camera:
-                    break
+        frames = read_realsense_frames(raw / "cameras" / f"{camera}.db3")
+        latest: dict[str, np.ndarray] = {}
+        for frame in frames:
+            assert frame.data is not None
+            latest[frame.stream] = frame.data
+            if len(latest) < 2:  # a pair once both streams have delivered a frame
+                continue
+            cv2.imwrite(str(work / f"{camera}_{done:010d}.png"), latest.pop("color")[..., ::-1])
+            np.savez_compressed(work / f"{camera}_{done:010d}.npz", depth=latest.pop("depth"))
+            done += 1
+            if done % per_camera == 0:
+                frames.close()
+                break
     return (time.perf_counter() - started) / done
 
 
@@ -279,9 +297,11 @@ def main() -> None:
         work = args.work or Path(tmp)
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
-        ours = end_to_end(raw, work / "processed" / "0000", args.max_gap_ms)
+        ours = end_to_end(raw, work / "processed" / "0000", args.max_gap_ms, True)
         sync = sync_figures(raw, work / "processed" / "0000")
+        reencoded = end_to_end(raw, work / "processed-reencoded" / "0000", args.max_gap_ms, False)
         ours_pairs_per_s = frames / ours["seconds"]
+        reencoded_pairs_per_s = frames / reencoded["seconds"]
         pairs = load_sample(raw, args.sample)
         ceiling_pairs_per_s = ceiling(pairs, rounds=2)
         fair_pairs_per_s = decode_encode_ceiling(_payloads(raw, args.sample), rounds=2)
@@ -296,6 +316,11 @@ def main() -> None:
         f"peak RSS {ours['peak_rss_mb']:.0f} MB, {ours['grid_frames']} grid frames"
     )
     print(
+        f"end to end, re-encoding colour: {reencoded['seconds']:.1f} s, "
+        f"{reencoded_pairs_per_s:.1f} pairs/s (stored PNGs kept: "
+        f"{ours_pairs_per_s / reencoded_pairs_per_s:.2f}x faster)"
+    )
+    print(
         f"sync: cam-to-cam |error| p99 {sync['sync_p99_ms']:.2f} ms, max {sync['sync_max_ms']:.2f}"
         f" ms (targets 5 ms, half a period); timestamps vs true capture p99 "
         f"{sync['stamp_p99_ms']:.2f} ms, max {sync['stamp_max_ms']:.2f} ms "
@@ -303,15 +328,18 @@ def main() -> None:
     )
     print(
         f"encoder ceiling ({os.cpu_count()} threads): {ceiling_pairs_per_s:.1f} pairs/s; "
-        f"end to end / ceiling = {ours_pairs_per_s / ceiling_pairs_per_s:.2f} (target >= 0.80)"
+        f"end to end / ceiling = {ours_pairs_per_s / ceiling_pairs_per_s:.2f} (target >= 0.80);"
+        f" re-encoding colour: {reencoded_pairs_per_s / ceiling_pairs_per_s:.2f}"
     )
     print(
         f"decode + encode ceiling: {fair_pairs_per_s:.1f} pairs/s; end to end / that = "
-        f"{ours_pairs_per_s / fair_pairs_per_s:.2f}"
+        f"{ours_pairs_per_s / fair_pairs_per_s:.2f}; re-encoding colour: "
+        f"{reencoded_pairs_per_s / fair_pairs_per_s:.2f}"
     )
     print(
         f"upstream strategy: {upstream_s * 1e3:.1f} ms per pair = {1 / upstream_s:.1f} pairs/s; "
-        f"ours / upstream = {ours_pairs_per_s * upstream_s:.2f}x (target >= 3x)"
+        f"ours / upstream = {ours_pairs_per_s * upstream_s:.2f}x (target >= 3x); re-encoding "
+        f"colour: {reencoded_pairs_per_s * upstream_s:.2f}x"
     )
     print("PNG parameters (one thread, ms and KB per image):")
     for row in table:
