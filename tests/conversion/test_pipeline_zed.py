@@ -3,10 +3,8 @@ pyzed.sl (tests/fakes/pyzed; the real ZED SDK cannot be installed here)."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import sys
 from pathlib import Path
 
 import cv2
@@ -17,10 +15,7 @@ from raiden_platform.conversion import layout
 from raiden_platform.conversion.clocks import fit_clock
 from raiden_platform.conversion.pipeline import convert_episode, prepare
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
-from tests.fixtures.pyzed_fake import FAKES
-
-SERIAL = 31234567
-PERIOD_NS = round(1e9 / 30)
+from tests.fixtures.pyzed_fake import FAKES, add_zed_recording
 
 
 @pytest.fixture(scope="module")
@@ -28,49 +23,11 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> RecordedEpisodes:
     return record_episodes(tmp_path_factory.mktemp("zed"), episodes=1, duration_s=1.5, cameras=1)
 
 
-def _add_zed(raw: Path) -> list[int]:
-    """Write a ZED recording covering the episode (host clock, on the shared trigger grid)
-    and enter it in the episode's metadata and manifest, as the recorder would."""
-    sys.path.insert(0, str(FAKES))
-    try:
-        from pyzed._svo_file import Svo2LikeWriter  # type: ignore[import-not-found]
-        from pyzed.sl import SVO_COMPRESSION_MODE, Resolution  # type: ignore[import-not-found]
-    finally:
-        sys.path.remove(str(FAKES))
-        for name in [n for n in sys.modules if n == "pyzed" or n.startswith("pyzed.")]:
-            del sys.modules[name]
-    metadata = json.loads((raw / "metadata.json").read_text())
-    scene = fit_clock([tuple(s) for s in metadata["clock_offset_samples"]["scene"]])
-    with np.load(raw / "robot_data.npz") as robot:
-        start, end = (int(t) for t in scene.to_host(robot["timestamps"][[0, -1]]))
-    stamps = list(range(start + (-start % PERIOD_NS), end, PERIOD_NS))
-    writer = Svo2LikeWriter(str(raw / "cameras" / "top.svo2"), SERIAL, Resolution(672, 376), 30,
-                            SVO_COMPRESSION_MODE.H264)  # fmt: skip
-    for number, stamp in enumerate(stamps):
-        writer.add_frame(stamp, number)
-    writer.finish()
-    metadata["cameras"].append("top")
-    metadata["camera_fps"]["top"] = 30
-    metadata["camera_config"]["cameras"].append(
-        {"name": "top", "type": "zed", "role": "scene", "serial": str(SERIAL), "width": 672,
-         "height": 376, "fps": 30, "upside_down": False}
-    )  # fmt: skip
-    (raw / "metadata.json").write_text(json.dumps(metadata))
-    manifest = json.loads((raw / "manifest.json").read_text())
-    for name in ("cameras/top.svo2", "metadata.json"):
-        data = (raw / name).read_bytes()
-        manifest["files"] = [f for f in manifest["files"] if f["path"] != name]
-        manifest["files"].append({"path": name, "bytes": len(data),
-                                  "sha256": hashlib.sha256(data).hexdigest()})  # fmt: skip
-    (raw / "manifest.json").write_text(json.dumps(manifest))
-    return stamps
-
-
 def test_a_zed_recording_is_converted_in_its_own_process(
     recorded: RecordedEpisodes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     raw = recorded.copy_to(tmp_path)[0]
-    zed_stamps = _add_zed(raw)
+    zed_stamps = add_zed_recording(raw)
     # The child process finds the fake where the real SDK would be installed.
     monkeypatch.setenv(
         "PYTHONPATH", os.pathsep.join([str(FAKES), os.environ.get("PYTHONPATH", "")])
@@ -102,7 +59,7 @@ def test_a_zed_reader_failure_in_the_child_is_one_line_naming_the_file(
     recorded: RecordedEpisodes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     raw = recorded.copy_to(tmp_path)[0]
-    _add_zed(raw)
+    add_zed_recording(raw)
     monkeypatch.setenv("PYTHONPATH", "")  # no SDK in the child
     from raiden_platform.errors import EpisodeDataError
 

@@ -25,8 +25,7 @@ from raiden_platform.db.models import Episode, ProcessingRun
 from raiden_platform.db.states import FileKind, ProcessingState
 from raiden_platform.storage import LocalObjectStore, sha256_file
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
-from tests.conversion.test_pipeline_zed import _add_zed as add_zed_camera
-from tests.fixtures.pyzed_fake import FAKES
+from tests.fixtures.pyzed_fake import FAKES, add_zed_recording
 from tests.flows.conftest import Processing, latest_artifact, process_each, task_runs_of
 
 
@@ -208,7 +207,7 @@ def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
     """A ZED recording added to an episode, decoded by the FAKE pyzed.sl (no ZED SDK here) in
     a child process, while the worker's GPU limit is held; its task is tagged zed-gpu."""
     episode_id = processing.episodes[0]
-    add_zed_camera(processing.data_dir / processing.episode(episode_id).raw_path)
+    add_zed_recording(processing.data_dir / processing.episode(episode_id).raw_path)
     search_path = os.pathsep.join([str(FAKES), os.environ.get("PYTHONPATH", "")])
     monkeypatch.setenv("PYTHONPATH", search_path)  # the child finds the fake SDK
     children: list[str] = []
