@@ -27,7 +27,8 @@ import numpy as np
 from raiden_platform.conversion.frames import CameraFrame, CameraInfo, Intrinsics
 from raiden_platform.conversion.svo2_inspector import Svo2Report, inspect_svo2
 from raiden_platform.conversion.writers import depth_to_millimetres
-from raiden_platform.errors import ConfigError, EpisodeDataError
+from raiden_platform.errors import EpisodeDataError
+from raiden_platform.zed_sdk import sdk_member
 
 logger = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ class ZedReader:
         self.path = Path(path)
         self._sl = _import_sdk(self.path)
         self._depth_enabled = depth_mode != "NONE"
-        depth = _member(self._sl, "DEPTH_MODE", depth_mode)
+        depth = sdk_member(self._sl, "DEPTH_MODE", depth_mode)
         # Raises EpisodeDataError for a missing or unreadable file.
         self._container = inspect_svo2(self.path)
         _check_container(self.path, self._container)
@@ -205,16 +206,6 @@ def _check_container(path: Path, report: Svo2Report) -> None:
         raise _unreadable(path, f"not a complete SVO2 recording: {found}")
     if report.problems:
         logger.warning("%s: %s", path, "; ".join(report.problems))
-
-
-def _member(sl: Any, enum_name: str, member: str) -> Any:
-    """`sl.<enum_name>.<member>`, or a ConfigError listing what this SDK offers."""
-    enum = getattr(sl, enum_name)
-    value = getattr(enum, member, None)
-    if value is None:
-        offered = ", ".join(m.name for m in enum if m.name != "LAST")
-        raise ConfigError(f"ZED {enum_name} {member!r} is not one of {offered}")
-    return value
 
 
 def _intrinsics(left: Any) -> Intrinsics:

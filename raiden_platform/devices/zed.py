@@ -36,6 +36,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.errors import CameraError, ConfigError, DeviceNotFoundError
+from raiden_platform.zed_sdk import sdk_member
 
 logger = logging.getLogger(__name__)
 
@@ -88,9 +89,10 @@ class ZedCamera(Camera):
             )
         self.fps = fps
         self._sl = _import_sdk(name)
-        self._resolution = _member(name, self._sl, "RESOLUTION", resolution)
-        self._depth_mode = _member(name, self._sl, "DEPTH_MODE", depth_mode)
-        self._compression = _member(name, self._sl, "SVO_COMPRESSION_MODE", compression)
+        context = f"ZED camera {name!r}:"
+        self._resolution = sdk_member(self._sl, "RESOLUTION", resolution, context)
+        self._depth_mode = sdk_member(self._sl, "DEPTH_MODE", depth_mode, context)
+        self._compression = sdk_member(self._sl, "SVO_COMPRESSION_MODE", compression, context)
         self._depth_enabled = depth_mode != "NONE"
         self._zed: Any = None
         self._runtime: Any = None
@@ -344,16 +346,6 @@ def _parse_serial(name: str, serial: int | str) -> int:
     if not text.isdigit():
         raise ConfigError(f"ZED camera {name!r}: serial must be a number, not {serial!r}")
     return int(text)
-
-
-def _member(name: str, sl: Any, enum_name: str, member: str) -> Any:
-    """`sl.<enum_name>.<member>`, or a ConfigError listing what this SDK offers."""
-    enum = getattr(sl, enum_name)
-    value = getattr(enum, member, None)
-    if value is None:
-        offered = ", ".join(m.name for m in enum if m.name != "LAST")
-        raise ConfigError(f"ZED camera {name!r}: {enum_name} {member!r} is not one of {offered}")
-    return value
 
 
 def _code_name(code: Any) -> str:
