@@ -119,7 +119,11 @@ class RecordingSession:
             teleop.start()
         try:
             while not self._abort.is_set():
-                if not controls.wait_start(self._abort):
+                try:
+                    if not controls.wait_start(self._abort):
+                        break
+                except Exception as exc:  # e.g. a faulted leader's buttons: end the session
+                    self._fail(exc)
                     break
                 self.outcomes.append(self.record_episode(controls))
         finally:
@@ -187,6 +191,8 @@ class RecordingSession:
                 controls.wait_stop(self._abort)
         except KeyboardInterrupt:  # Ctrl-C: stop cleanly and keep the episode as incomplete
             self._fail(KeyboardInterrupt("interrupted by Ctrl-C"))
+        except Exception as exc:  # e.g. a faulted leader's buttons: a fault like any other
+            self._fail(exc)
         timing = recorder.stop()
         duration = time.monotonic() - began  # robot data only: camera start/stop excluded
         for capture in captures.values():

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +18,14 @@ from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import EpisodeFile
 from raiden_platform.db.states import RecordingState, Verdict
 from raiden_platform.devices import dm_protocol as dm
-from raiden_platform.errors import CameraError
+from raiden_platform.devices.sim_motors import MotorFaults
+from raiden_platform.errors import CameraError, DeviceError
 from raiden_platform.recording import registration
-from raiden_platform.recording.controls import ScriptedControls
+from raiden_platform.recording.controls import OperatorControls, ScriptedControls
 from raiden_platform.recording.episode_writer import verify_manifest
+from raiden_platform.recording.recovery import find_incomplete
 from raiden_platform.recording.session import RecordingSession, next_free_index
-from raiden_platform.rig_devices import open_rig
+from raiden_platform.rig_devices import RigDevices, open_rig
 from tests.fixtures.rows import seed_catalog
 from tests.fixtures.sim_rig_config import small_sim_rig
 
@@ -209,3 +214,109 @@ def test_a_full_disk_stops_the_episode_cleanly_as_incomplete(
     assert session.failure is not None
     kept = json.loads((outcomes[0].directory / "metadata.json").read_text())
     assert kept["complete"] is False and kept["robot_frames"] >= 50  # the chunks that fit
+
+
+def _buttons_that_fault(devices: RigDevices, fault: Callable[[MotorFaults], None],
+                        fault_at: list[float]) -> Callable[[], tuple[bool, bool]]:  # fmt: skip
+    """`devices.handle_buttons`, but once `fault_at` holds a time that has passed, the first
+    read makes the leader's motor 3 misbehave and reads only after the leader has stopped on
+    it. That pins the interleaving where the button read meets the fault before the teleop
+    thread has stopped the episode (the teleop thread, at twice the rate, usually wins)."""
+    (pair,) = devices.config.pairs()
+    leader = devices.arms[pair.leader.name]
+    assert devices.simulator is not None
+    motor = devices.simulator.buses[leader.name].motors[3]
+
+    def read() -> tuple[bool, bool]:
+        if fault_at and time.monotonic() >= fault_at[0] and leader.error is None:
+            fault(motor.faults)
+            deadline = time.monotonic() + 5.0
+            while leader.error is None and time.monotonic() < deadline:
+                time.sleep(0.001)
+        return devices.handle_buttons()
+
+    return read
+
+
+def _over_current(faults: MotorFaults) -> None:
+    faults.status = dm.MotorStatus.OVER_CURRENT
+
+
+def _no_reply(faults: MotorFaults) -> None:
+    faults.no_reply = True
+
+
+@pytest.mark.parametrize(("fault", "described"), [(_over_current, "(over current)"),
+                                                   (_no_reply, "did not answer")])  # fmt: skip
+def test_a_leader_fault_met_by_the_button_read_ends_the_episode_as_incomplete(
+    catalog_sessions: sessionmaker[Session], tmp_path: Path,
+    fault: Callable[[MotorFaults], None], described: str,
+) -> None:  # fmt: skip
+    """The operator's controls read the handle buttons of a leader that has just faulted:
+    the episode stops at once as incomplete, saved and registered, like any other fault."""
+    data_dir = tmp_path / "data"
+    config = small_sim_rig()
+    leader = config.pairs()[0].leader
+    with open_rig(config) as devices:
+        assert devices.simulator is not None
+        simulator = devices.simulator
+        fault_at: list[float] = []
+
+        def prompt(message: str) -> None:
+            if message.startswith("ready"):  # the simulated person starts an episode
+                threading.Timer(0.2, simulator.press, ("top", 0.2)).start()
+            elif message.startswith("recording"):
+                fault_at.append(time.monotonic() + 1.0)
+
+        controls = OperatorControls(_buttons_that_fault(devices, fault, fault_at), None,
+                                    verdict_timeout_s=60.0, on_prompt=prompt)  # fmt: skip
+        session = RecordingSession(devices, data_dir, catalog_sessions, task="pick_cube",
+                                   instruction="", teacher="ada")  # fmt: skip
+        # A regression could leave the episode running: end it, so the test fails, not hangs.
+        watchdog = threading.Timer(20.0, session._fail, (TimeoutError("still recording"),))
+        watchdog.daemon = True
+        watchdog.start()
+        began = time.monotonic()
+        outcomes = session.run(controls)
+        watchdog.cancel()
+        (follower,) = devices.followers()
+        assert follower.error is None  # the healthy follower was taken home
+        assert np.allclose(follower.commanded(), [0, 0, 0, 0, 0, 0, 1.0])
+    assert time.monotonic() - began < 10.0
+    (outcome,) = outcomes
+    assert not outcome.complete and outcome.verdict is Verdict.PENDING
+    assert outcome.stop_reason.startswith(f"fault: arm {leader.name} stopped: motor 3 on bus")
+    assert leader.channel in outcome.stop_reason and described in outcome.stop_reason
+    assert isinstance(session.failure, DeviceError)
+    # Saved on the spot, not left for `raiden recover`: quarantined with its joint chunks
+    # consolidated, the camera stopped and kept, and registered as incomplete.
+    assert outcome.directory.parent == data_dir / "quarantine" / "pick_cube"
+    assert find_incomplete(data_dir) == []
+    assert verify_manifest(outcome.directory) == []
+    kept = json.loads((outcome.directory / "metadata.json").read_text())
+    assert kept["complete"] is False and kept["robot_frames"] > 50  # the second before it
+    with np.load(outcome.directory / "robot_data.npz", allow_pickle=False) as data:
+        assert len(data["timestamps"]) == kept["robot_frames"]
+    assert (outcome.directory / "cameras" / "scene.db3").exists()
+    assert outcome.camera_frames["scene"] > 10
+    with session_scope(catalog_sessions) as db:
+        row = db_episodes.resolve_episode(db, str(outcome.episode_id))
+        assert row.recording_state is RecordingState.INCOMPLETE
+
+
+def test_a_leader_fault_met_by_the_button_read_while_ready_ends_the_session(
+    tmp_path: Path,
+) -> None:
+    """Between episodes nothing is being recorded: the session ends with the fault as its
+    reason and the follower goes home, as after a teleop fault."""
+    with open_rig(small_sim_rig()) as devices:
+        controls = OperatorControls(_buttons_that_fault(devices, _over_current, [0.0]), None)
+        session = RecordingSession(devices, tmp_path / "data", None, task="pick_cube",
+                                   instruction="", teacher="ada")  # fmt: skip
+        assert session.run(controls) == []
+        (follower,) = devices.followers()
+        assert follower.error is None
+        assert np.allclose(follower.commanded(), [0, 0, 0, 0, 0, 0, 1.0])
+    assert isinstance(session.failure, DeviceError)
+    assert "(over current)" in str(session.failure)
+    assert not (tmp_path / "data" / "raw").exists()
