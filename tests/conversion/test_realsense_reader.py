@@ -1,4 +1,5 @@
-"""The RealSense reader on recordings made by the sim camera (the SDK's own recorder)."""
+"""The RealSense reader on recordings made by the sim camera (the SDK's own recorder), and on
+a `.bag` an older SDK recorded (committed as a fixture)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from raiden_platform.devices.camera import RecordingSummary
 from raiden_platform.devices.sim_camera import SimCamera
 from raiden_platform.devices.sim_scene import ARM_COLOURS
 from raiden_platform.errors import EpisodeDataError
+from tests.fixtures.realsense_bag import OLD_BAG, old_bag_sidecar, sha256_of
 
 pytest.importorskip("pyrealsense2")
 
@@ -137,3 +139,44 @@ def test_a_recording_without_frames_counts_zero(tmp_path: Path) -> None:
         assert camera.stop_recording().frames == 0
     assert count_container_frames(path) == {"color": 0, "depth": 0}
     assert list(read_realsense_frames(path, stall_timeout_s=2.0)) == []
+
+
+def test_reads_every_frame_of_a_bag_from_sdk_2_56() -> None:
+    """A ROS1 .bag recorded by pyrealsense2 2.56.5 (tests/fixtures/old_bag), read with the
+    installed SDK: every frame, exactly as pushed into the recorder."""
+    sidecar = old_bag_sidecar()
+    frames = list(read_realsense_frames(OLD_BAG))
+    expected = sidecar["frames"]
+    for stream in ("color", "depth"):
+        got = [f for f in frames if f.stream == stream]
+        assert [f.frame_number for f in got] == [e["frame_number"] for e in expected]
+        # Kept to the nanosecond: the ms value can differ from the pushed one in its last bit.
+        assert [round(f.timestamp_ms * 1e6) for f in got] == [e["timestamp_ns"] for e in expected]
+        assert [f.timestamp_ms for f in got] == pytest.approx(
+            [e["timestamp_ms"] for e in expected], abs=1e-6
+        )
+        assert {f.timestamp_domain for f in got} == {sidecar["timestamp_domain"]}
+        assert [sha256_of(f.data) for f in got] == [e[f"{stream}_sha256"] for e in expected]
+    color = next(f for f in frames if f.stream == "color")
+    depth = next(f for f in frames if f.stream == "depth")
+    size = sidecar["intrinsics"]["color"]
+    height, width = size["height"], size["width"]
+    assert color.data.shape == (height, width, 3) and color.data.dtype == np.uint8
+    assert depth.data.shape == (height, width) and depth.data.dtype == np.uint16
+    assert depth.depth_units == sidecar["depth_units_m"] and color.depth_units is None
+    assert color.png is None  # a .bag stores raw pixels: nothing to keep encoded
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=pytest.fail.Exception,  # "DID NOT RAISE", not some other failure
+    reason="a .bag's frames are not counted (no SQLite): the SDK stops at a damaged chunk "
+    "and the frames after it are lost without an error",
+)
+def test_a_damaged_chunk_in_a_bag_is_not_a_silent_gap(tmp_path: Path) -> None:
+    data = bytearray(OLD_BAG.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside an LZ4 chunk of image messages
+    path = tmp_path / "damaged.bag"
+    path.write_bytes(bytes(data))
+    with pytest.raises(EpisodeDataError, match=r"damaged\.bag"):
+        list(read_realsense_frames(path))
