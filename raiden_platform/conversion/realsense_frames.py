@@ -28,6 +28,7 @@ import numpy.typing as npt
 from raiden_platform.conversion.depth_align import DepthAligner, Extrinsics
 from raiden_platform.conversion.frames import CameraFrame, CameraInfo, ClockKind, Intrinsics
 from raiden_platform.conversion.realsense_reader import (
+    COUNTED_SUFFIXES,
     RealSenseFrame,
     count_container_frames,
     read_realsense_frames,
@@ -95,7 +96,7 @@ class RealSenseReader:
                 f"{self.path}: the RealSense SDK cannot open it: {exc}", path=str(self.path)
             ) from exc
         if "color" not in profiles:
-            empty = self.path.suffix == ".db3" and not any(
+            empty = self.path.suffix in COUNTED_SUFFIXES and not any(
                 count_container_frames(self.path).values()
             )
             problem = "holds no frames" if empty else "has no colour stream"
@@ -117,9 +118,8 @@ class RealSenseReader:
                 f"{self.path}: the recording holds no frames", path=str(self.path)
             )
         clock: ClockKind = "host" if self._first.timestamp_domain in _HOST_DOMAINS else "hardware"
-        expected = (
-            count_container_frames(self.path).get("color") if self.path.suffix == ".db3" else None
-        )
+        counted = self.path.suffix in COUNTED_SUFFIXES
+        expected = count_container_frames(self.path).get("color") if counted else None
         self._info = CameraInfo(
             model=_device_info(rs, device, rs.camera_info.name),
             serial=_device_info(rs, device, rs.camera_info.serial_number),

@@ -3,9 +3,11 @@
 Frames come from pyrealsense2's playback sensors, not its pipeline, which can lose frame 0.
 Every sensor is opened before any is started, and the playback stays paused until all have
 started, so no stream's first frame arrives before its sensor takes frames.
-A `.db3` is a SQLite rosbag2 file, so its image messages can be counted directly: a frame the
-SDK fails to deliver (a corrupt payload ends playback early, silently) is an error, never a
-silent gap. Frames the camera itself dropped show as gaps in `frame_number` instead.
+The image messages a recording holds are counted without the SDK: a `.db3` is a SQLite
+rosbag2 file, and a ROS1 `.bag` lists its messages per connection in its index
+(`rosbag1_index`). A frame the SDK fails to deliver (a corrupt payload ends playback early,
+silently) is then an error, never a silent gap, and playback ends as soon as the last frame is
+in. Frames the camera itself dropped show as gaps in `frame_number` instead.
 """
 
 from __future__ import annotations
@@ -26,11 +28,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from raiden_platform.conversion.rosbag1_index import read_bag_index
 from raiden_platform.errors import EpisodeDataError
 
 logger = logging.getLogger(__name__)
 
 STREAMS = ("color", "depth")
+COUNTED_SUFFIXES = (".db3", ".bag")  # the containers whose frames `count_container_frames` counts
 _END_GRACE_S = 1.0
 # e.g. /device_0/sensor_1/Color_0/image/data/compressed or …/Depth_0/image/data/compressedDepth;
 # a stream's …/Color_0/info topic exists even when it recorded no image.
@@ -57,27 +61,37 @@ class RealSenseFrame:
     png: bytes | None = None  # colour as the container stores it (`rosbag_color`)
 
 
-def count_container_frames(path: Path) -> dict[str, int]:
-    """Image messages per stream ("color", "depth", …) stored in a `.db3` recording."""
-    if path.suffix != ".db3":
-        raise _unreadable(path, "only .db3 (rosbag2 SQLite) recordings can be counted")
-    if not path.is_file():
-        raise _unreadable(path, "no such file")
+def _db3_topic_counts(path: Path) -> list[tuple[str, int]]:
     try:
         uri = f"{path.resolve().as_uri()}?mode=ro"
         with contextlib.closing(sqlite3.connect(uri, uri=True)) as connection:
-            rows = connection.execute(
+            rows: list[tuple[str, int]] = connection.execute(
                 "SELECT topics.name, COUNT(messages.id) FROM topics"
                 " LEFT JOIN messages ON messages.topic_id = topics.id GROUP BY topics.id"
             ).fetchall()
     except sqlite3.Error as exc:
         raise _unreadable(path, f"not a readable rosbag2 file ({exc})") from exc
+    return rows
+
+
+def count_container_frames(path: Path) -> dict[str, int]:
+    """Image messages per stream ("color", "depth", …) stored in a `.db3` recording (its
+    SQLite tables) or a ROS1 `.bag` (its index, which a bag that is unindexed or truncated
+    lacks: EpisodeDataError)."""
+    if path.suffix not in COUNTED_SUFFIXES:
+        raise _unreadable(path, "only .db3 (rosbag2 SQLite) and .bag (ROS1) can be counted")
+    if not path.is_file():
+        raise _unreadable(path, "no such file")
+    if path.suffix == ".db3":
+        rows = _db3_topic_counts(path)
+    else:
+        rows = list(read_bag_index(path).topic_counts().items())
     counts: Counter[str] = Counter()
     for topic, count in rows:
         match = _STREAM_TOPIC.match(topic)
         if match:
             counts[match.group(1).lower()] += count if match.group(2) else 0
-    return dict(counts)
+    return dict(sorted(counts.items()))
 
 
 def _pixels(stream: str, pixel_format: str, data: npt.NDArray[Any]) -> npt.NDArray[Any]:
@@ -192,13 +206,13 @@ def read_realsense_frames(
     queue_size: int = 16,
 ) -> Generator[RealSenseFrame, None, None]:
     """Every frame of `streams` in the recording at `path`, in playback order. For a
-    `.db3`, raises EpisodeDataError at the end unless exactly the frames it holds came
-    back; a playback that delivers nothing for `stall_timeout_s` raises too."""
+    `.db3` or `.bag`, raises EpisodeDataError at the end unless exactly the frames it holds
+    came back; a playback that delivers nothing for `stall_timeout_s` raises too."""
     import pyrealsense2 as rs  # the vendor SDK loads only when a recording is read
 
     if not path.is_file():
         raise _unreadable(path, "no such file")
-    expected = count_container_frames(path) if path.suffix == ".db3" else None
+    expected = count_container_frames(path) if path.suffix in COUNTED_SUFFIXES else None
     try:
         playback = _Playback(rs, path, queue_size, streams)
     except RuntimeError as exc:
@@ -219,8 +233,8 @@ def read_realsense_frames(
                 if playback.error is not None:
                     raise _unreadable(path, f"bad frame: {playback.error}") from None
                 quiet_s = time.monotonic() - last_frame_at
-                # The end: a stopped playback that delivered all the file holds, or (for a
-                # .bag, or a file the SDK gives up on) whose callbacks went quiet.
+                # The end: a stopped playback that delivered all the file holds, or (a file
+                # the SDK gives up on) whose callbacks went quiet.
                 complete = expected is not None and all(
                     delivered[s] >= expected.get(s, 0) for s in streams
                 )

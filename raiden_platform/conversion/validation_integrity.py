@@ -10,6 +10,7 @@ from pathlib import Path
 
 from raiden_platform.atomic_files import sha256_file
 from raiden_platform.conversion.realsense_reader import count_container_frames
+from raiden_platform.conversion.rosbag1_index import chunk_problems, read_bag_index
 from raiden_platform.conversion.svo2_inspector import inspect_svo2
 from raiden_platform.conversion.validation_checks import Finding
 from raiden_platform.conversion.validation_inputs import (
@@ -104,6 +105,14 @@ def _sqlite_problems(path: Path) -> list[str]:
     return [] if rows == [("ok",)] else [f"sqlite integrity_check: {rows[0][0]}"]
 
 
+def _bag_problems(path: Path) -> list[str]:
+    """A ROS1 bag's index is readable and agrees with every chunk's own index records (the
+    compressed messages themselves are only checked by playing them: conversion does)."""
+    if path.stat().st_size == 0:
+        return ["empty file"]
+    return chunk_problems(path, read_bag_index(path))
+
+
 def _container_problems(path: Path) -> tuple[list[str], str]:
     """What is wrong with one container, and what was found when nothing is."""
     try:
@@ -112,18 +121,20 @@ def _container_problems(path: Path) -> tuple[list[str], str]:
             return report.problems, f"{report.frame_count} frames"
         if path.suffix == ".db3":
             problems = _sqlite_problems(path)
-            if problems:  # counting would only repeat the same damage
-                return problems, ""
-            counts = count_container_frames(path)
-            if not counts.get("color"):
-                problems.append("no colour frames")
-            return problems, ", ".join(f"{n} {stream}" for stream, n in counts.items())
-        size = path.stat().st_size  # a .bag: ROS1 bags are not inspected
+        elif path.suffix == ".bag":
+            problems = _bag_problems(path)
+        else:
+            return [f"not a camera container ({path.suffix})"], ""
+        if problems:  # counting would only repeat the same damage
+            return problems, ""
+        counts = count_container_frames(path)
+        if not counts.get("color"):
+            problems.append("no colour frames")
+        return problems, ", ".join(f"{n} {stream}" for stream, n in counts.items())
     except EpisodeDataError as exc:
         return [str(exc)], ""
     except OSError as exc:
         return [f"unreadable ({exc.strerror or exc})"], ""
-    return ([] if size else ["empty file"]), f"{size} bytes (a .bag is only checked non-empty)"
 
 
 def check_containers(inputs: EpisodeInputs) -> Finding:

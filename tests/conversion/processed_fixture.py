@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shutil
 import sqlite3
 import uuid
 from dataclasses import dataclass, field
@@ -25,6 +26,7 @@ from raiden_platform.conversion.align import align
 from raiden_platform.conversion.sync import CameraSync
 from raiden_platform.recording.episode_writer import build_manifest
 from tests.conversion.svo2_files import regular_times, write_svo2
+from tests.fixtures.realsense_bag import OLD_BAG
 
 T0_NS = 1_770_000_000_000_000_000
 PERIOD_NS = 33_333_333
@@ -151,7 +153,7 @@ def _write_raw(raw: Path, data: EpisodeData) -> None:
         elif suffix == ".svo2":
             write_svo2(path, regular_times(n))
         else:
-            path.write_bytes(b"#ROSBAG V2.0\n" + bytes(64))
+            shutil.copyfile(OLD_BAG, path)  # only its index is checked: its frames are its own
     write_manifest(raw)
 
 

@@ -23,7 +23,7 @@ def test_a_bag_from_sdk_2_56_reads_as_recorded() -> None:
         assert reader.unpaired_color == 0 and reader.unpaired_depth == 0
     assert (info.model, info.serial, info.fps) == (sidecar["model"], sidecar["serial"], 30.0)
     assert info.clock == "hardware" and info.has_depth
-    assert info.expected_frames is None  # a .bag's frames cannot be counted without playing it
+    assert info.expected_frames == len(expected)  # counted from the bag's index
     assert info.extra == {"depth_units_m": 0.001, "timestamp_domain": "hardware_clock"}
     assert info.color == Intrinsics(**{**recorded, "coeffs": tuple(recorded["coeffs"])})
     assert sidecar["intrinsics"]["depth"] == recorded  # so depth maps onto colour one to one

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from raiden_platform.conversion import realsense_reader
 from raiden_platform.conversion.realsense_reader import (
     RealSenseFrame,
     count_container_frames,
@@ -21,7 +22,13 @@ from raiden_platform.devices.camera import RecordingSummary
 from raiden_platform.devices.sim_camera import SimCamera
 from raiden_platform.devices.sim_scene import ARM_COLOURS
 from raiden_platform.errors import EpisodeDataError
-from tests.fixtures.realsense_bag import OLD_BAG, old_bag_sidecar, sha256_of
+from tests.fixtures.realsense_bag import (
+    OLD_BAG,
+    miscounted_bag,
+    old_bag_sidecar,
+    sha256_of,
+    unindexed_bag,
+)
 
 pytest.importorskip("pyrealsense2")
 
@@ -127,8 +134,10 @@ def test_a_missing_file_is_a_clear_error(tmp_path: Path) -> None:
         list(read_realsense_frames(tmp_path / "absent.db3"))
     with pytest.raises(EpisodeDataError, match="no such file"):
         count_container_frames(tmp_path / "absent.db3")
-    with pytest.raises(EpisodeDataError, match=r"only \.db3"):
-        count_container_frames(tmp_path / "old.bag")
+    with pytest.raises(EpisodeDataError, match="no such file"):
+        count_container_frames(tmp_path / "absent.bag")
+    with pytest.raises(EpisodeDataError, match=r"only \.db3 \(rosbag2 SQLite\) and \.bag"):
+        count_container_frames(tmp_path / "zed.svo2")
 
 
 def test_a_recording_without_frames_counts_zero(tmp_path: Path) -> None:
@@ -167,16 +176,46 @@ def test_reads_every_frame_of_a_bag_from_sdk_2_56() -> None:
     assert color.png is None  # a .bag stores raw pixels: nothing to keep encoded
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=pytest.fail.Exception,  # "DID NOT RAISE", not some other failure
-    reason="a .bag's frames are not counted (no SQLite): the SDK stops at a damaged chunk "
-    "and the frames after it are lost without an error",
-)
 def test_a_damaged_chunk_in_a_bag_is_not_a_silent_gap(tmp_path: Path) -> None:
+    """The SDK stops at a damaged chunk without a word; the bag's index says how many frames
+    there are, so the ones lost after it are an error."""
     data = bytearray(OLD_BAG.read_bytes())
     data[len(data) // 2] ^= 0xFF  # inside an LZ4 chunk of image messages
     path = tmp_path / "damaged.bag"
     path.write_bytes(bytes(data))
-    with pytest.raises(EpisodeDataError, match=r"damaged\.bag"):
+    n = len(old_bag_sidecar()["frames"])
+    lost = rf"damaged\.bag: the SDK delivered \d+ of {n} color"
+    with pytest.raises(EpisodeDataError, match=lost):
         list(read_realsense_frames(path))
+
+
+def test_a_bag_that_holds_fewer_frames_than_its_index_says(tmp_path: Path) -> None:
+    path = miscounted_bag(tmp_path / "miscounted.bag")
+    n = len(old_bag_sidecar()["frames"])
+    with pytest.raises(EpisodeDataError, match=rf"delivered {n} of {n + 1} color"):
+        list(read_realsense_frames(path))
+
+
+@pytest.mark.parametrize("cut", ["half", "unindexed"])
+def test_a_truncated_bag_is_a_clear_error(cut: str, tmp_path: Path) -> None:
+    path = tmp_path / "cut.bag"
+    if cut == "half":
+        data = OLD_BAG.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    else:
+        unindexed_bag(path)
+    started = time.monotonic()
+    with pytest.raises(EpisodeDataError, match=r"cut\.bag: not a readable ROS1 bag") as error:
+        list(read_realsense_frames(path))
+    assert error.value.path == str(path)
+    assert time.monotonic() - started < 5  # found before playback starts
+
+
+def test_a_whole_bag_ends_when_its_last_frame_is_in(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Counted, a healthy bag needs no quiet spell to end: with a minute of grace, reading it
+    still takes well under that."""
+    monkeypatch.setattr(realsense_reader, "_END_GRACE_S", 60.0)
+    started = time.monotonic()
+    frames = list(read_realsense_frames(OLD_BAG))
+    assert len(frames) == 2 * len(old_bag_sidecar()["frames"])
+    assert time.monotonic() - started < 20

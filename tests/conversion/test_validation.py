@@ -30,6 +30,7 @@ from tests.conversion.processed_fixture import (
     robot_arrays,
     write_episode,
 )
+from tests.fixtures.realsense_bag import COLOR_TOPIC, OLD_BAG, miscounted_bag, unindexed_bag
 
 DEFAULTS = ValidationThresholds()
 
@@ -249,16 +250,43 @@ def test_a_truncated_container(tmp_path: Path, camera: str, suffix: str, expecte
     assert check.measured_value == 1.0
 
 
-def test_a_bag_is_only_checked_for_size(tmp_path: Path) -> None:
+def _emptied(bag: Path) -> None:
+    bag.write_bytes(b"")
+
+
+def _cut_in_half(bag: Path) -> None:
+    bag.write_bytes(OLD_BAG.read_bytes()[: OLD_BAG.stat().st_size // 2])
+
+
+def _unindexed(bag: Path) -> None:
+    unindexed_bag(bag)
+
+
+def _miscounted(bag: Path) -> None:
+    miscounted_bag(bag)
+
+
+@pytest.mark.parametrize(("damage", "expected"), [
+    (_emptied, "cameras/left_wrist.bag: empty file"),
+    (_cut_in_half, "left_wrist.bag: not a readable ROS1 bag: the index is said to start"),
+    (_unindexed, "left_wrist.bag: not a readable ROS1 bag: unindexed"),
+    (_miscounted, "cameras/left_wrist.bag: chunk 1 of 6 (byte 4117): messages in its index"
+                  f" data records differ from the bag's index: {COLOR_TOPIC} 2, not 3"),
+])  # fmt: skip
+def test_a_bag_is_checked_by_its_index(
+    tmp_path: Path, damage: Callable[[Path], None], expected: str
+) -> None:
     data = episode_data()
     data.containers = {"scene": ".db3", "left_wrist": ".bag"}
     paths = write_episode(tmp_path, data)
     check = _validate(paths).result("container_integrity")
-    assert check.passed and "only checked non-empty" in check.message
-    (paths.raw / "cameras" / "left_wrist.bag").write_bytes(b"")
+    assert check.passed and "cameras/left_wrist.bag: 12 color, 12 depth" in check.message
+    damage(paths.raw / "cameras" / "left_wrist.bag")
     recommit_raw(paths)
-    check = _validate(paths).result("container_integrity")
-    assert not check.passed and "cameras/left_wrist.bag: empty file" in check.message
+    report = _validate(paths)
+    assert _failed(report) == {"container_integrity"}
+    check = report.result("container_integrity")
+    assert expected in check.message and check.measured_value == 1.0
 
 
 def test_missing_lowdim_fails_the_checks_that_need_it(tmp_path: Path) -> None:
