@@ -3,9 +3,11 @@
 Records one episode on the simulated rig (three 640x480 cameras at 30 fps, `config/rig.sim.toml`),
 then, side by side in one run:
 
-1. end to end: `convert_episode` in a child process (wall time, peak RSS), as configured by
-   default (colour PNGs the recording stores are written as they are) and re-encoding every
-   colour frame (`keep_source_png=False`);
+1. end to end: `convert_episode` in a child process (wall time, peak RSS), three ways:
+   as configured by default (PNGs the recording stores are written as they are where nothing
+   changes them); with depth re-encoded as a real D4xx's depth must be (it is not registered
+   to colour: decoded, aligned, encoded; the alignment's own cost is not in this figure, the
+   sim's depth needs none); and re-encoding everything (`keep_source_png=False`);
 2. ceiling: `cv2.imencode` of the same episode's frames (a sample decoded into memory first)
    with the same PNG parameters, on every core, in a tight loop;
 3. upstream: the upstream converter's strategy on the same frames: sequential, colour with
@@ -20,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import sqlite3
 import subprocess
 import sys
@@ -85,35 +86,38 @@ def record(work: Path, duration_s: float, noisy: bool) -> Path:
 
 
 _CHILD = """
-import json, sys, time
+import json, resource, sys, time
 from pathlib import Path
 from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode
+from raiden_platform.conversion.realsense_frames import RealSenseReader
+raw, out, max_gap_ms, mode = Path(sys.argv[1]), Path(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+if mode == "depth":  # as if depth were not registered to colour (a real D4xx)
+    RealSenseReader._depth_png_is_output = lambda self, depth: False
 started = time.perf_counter()
 # A loaded 2-core VM can stall the recorder past the 50 ms gap check; speed is measured here.
-options = ConversionOptions(max_robot_gap_ms=float(sys.argv[3]), keep_source_png=sys.argv[4] == "1")
-result = convert_episode(Path(sys.argv[1]), Path(sys.argv[2]), options, force=True)
-print(json.dumps({"seconds": time.perf_counter() - started, "grid_frames": result.frames}))
+options = ConversionOptions(max_robot_gap_ms=max_gap_ms, keep_source_png=mode != "none")
+result = convert_episode(raw, out, options, force=True)
+print(json.dumps({"seconds": time.perf_counter() - started, "grid_frames": result.frames,
+                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
+#: End-to-end variants: (child mode, what it shows).
+VARIANTS = {
+    "kept": "default: stored PNGs written as they are where unchanged",
+    "depth": "depth re-encoded, as a D4xx's (alignment cost not included)",
+    "none": "everything re-encoded (keep_source_png = false)",
+}
 
-def end_to_end(raw: Path, out: Path, max_gap_ms: float, keep_source_png: bool) -> dict[str, float]:
+
+def end_to_end(raw: Path, out: Path, max_gap_ms: float, mode: str) -> dict[str, float]:
     child = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            _CHILD,
-            str(raw),
-            str(out),
-            str(max_gap_ms),
-            "1" if keep_source_png else "0",
-        ],
+        [sys.executable, "-c", _CHILD, str(raw), str(out), str(max_gap_ms), mode],
         capture_output=True,
         text=True,
     )
     if child.returncode:
         sys.exit(f"conversion failed: {child.stderr.strip().splitlines()[-1]}")
-    measured = json.loads(child.stdout.strip().splitlines()[-1])
-    measured["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    measured: dict[str, float] = json.loads(child.stdout.strip().splitlines()[-1])
     return measured
 
 
@@ -297,11 +301,11 @@ def main() -> None:
         work = args.work or Path(tmp)
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
-        ours = end_to_end(raw, work / "processed" / "0000", args.max_gap_ms, True)
-        sync = sync_figures(raw, work / "processed" / "0000")
-        reencoded = end_to_end(raw, work / "processed-reencoded" / "0000", args.max_gap_ms, False)
-        ours_pairs_per_s = frames / ours["seconds"]
-        reencoded_pairs_per_s = frames / reencoded["seconds"]
+        runs = {
+            mode: end_to_end(raw, work / f"processed-{mode}" / "0000", args.max_gap_ms, mode)
+            for mode in VARIANTS
+        }
+        sync = sync_figures(raw, work / "processed-kept" / "0000")
         pairs = load_sample(raw, args.sample)
         ceiling_pairs_per_s = ceiling(pairs, rounds=2)
         fair_pairs_per_s = decode_encode_ceiling(_payloads(raw, args.sample), rounds=2)
@@ -312,34 +316,28 @@ def main() -> None:
         f"PNG params {png_params()}"
     )
     print(
-        f"end to end: {ours['seconds']:.1f} s, {ours_pairs_per_s:.1f} pairs/s, "
-        f"peak RSS {ours['peak_rss_mb']:.0f} MB, {ours['grid_frames']} grid frames"
+        f"ceilings ({os.cpu_count()} threads): encode only {ceiling_pairs_per_s:.1f} pairs/s, "
+        f"decode + encode {fair_pairs_per_s:.1f} pairs/s; upstream strategy "
+        f"{upstream_s * 1e3:.1f} ms per pair = {1 / upstream_s:.1f} pairs/s"
     )
+    for mode, what in VARIANTS.items():
+        run = runs[mode]
+        rate = frames / run["seconds"]
+        print(
+            f"end to end, {what}: {run['seconds']:.1f} s, {rate:.1f} pairs/s; "
+            f"/ encode ceiling {rate / ceiling_pairs_per_s:.2f} (target >= 0.80), "
+            f"/ decode+encode {rate / fair_pairs_per_s:.2f}, "
+            f"x upstream {rate * upstream_s:.2f} (target >= 3)"
+        )
     print(
-        f"end to end, re-encoding colour: {reencoded['seconds']:.1f} s, "
-        f"{reencoded_pairs_per_s:.1f} pairs/s (stored PNGs kept: "
-        f"{ours_pairs_per_s / reencoded_pairs_per_s:.2f}x faster)"
+        f"peak RSS of the conversion process: {max(r['peak_rss_mb'] for r in runs.values()):.0f}"
+        f" MB (target <= 1.5 GB), {runs['kept']['grid_frames']} grid frames"
     )
     print(
         f"sync: cam-to-cam |error| p99 {sync['sync_p99_ms']:.2f} ms, max {sync['sync_max_ms']:.2f}"
         f" ms (targets 5 ms, half a period); timestamps vs true capture p99 "
         f"{sync['stamp_p99_ms']:.2f} ms, max {sync['stamp_max_ms']:.2f} ms "
         f"({sync['stamp_samples']:.0f} frames); {sync['dropped_slots']:.0f} grid slots dropped"
-    )
-    print(
-        f"encoder ceiling ({os.cpu_count()} threads): {ceiling_pairs_per_s:.1f} pairs/s; "
-        f"end to end / ceiling = {ours_pairs_per_s / ceiling_pairs_per_s:.2f} (target >= 0.80);"
-        f" re-encoding colour: {reencoded_pairs_per_s / ceiling_pairs_per_s:.2f}"
-    )
-    print(
-        f"decode + encode ceiling: {fair_pairs_per_s:.1f} pairs/s; end to end / that = "
-        f"{ours_pairs_per_s / fair_pairs_per_s:.2f}; re-encoding colour: "
-        f"{reencoded_pairs_per_s / fair_pairs_per_s:.2f}"
-    )
-    print(
-        f"upstream strategy: {upstream_s * 1e3:.1f} ms per pair = {1 / upstream_s:.1f} pairs/s; "
-        f"ours / upstream = {ours_pairs_per_s * upstream_s:.2f}x (target >= 3x); re-encoding "
-        f"colour: {reencoded_pairs_per_s * upstream_s:.2f}x"
     )
     print("PNG parameters (one thread, ms and KB per image):")
     for row in table:

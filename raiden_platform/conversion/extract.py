@@ -89,6 +89,14 @@ def _encode_color(
     return _encode(path, frame.color, True, compression, rotate)
 
 
+def _encode_depth(
+    path: Path, frame: CameraFrame, compression: int, rotate: bool
+) -> tuple[int, str]:
+    depth = frame.depth_mm  # decodes a kept PNG here, on a pool thread
+    assert depth is not None
+    return _encode(path, depth, False, compression, rotate)
+
+
 def _write(path: Path, data: bytes) -> tuple[int, str]:
     path.write_bytes(data)
     return len(data), hashlib.sha256(data).hexdigest()
@@ -121,8 +129,9 @@ def extract_camera(
     progress: Callable[[int], None] | None = None,
 ) -> ExtractedCamera:
     """Every frame of `reader` written under `scratch_dir` (see the module doc). With
-    `keep_source_png`, a colour frame the recording stores as a lossless 8-bit RGB PNG is
-    written as stored unless it must be rotated (same pixels, no decode and no encode)."""
+    `keep_source_png`, a frame the reader kept as the recording's PNG (`color_png`,
+    `depth_png`: already our output format) is written as stored unless it must be rotated
+    (same pixels, no decode and no encode)."""
     started = time.perf_counter()
     (scratch_dir / COLOR).mkdir(parents=True, exist_ok=True)
     (scratch_dir / DEPTH).mkdir(parents=True, exist_ok=True)
@@ -197,8 +206,10 @@ def _read_all(
         for position, frame in enumerate(reader.frames()):
             _check_shape(camera, reader, frame, info)
             name = frame_file(position)
+            # A stored PNG that needs no change is the output file (same pixels, no codec).
+            kept = encoding.keep_source_png and not encoding.rotate
             color_path = scratch_dir / COLOR / name
-            if frame.color_png is not None and encoding.keep_source_png and not encoding.rotate:
+            if kept and frame.color_png is not None:
                 color_files.append(bounded.submit(_write, color_path, frame.color_png))
             else:
                 color_files.append(
@@ -207,22 +218,24 @@ def _read_all(
                     )
                 )
             if info.has_depth:
-                depth = frame.depth_mm
-                if depth is None:  # keep the frame; its depth is all "invalid"
-                    without_depth += 1
+                depth_path = scratch_dir / DEPTH / name
+                if kept and frame.depth_png is not None:
+                    depth_files.append(bounded.submit(_write, depth_path, frame.depth_png))
+                elif frame.depth is None and frame.depth_png is None:
+                    without_depth += 1  # keep the frame; its depth is all "invalid"
                     if blank is None:
                         blank = np.zeros((info.color.height, info.color.width), np.uint16)
-                    depth = blank
-                depth_files.append(
-                    bounded.submit(
-                        _encode,
-                        scratch_dir / DEPTH / name,
-                        depth,
-                        False,
-                        encoding.compression,
-                        encoding.rotate,
+                    depth_files.append(
+                        bounded.submit(
+                            _encode, depth_path, blank, False, encoding.compression, False
+                        )
                     )
-                )
+                else:
+                    depth_files.append(
+                        bounded.submit(
+                            _encode_depth, depth_path, frame, encoding.compression, encoding.rotate
+                        )
+                    )
             times.append(frame.timestamp_ns)
             numbers.append(frame.frame_number)
             if progress is not None:
@@ -232,7 +245,8 @@ def _read_all(
 
 def _check_shape(camera: str, reader: CameraReader, frame: CameraFrame, info: CameraInfo) -> None:
     size = (info.color.height, info.color.width)
-    if frame.color_size != size or (frame.depth_mm is not None and frame.depth_mm.shape != size):
+    depth_size = frame.depth_size
+    if frame.color_size != size or (depth_size is not None and depth_size != size):
         raise EpisodeDataError(
             f"camera {camera!r}: frame {frame.frame_number} is {frame.color_size}, the "
             f"stream says {size}",

@@ -44,10 +44,15 @@ class CameraFrame:
     frame_number: int  # the camera's own counter; gaps are frames the camera dropped
     timestamp_ns: int  # on the clock `CameraInfo.clock` names
     pixels: npt.NDArray[np.uint8] | None  # H x W x 3 RGB; None when only `color_png` is held
-    depth_mm: npt.NDArray[np.uint16] | None  # H x W, aligned to colour; 0 = invalid
+    #: H x W uint16 millimetres aligned to colour, 0 = invalid; None when the frame has no
+    #: depth, or when only `depth_png` is held.
+    depth: npt.NDArray[np.uint16] | None
     #: The colour image as the recording stores it: an 8-bit RGB PNG, lossless, so it can be
     #: written out as is (RealSense `.db3`); None when the reader decoded it.
     color_png: bytes | None = None
+    #: The same for depth, kept only when the stored PNG already is the output: 16-bit
+    #: millimetres on the colour grid (depth registered to colour, 1 mm units).
+    depth_png: bytes | None = None
 
     @property
     def color(self) -> npt.NDArray[np.uint8]:
@@ -58,6 +63,27 @@ class CameraFrame:
 
         assert self.color_png is not None, "a frame holds pixels or a PNG"
         return np.ascontiguousarray(decode_png(self.color_png, rgb=True), dtype=np.uint8)
+
+    @property
+    def depth_mm(self) -> npt.NDArray[np.uint16] | None:
+        """H x W uint16 millimetres (decoded from `depth_png` when the reader kept it
+        encoded), or None for a frame without depth."""
+        if self.depth is not None or self.depth_png is None:
+            return self.depth
+        from raiden_platform.conversion.writers import decode_png
+
+        return np.asarray(decode_png(self.depth_png, rgb=False), dtype=np.uint16)
+
+    @property
+    def depth_size(self) -> tuple[int, int] | None:
+        """(height, width) of the depth image without decoding it; None without depth."""
+        if self.depth is not None:
+            return self.depth.shape[0], self.depth.shape[1]
+        if self.depth_png is None:
+            return None
+        from raiden_platform.conversion.writers import png_depth_size
+
+        return png_depth_size(self.depth_png)
 
     @property
     def color_size(self) -> tuple[int, int]:

@@ -7,10 +7,11 @@ depth (counted), and a depth frame without a colour frame is dropped (counted). 
 then mapped onto the colour image's pixel grid with the recording's intrinsics and
 extrinsics, and converted to millimetres.
 
-Where a `.db3` stores colour as 8-bit RGB PNG (the 2.59 recorder does), colour frames come
-straight from the container, still encoded (`rosbag_color`), and only depth is played back:
-the stored PNG can be written out as is (`CameraFrame.color_png`), and is decoded only if
-something needs the pixels.
+Where a `.db3` stores its frames as PNG (the 2.59 recorder does), they come straight from
+the container (`rosbag_frames`) instead of the SDK's playback: colour still encoded, so it
+can be written out as is (`CameraFrame.color_png`) and is decoded only if something needs
+the pixels; depth likewise (`CameraFrame.depth_png`) when alignment would not change it
+(depth registered to colour, 1 mm units), else decoded here and aligned.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from raiden_platform.conversion.realsense_reader import (
     count_container_frames,
     read_realsense_frames,
 )
-from raiden_platform.conversion.rosbag_color import read_container_color, stores_rgb_png
+from raiden_platform.conversion.rosbag_frames import png_streams, read_container_frames
+from raiden_platform.conversion.writers import MILLIMETRE, decode_png, png_depth_size
 from raiden_platform.errors import EpisodeDataError
 
 logger = logging.getLogger(__name__)
@@ -135,19 +137,19 @@ class RealSenseReader:
         )
 
     def _read_frames(self, has_depth: bool) -> Generator[RealSenseFrame, None, None]:
-        """Colour and depth frames in timestamp order (see the module doc)."""
-        if not stores_rgb_png(self.path):
-            yield from read_realsense_frames(self.path)
-            return
-        colors = read_container_color(self.path)
-        if not has_depth:
-            yield from colors
-            return
-        depths = read_realsense_frames(self.path, streams=("depth",))
+        """Colour and depth frames in timestamp order: from the container where it stores
+        them as PNG, from the SDK's playback otherwise (see the module doc)."""
+        wanted = ("color", "depth") if has_depth else ("color",)
+        stored = png_streams(self.path)
+        sources = [read_container_frames(self.path, s) for s in wanted if s in stored]
+        played = tuple(s for s in wanted if s not in stored)
+        if played:
+            sources.append(read_realsense_frames(self.path, streams=played))
         try:
-            yield from heapq.merge(colors, depths, key=lambda frame: frame.timestamp_ms)
+            yield from heapq.merge(*sources, key=lambda frame: frame.timestamp_ms)
         finally:
-            depths.close()  # stops the SDK playback when the reader is closed early
+            for source in sources:
+                source.close()  # stops an SDK playback when the reader is closed early
 
     @staticmethod
     def _read_depth_units(rs: Any, device: Any) -> float:
@@ -200,15 +202,46 @@ class RealSenseReader:
 
     def _camera_frame(self, color: RealSenseFrame, depth: RealSenseFrame | None) -> CameraFrame:
         depth_mm: npt.NDArray[np.uint16] | None = None
-        if depth is not None and depth.data is not None and self._aligner is not None:
-            depth_mm = self._aligner.align(depth.data.astype(np.uint16, copy=False))
+        depth_png: bytes | None = None
+        if depth is not None and self._aligner is not None:
+            if self._depth_png_is_output(depth):
+                depth_png = depth.png
+            else:
+                raw = depth.data if depth.data is not None else self._decode_depth(depth)
+                depth_mm = self._aligner.align(raw.astype(np.uint16, copy=False))
         return CameraFrame(
             frame_number=color.frame_number,
             timestamp_ns=round(color.timestamp_ms * 1_000_000),
             pixels=None if color.data is None else color.data.astype(np.uint8, copy=False),
-            depth_mm=depth_mm,
+            depth=depth_mm,
             color_png=color.png,
+            depth_png=depth_png,
         )
+
+    def _depth_png_is_output(self, depth: RealSenseFrame) -> bool:
+        """A stored depth PNG is already the output when alignment changes nothing: depth
+        registered to colour, in millimetres (then `CameraFrame.depth_png` carries it)."""
+        return (
+            depth.png is not None
+            and self._aligner is not None
+            and self._aligner.is_passthrough
+            and self._depth_units == MILLIMETRE
+            and png_depth_size(depth.png) == (self.info.color.height, self.info.color.width)
+        )
+
+    def _decode_depth(self, depth: RealSenseFrame) -> npt.NDArray[np.uint16]:
+        """The raw depth of a frame the container stores as a 16-bit PNG (cv2 releases the
+        GIL, so the cameras' readers decode in parallel)."""
+        try:
+            image = decode_png(depth.png or b"", rgb=False)
+            if image.dtype != np.uint16 or image.ndim != 2:
+                raise ValueError(f"a {image.dtype} image of shape {image.shape}, not 16-bit")
+        except ValueError as exc:
+            raise EpisodeDataError(
+                f"{self.path}: depth frame {depth.frame_number} is damaged: {exc}",
+                path=str(self.path),
+            ) from None
+        return image.view(np.uint16)
 
     def close(self) -> None:
         if self._frames is not None:

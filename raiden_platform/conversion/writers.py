@@ -57,19 +57,28 @@ def decode_png(data: bytes, *, rgb: bool) -> npt.NDArray[np.generic]:
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_RGB_TRUECOLOUR = 2  # PNG colour type for 8-bit-per-channel RGB without alpha
+_GREY, _RGB = 0, 2  # PNG colour types: greyscale, and truecolour without alpha
+
+
+def _png_size(data: bytes, bit_depth: int, colour_type: int) -> tuple[int, int] | None:
+    if len(data) < 33 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        return None
+    width, height = struct.unpack(">II", data[16:24])
+    if (data[24], data[25]) != (bit_depth, colour_type):
+        return None
+    return height, width
 
 
 def png_rgb_size(data: bytes) -> tuple[int, int] | None:
     """(height, width) when `data` starts like an 8-bit RGB PNG (our colour output format),
     else None. Reads only the IHDR header."""
-    if len(data) < 33 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
-        return None
-    width, height = struct.unpack(">II", data[16:24])
-    bit_depth, colour_type = data[24], data[25]
-    if bit_depth != 8 or colour_type != _RGB_TRUECOLOUR:
-        return None
-    return height, width
+    return _png_size(data, 8, _RGB)
+
+
+def png_depth_size(data: bytes) -> tuple[int, int] | None:
+    """(height, width) when `data` starts like a 16-bit greyscale PNG (our depth output
+    format), else None. Reads only the IHDR header."""
+    return _png_size(data, 16, _GREY)
 
 
 def check_png_chunks(data: bytes) -> None:

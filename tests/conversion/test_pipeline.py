@@ -246,28 +246,32 @@ def test_interpolated_joints_are_within_a_milliradian_of_ground_truth(
             assert error.max() < 1e-3, (block, column, error.max())
 
 
-def _stored_color_pngs(recording: Path) -> set[str]:
+def _stored_pngs(recording: Path, topic: str) -> set[str]:
     import hashlib
     import sqlite3
 
     with sqlite3.connect(recording) as db:
         payloads = [row[0] for row in db.execute(
             "SELECT m.data FROM messages m JOIN topics t ON t.id = m.topic_id"
-            " WHERE t.name LIKE '%Color_0/image/data/compressed'")]  # fmt: skip
+            " WHERE t.name LIKE ?", (f"%{topic}",))]  # fmt: skip
     db.close()
     return {hashlib.sha256(p[p.find(b"\x89PNG") :]).hexdigest() for p in payloads}
 
 
-def test_stored_colour_pngs_are_written_as_they_are_unless_turned(
+def test_stored_pngs_are_written_as_they_are_unless_turned(
     converted: tuple[Path, Path], tmp_path: Path
 ) -> None:
+    """The sim cameras' depth is registered to colour in 1 mm units, so both stored PNGs are
+    the output; the upside-down camera's must be decoded, turned and encoded."""
     raw, out = converted
     manifest = Manifest.model_validate_json((out / layout.MANIFEST_FILE).read_text())
     written = {e.path: e.sha256 for e in manifest.files}
-    for camera, kept in (("scene", True), ("right_wrist", False)):  # right_wrist is turned
-        stored = _stored_color_pngs(raw / "cameras" / f"{camera}.db3")
-        ours = {sha for path, sha in written.items() if path.startswith(f"rgb/{camera}/")}
-        assert (ours <= stored) is kept and (not ours & stored) is not kept
+    topics = {"rgb": "Color_0/image/data/compressed", "depth": "Depth_0/image/data/compressedDepth"}
+    for kind, topic in topics.items():
+        for camera, kept in (("scene", True), ("right_wrist", False)):  # right_wrist is turned
+            stored = _stored_pngs(raw / "cameras" / f"{camera}.db3", topic)
+            ours = {sha for path, sha in written.items() if path.startswith(f"{kind}/{camera}/")}
+            assert ours and (ours <= stored) is kept and (not ours & stored) is not kept
     # Re-encoding instead gives other bytes, the same pixels, and another content address.
     again = tmp_path / "processed" / raw.parent.name / raw.name
     result = convert_episode(raw, again, ConversionOptions(keep_source_png=False))
@@ -276,8 +280,9 @@ def test_stored_colour_pngs_are_written_as_they_are_unless_turned(
         != json.loads((out / layout.METADATA_FILE).read_text())["conversion_key"]
     )
     for frame in (0, 7):
-        name = layout.frame_file(frame)
-        kept_png = out / layout.RGB_DIR / "scene" / name
-        encoded = again / layout.RGB_DIR / "scene" / name
-        assert kept_png.read_bytes() != encoded.read_bytes()
-        np.testing.assert_array_equal(_load_png(kept_png), _load_png(encoded))
+        for kind in (layout.RGB_DIR, layout.DEPTH_DIR):
+            name = layout.frame_file(frame)
+            kept_png = out / kind / "scene" / name
+            encoded = again / kind / "scene" / name
+            assert kept_png.read_bytes() != encoded.read_bytes()
+            np.testing.assert_array_equal(_load_png(kept_png), _load_png(encoded))
