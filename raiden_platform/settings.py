@@ -47,7 +47,7 @@ class Settings(BaseSettings):
     # Conversion (`raiden convert` and the flows): PNG level, ZED depth, and the checks.
     png_compression: int = Field(default=1, ge=0, le=9, description="PNG zlib level (lossless)")
     keep_source_png: bool = Field(
-        default=True, description="write colour PNGs a recording stores (lossless) as they are"
+        default=True, description="write PNGs a recording stores as they are where unchanged"
     )
     encode_threads: int = Field(default=0, ge=0, description="PNG encoder threads; 0 = cores")
     zed_depth_mode: str = Field(default="NEURAL", description="ZED SDK depth mode for conversion")

@@ -55,7 +55,7 @@ ProgressCallback = Callable[[str, int], None]
 class ConversionOptions:
     missing_policy: MissingPolicy = MissingPolicy.DROP
     png_compression: int = 1
-    #: Write colour PNGs the recording already stores (lossless, 8-bit RGB) as they are.
+    #: Write PNGs the recording stores as they are where nothing changes them (lossless).
     keep_source_png: bool = True
     encode_threads: int = 0  # 0 = one per core
     max_robot_gap_ms: float = 50.0
