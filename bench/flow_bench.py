@@ -19,6 +19,7 @@ then, side by side in one process and alternating (these machines are noisy):
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import shutil
@@ -180,6 +181,8 @@ def main() -> None:
     args = parser.parse_args()
     for _attempt in range(3):  # a loaded machine can stall the recorder past the gap limit
         work = Path(tempfile.mkdtemp(prefix="flow-bench-", dir=args.work))
+        if args.work is None:  # a few GB of recordings and outputs: gone when the bench ends
+            atexit.register(shutil.rmtree, work, ignore_errors=True)
         env = record(work, args.duration)
         if usable(work):
             break
