@@ -52,17 +52,24 @@ def _raiden(env: dict[str, str], *args: str) -> None:
     )
 
 
+def bench_env(work: Path) -> dict[str, str]:
+    """The environment of a bench's own data dir and SQLite database under `work`."""
+    return {
+        **os.environ,
+        "RAIDEN_DATA_DIR": str(work / "data"),
+        "RAIDEN_DATABASE_URL": f"sqlite:///{work / 'bench.db'}",
+    }
+
+
 def record(work: Path, duration_s: float, noisy: bool) -> Path:
+    """One episode of `duration_s` on the simulated rig (its cameras with sensor noise if
+    `noisy`) into `work`'s data dir; returns the raw episode's directory."""
     rig = ROOT / "config" / "rig.sim.toml"
     if noisy:  # real cameras' frames are noisy, which makes every codec slower
         rig = work / "rig.noisy.toml"
         text = (ROOT / "config" / "rig.sim.toml").read_text()
         rig.write_text(text.replace("[[cameras]]\n", "[[cameras]]\nsensor_noise = true\n"))
-    env = {
-        **os.environ,
-        "RAIDEN_DATA_DIR": str(work / "data"),
-        "RAIDEN_DATABASE_URL": f"sqlite:///{work / 'bench.db'}",
-    }
+    env = bench_env(work)
     _raiden(env, "db", "upgrade")
     _raiden(env, "task", "add", "bench", "-i", "benchmark episode")
     _raiden(env, "teacher", "add", "bench")

@@ -1,8 +1,9 @@
 """Processing-flow benchmark: what Prefect orchestration costs on top of the work, and what the
 upload path costs against plain boto3.
 
-Records one episode on the simulated rig (three 640x480 cameras at 30 fps, --duration s),
-then, side by side in one process and alternating (these machines are noisy):
+Records one episode on the simulated rig (three 640x480 cameras at 30 fps, --duration s; with
+sensor noise, as the conversion bench, so frames cost what a real camera's cost), then, side
+by side in one process and alternating (these machines are noisy):
 
 1. pure: `convert_episode` + `validate_episode` + `upload_tree` (local store), plain calls;
 2. flow: `process_episode(reconvert=True)` against a Prefect API started once beforehand
@@ -36,22 +37,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-
-def _raiden(env: dict[str, str], *args: str) -> None:
-    subprocess.run([sys.executable, "-m", "raiden_platform.cli", *args], env=env, check=True,
-                   stdout=subprocess.DEVNULL)  # fmt: skip
-
-
-def record(work: Path, duration_s: float) -> dict[str, str]:
-    env = {**os.environ, "RAIDEN_DATA_DIR": str(work / "data"),
-           "RAIDEN_DATABASE_URL": f"sqlite:///{work / 'bench.db'}"}  # fmt: skip
-    _raiden(env, "db", "upgrade")
-    _raiden(env, "task", "add", "bench", "-i", "benchmark episode")
-    _raiden(env, "teacher", "add", "bench")
-    _raiden(env, "record", "--rig", str(ROOT / "config" / "rig.sim.toml"), "--task", "bench",
-            "--teacher", "bench", "--episodes", "1", "--duration", str(duration_s),
-            "--verdict", "success")  # fmt: skip
-    return env
+from conversion_bench import bench_env, record  # noqa: E402  (bench/ is on sys.path)
 
 
 def usable(work: Path) -> bool:
@@ -178,12 +164,14 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=30.0)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--work", type=Path, default=None, help="keep files under this dir")
+    parser.add_argument("--clean", action="store_true", help="record without sensor noise")
     args = parser.parse_args()
     for _attempt in range(3):  # a loaded machine can stall the recorder past the gap limit
         work = Path(tempfile.mkdtemp(prefix="flow-bench-", dir=args.work))
         if args.work is None:  # a few GB of recordings and outputs: gone when the bench ends
             atexit.register(shutil.rmtree, work, ignore_errors=True)
-        env = record(work, args.duration)
+        record(work, args.duration, noisy=not args.clean)
+        env = bench_env(work)
         if usable(work):
             break
     else:
