@@ -86,15 +86,24 @@ def _encode_color(
     path: Path, frame: CameraFrame, compression: int, rotate: bool
 ) -> tuple[int, str]:
     # On a pool thread: decoding a kept PNG (`frame.color`) runs in parallel too.
-    return _encode(path, frame.color, True, compression, rotate)
+    return _encode(path, _decoded(frame, "colour", lambda: frame.color), True, compression, rotate)
 
 
 def _encode_depth(
     path: Path, frame: CameraFrame, compression: int, rotate: bool
 ) -> tuple[int, str]:
-    depth = frame.depth_mm  # decodes a kept PNG here, on a pool thread
+    depth = _decoded(frame, "depth", lambda: frame.depth_mm)  # a kept PNG is decoded here
     assert depth is not None
     return _encode(path, depth, False, compression, rotate)
+
+
+def _decoded(frame: CameraFrame, kind: str, decode: Callable[[], Any]) -> Any:
+    try:
+        return decode()
+    except ValueError as exc:  # the recording's PNG does not decode: its path is added above
+        raise EpisodeDataError(
+            f"frame {frame.frame_number}: its {kind} PNG does not decode ({exc})", path=""
+        ) from None
 
 
 def _write(path: Path, data: bytes) -> tuple[int, str]:
@@ -161,6 +170,7 @@ def extract_camera(
         raise
     if not times:
         raise EpisodeDataError(f"camera {camera!r}: the recording holds no frames", path="")
+    wait(color_files + depth_files)  # all written (or failed) before the first error is raised
     index = {
         COLOR: [list(f.result()) for f in color_files],
         DEPTH: [list(f.result()) for f in depth_files],

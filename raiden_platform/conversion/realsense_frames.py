@@ -178,7 +178,7 @@ class RealSenseReader:
                     colors.popleft()
                     self.unpaired_color += 1
                     yield c, None
-            # Playback interleaves the streams; a long run of colour means depth is gone.
+            # Streams arrive merged by timestamp; a long run of colour means depth is gone.
             while len(colors) > _PAIRING_BACKLOG or (colors and not self.info.has_depth):
                 self.unpaired_color += self.info.has_depth
                 yield colors.popleft(), None

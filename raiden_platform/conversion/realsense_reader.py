@@ -58,7 +58,7 @@ class RealSenseFrame:
     timestamp_domain: str  # "hardware_clock", "system_time" or "global_time"
     data: npt.NDArray[np.uint8] | npt.NDArray[np.uint16] | None  # None: only `png` is held
     depth_units: float | None = None
-    png: bytes | None = None  # colour as the container stores it (`rosbag_color`)
+    png: bytes | None = None  # the frame as the container stores it (`rosbag_frames`)
 
 
 def _db3_topic_counts(path: Path) -> list[tuple[str, int]]:

@@ -12,9 +12,11 @@ librealsense's rosbag2 recorder stores every frame as a lossless PNG, next to a
   playback takes for the same frame (it also spares the playback thread's copies); where
   depth is registered to colour in 1 mm units it too is the output as stored.
 
-Every payload has its chunk CRCs checked, so a damaged frame is an error naming the file and
-frame, never a copied file. The values are those the SDK's playback reports for the same
-frames (tests compare them).
+Every payload has its chunk CRCs checked, so bytes damaged after the recorder wrote them are
+an error naming the file and frame, never a copied file (a CRC cannot vouch for data the
+encoder itself got wrong; only decoding can, and that is what keeping saves). Timestamps must
+not go back within a stream, which the merge of the streams relies on. The values are those
+the SDK's playback reports for the same frames (tests compare them).
 """
 
 from __future__ import annotations
@@ -155,18 +157,28 @@ def read_container_frames(path: Path, stream: str) -> Generator[RealSenseFrame, 
     (`RealSenseFrame.png`; `data` is None). Raises EpisodeDataError naming the file and the
     frame for a payload that is not a whole PNG of the expected kind or lacks metadata."""
     topics = _STREAMS[stream]
-    with contextlib.closing(_connect(path)) as connection:
-        images = _messages(connection, topics.images)
-        metadata = _messages(connection, topics.metadata)  # a second cursor, in lockstep
-        position = 0
-        for image_row in images:
-            meta_row = metadata.fetchone()
-            if meta_row is None or meta_row[0] != image_row[0]:
-                raise _error(path, f"{stream} frame {position} has no metadata message")
-            yield _frame(path, stream, position, image_row[1], meta_row[1])
-            position += 1
-        if metadata.fetchone() is not None:
-            raise _error(path, f"more {stream} metadata messages than the {position} frames")
+    position, last_ms = 0, float("-inf")
+    try:
+        with contextlib.closing(_connect(path)) as connection:
+            images = _messages(connection, topics.images)
+            metadata = _messages(connection, topics.metadata)  # a second cursor, in lockstep
+            for image_row in images:
+                meta_row = metadata.fetchone()
+                if meta_row is None or meta_row[0] != image_row[0]:
+                    raise _error(path, f"{stream} frame {position} has no metadata message")
+                frame = _frame(path, stream, position, image_row[1], meta_row[1])
+                if frame.timestamp_ms < last_ms:
+                    raise _error(path, f"{stream} frame {position}: its timestamp goes back "
+                                       f"from {last_ms} to {frame.timestamp_ms} ms")  # fmt: skip
+                last_ms = frame.timestamp_ms
+                yield frame
+                position += 1
+            if metadata.fetchone() is not None:
+                raise _error(path, f"more {stream} metadata messages than the {position} frames")
+    except sqlite3.Error as exc:  # a damaged page deep in the file shows only when read
+        raise _error(
+            path, f"{stream} frame {position}: the container is unreadable ({exc})"
+        ) from exc
 
 
 def _frame(path: Path, stream: str, position: int, image: bytes, metadata: bytes) -> RealSenseFrame:

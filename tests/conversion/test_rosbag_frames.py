@@ -6,13 +6,18 @@ from __future__ import annotations
 
 import shutil
 import sqlite3
+import struct
 import time
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from raiden_platform.conversion import rosbag_frames
+from raiden_platform.conversion.extract import extract_camera
 from raiden_platform.conversion.realsense_frames import RealSenseReader
 from raiden_platform.conversion.realsense_reader import read_realsense_frames
 from raiden_platform.conversion.rosbag_frames import png_streams, read_container_frames
@@ -116,3 +121,69 @@ def test_colour_not_stored_as_png_is_left_to_playback(tmp_path: Path) -> None:
     assert not png_streams(tmp_path / "old.bag")
     (tmp_path / "junk.db3").write_bytes(b"not sqlite")
     assert not png_streams(tmp_path / "junk.db3")
+
+
+def test_an_unreadable_container_part_way_is_an_error_naming_the_file(
+    recording: RecordingSummary, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SQLite reports a damaged b-tree page only when a read reaches it ("database disk image
+    is malformed"), after the first frames came through."""
+    real = rosbag_frames._messages
+
+    class FailingAfterFive:
+        def __init__(self, connection: sqlite3.Connection, topic: str) -> None:
+            self._rows, self._read = real(connection, topic), 0
+
+        def __iter__(self) -> FailingAfterFive:
+            return self
+
+        def __next__(self) -> object:
+            if self._read == 5:
+                raise sqlite3.DatabaseError("database disk image is malformed")
+            self._read += 1
+            return next(self._rows)
+
+        def fetchone(self) -> object:
+            return next(self, None)
+
+    monkeypatch.setattr(rosbag_frames, "_messages", FailingAfterFive)
+    with pytest.raises(EpisodeDataError, match=r"scene\.db3: \w+ frame 5: the container is "
+                       r"unreadable \(database disk image is malformed\)") as caught:  # fmt: skip
+        list(rosbag_frames.read_container_frames(recording.path, "color"))
+    assert caught.value.path == str(recording.path)
+
+
+def _undecodable_colour_payload(path: Path, position: int = 3) -> None:
+    """A colour PNG whose image data is garbled but whose CRC is right (as if the encoder had
+    written it so): it passes the CRC check and fails only when decoded."""
+    with sqlite3.connect(path) as db:
+        (message_id, data) = db.execute(
+            "SELECT m.id, m.data FROM messages m JOIN topics t ON t.id = m.topic_id"
+            " WHERE t.name LIKE '%Color_0/image/data/compressed' ORDER BY m.id"
+            " LIMIT 1 OFFSET ?",
+            (position,),
+        ).fetchone()
+        start = data.find(b"\x89PNG")
+        png = bytearray(data[start:])
+        idat = png.find(b"IDAT") - 4
+        (length,) = struct.unpack_from(">I", png, idat)
+        png[idat + 8 + length // 2] ^= 0xFF
+        png[idat + 9 + length // 2] ^= 0x55
+        crc = zlib.crc32(bytes(png[idat + 4 : idat + 8 + length]))
+        struct.pack_into(">I", png, idat + 8 + length, crc)
+        db.execute(
+            "UPDATE messages SET data = ? WHERE id = ?", (data[:start] + bytes(png), message_id)
+        )
+    db.close()
+
+
+def test_a_turned_frame_that_does_not_decode_is_an_error_naming_file_and_frame(
+    recording: RecordingSummary, tmp_path: Path
+) -> None:
+    path = Path(shutil.copy(recording.path, tmp_path / "garbled.db3"))
+    _undecodable_colour_payload(path)
+    with ThreadPoolExecutor(2) as pool, pytest.raises(EpisodeDataError) as caught:
+        extract_camera(
+            "scene", RealSenseReader(path), tmp_path / "out", pool, compression=1, rotate_180=True
+        )
+    assert "frame 3: its colour PNG does not decode" in str(caught.value)
