@@ -10,11 +10,20 @@ by side in one process and alternating (these machines are noisy):
    (a temporary one, or $PREFECT_API_URL), with its stage times from `processing_runs`;
    targets: the flow's convert+align stages within 15 % of pure conversion, and the whole
    flow within 15 % of conversion on top of the pure pipeline;
+   also, inside each flow run, the time spent in the library's own work (prepare, each
+   camera's extraction, finish, validation, upload_tree; overlapping calls counted once) is
+   clocked, so the rest, the flow's own cost, is measured apart from disk and CPU noise in
+   the work itself;
 3. upload: the processed episode to a moto S3 server (its own process, on loopback) with
    `upload_tree(S3ObjectStore)` (checksums, verification, manifest last) against a plain
    `boto3 upload_file` loop; target >= 80 % of the plain loop's throughput.
 
-    python bench/flow_bench.py --duration 30 --repeats 2
+Before each timed run, the earlier run's output is removed and everything dirty written
+back; both local object stores are on tmpfs (`--store-on-disk` to change it), because an
+fsync-bound upload to disk varies by 30 % from run to run here. The order of plain and
+flow runs swaps every repeat.
+
+    python bench/flow_bench.py --duration 30 --repeats 5 [--no-s3]
 """
 
 from __future__ import annotations
@@ -40,6 +49,100 @@ sys.path.insert(0, str(ROOT))
 from conversion_bench import bench_env, record  # noqa: E402  (bench/ is on sys.path)
 
 
+class WorkClock:
+    """Clocks the library calls the flow's tasks make (patched where the tasks look them up),
+    as (start, end) intervals; `busy_s` is the length of their union."""
+
+    def __init__(self) -> None:
+        self.intervals: list[tuple[float, float]] = []
+        self.by_call: dict[str, float] = {}
+
+    def install(self) -> None:
+        import flows.conversion_tasks as tasks
+        import flows.upload as upload
+        from raiden_platform.conversion.pipeline import ConversionJob
+
+        for owner, name in ((tasks, "prepare"), (tasks, "validate_episode"),
+                            (upload, "upload_tree"), (ConversionJob, "extract"),
+                            (ConversionJob, "finish")):  # fmt: skip
+            setattr(owner, name, self._clocked(name, getattr(owner, name)))
+
+    def clear(self) -> None:
+        self.intervals.clear()
+        self.by_call.clear()
+
+    def _clocked(self, name: str, call: Any) -> Any:
+        def clocked(*args: Any, **kwargs: Any) -> Any:
+            started = time.perf_counter()
+            try:
+                return call(*args, **kwargs)
+            finally:
+                ended = time.perf_counter()
+                self.intervals.append((started, ended))
+                self.by_call[name] = self.by_call.get(name, 0.0) + ended - started
+
+        return clocked
+
+    def busy_s(self) -> float:
+        total, reach = 0.0, float("-inf")
+        for start, end in sorted(self.intervals):
+            if end > reach:
+                total += end - max(start, reach)
+                reach = end
+        return total
+
+
+def children_cpu_s() -> float:
+    """CPU seconds used so far by this process's child processes (the temporary Prefect
+    server), from /proc."""
+    total = 0.0
+    children: list[str] = []
+    for task_dir in Path("/proc/self/task").iterdir():
+        try:
+            children += (task_dir / "children").read_text().split()
+        except OSError:
+            continue  # a thread that has just ended
+    for pid in children:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+def settle() -> None:
+    """Write back what earlier runs (and their clean-up) left dirty, so it does not land in
+    the next timed run."""
+    os.sync()
+    time.sleep(1.0)
+
+
+def empty_store(store_dir: Path) -> None:
+    """Empty a store dir, or the tmpfs dir it links to."""
+    if store_dir.is_symlink():
+        target = store_dir.resolve()
+        shutil.rmtree(target, ignore_errors=True)
+        target.mkdir()
+    else:
+        shutil.rmtree(store_dir, ignore_errors=True)
+
+
+def stores_in_memory(work: Path) -> None:
+    """Both local object stores (plain and flow) on tmpfs: the upload to a disk store is
+    fsync-bound, and on these VMs its time varies by 30 % from run to run, either way, which
+    would drown what the flow adds. The conversion's own output stays on disk."""
+    shm = Path(tempfile.mkdtemp(prefix="flow-bench-stores-", dir="/dev/shm"))
+    atexit.register(shutil.rmtree, shm, ignore_errors=True)
+    for link in (work / "pure-store", work / "data" / "object-store"):
+        if link.is_symlink():
+            link.unlink()
+        shutil.rmtree(link, ignore_errors=True)
+        target = shm / link.name
+        target.mkdir()
+        link.symlink_to(target)
+
+
 def usable(work: Path) -> bool:
     """Converts once (which also warms the caches): False if the recording has a joint gap
     the converter rejects."""
@@ -54,7 +157,7 @@ def usable(work: Path) -> bool:
     return True
 
 
-def pure_run(raw_dir: Path, work: Path) -> dict[str, float]:
+def pure_run(raw_dir: Path, work: Path, clock: WorkClock | None = None) -> dict[str, float]:
     from flows.upload import manifest_files
     from raiden_platform.conversion.pipeline import convert_episode
     from raiden_platform.conversion.validation import ValidationThresholds, validate_episode
@@ -63,7 +166,10 @@ def pure_run(raw_dir: Path, work: Path) -> dict[str, float]:
     out = work / "pure" / "0000"
     shutil.rmtree(work / "pure", ignore_errors=True)
     store_dir = work / "pure-store"
-    shutil.rmtree(store_dir, ignore_errors=True)
+    empty_store(store_dir)
+    settle()
+    if clock is not None:
+        clock.clear()
     started = time.perf_counter()
     result = convert_episode(raw_dir, out, force=True)
     converted = time.perf_counter()
@@ -74,26 +180,41 @@ def pure_run(raw_dir: Path, work: Path) -> dict[str, float]:
         files = [TreeFile(f.relative_path, f.sha256, f.size_bytes) for f in manifest_files(root)]
         upload_tree(store, root, f"bench/{area}", files)
     uploaded = time.perf_counter()
+    empty_store(store_dir)  # 3.6 GB in memory: gone before the next run
     assert report.passed, report.summary()
+    calls = {} if clock is None else {f"in_{k}": v for k, v in clock.by_call.items()}
     return {"convert": converted - started, "validate": validated - converted,
             "upload": uploaded - validated, "total": uploaded - started,
-            "frames": float(result.frames)}  # fmt: skip
+            "frames": float(result.frames), **calls}  # fmt: skip
 
 
-def flow_run(episode_id: uuid.UUID, data_dir: Path, sessions: Any) -> dict[str, float]:
+def flow_run(
+    episode_id: uuid.UUID, data_dir: Path, sessions: Any, clock: WorkClock
+) -> dict[str, float]:
     from flows.process_episode import process_episode
     from raiden_platform.db import runs
     from raiden_platform.db.engine import session_scope
 
-    shutil.rmtree(data_dir / "object-store", ignore_errors=True)
+    # As for the plain calls: no earlier output to replace (deleting 1.9 GB would be timed,
+    # and its write-back would slow the upload), an empty store.
+    shutil.rmtree(data_dir / "processed", ignore_errors=True)
+    empty_store(data_dir / "object-store")
+    settle()
+    clock.clear()
+    server_cpu = children_cpu_s()
     started = time.perf_counter()
     result = process_episode(str(episode_id), reconvert=True)
     total = time.perf_counter() - started
+    work_s = clock.busy_s()
+    server_cpu = children_cpu_s() - server_cpu
+    empty_store(data_dir / "object-store")  # 3.6 GB in memory: gone before the next run
     assert result["outcome"] == "uploaded", result
     with session_scope(sessions) as session:
         stages = runs.runs_of(session, episode_id)[-4:]
         seconds = {r.stage: (r.finished_at - r.started_at).total_seconds() for r in stages}
-    return {**seconds, "total": total}
+    calls = {f"in_{name}": seconds for name, seconds in clock.by_call.items()}
+    return {**seconds, "total": total, "work": work_s, "own": total - work_s,
+            "server_cpu": server_cpu, **calls}  # fmt: skip
 
 
 def _free_port() -> int:
@@ -165,6 +286,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--work", type=Path, default=None, help="keep files under this dir")
     parser.add_argument("--clean", action="store_true", help="record without sensor noise")
+    parser.add_argument("--no-s3", action="store_true", help="skip the upload benchmark (3.)")
+    parser.add_argument(
+        "--store-on-disk", action="store_true", help="local object stores on disk, not tmpfs"
+    )
     args = parser.parse_args()
     for _attempt in range(3):  # a loaded machine can stall the recorder past the gap limit
         work = Path(tempfile.mkdtemp(prefix="flow-bench-", dir=args.work))
@@ -176,6 +301,8 @@ def main() -> None:
             break
     else:
         raise SystemExit("three recordings in a row had robot-data gaps; is the machine busy?")
+    if not args.store_on_disk and Path("/dev/shm").is_dir():
+        stores_in_memory(work)
     for name in ("RAIDEN_DATA_DIR", "RAIDEN_DATABASE_URL"):
         os.environ[name] = env[name]
     os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
@@ -198,11 +325,16 @@ def main() -> None:
         episode = session.query(Episode).one()
         episode_id, raw_dir = episode.id, work / "data" / episode.raw_path
     data_dir = work / "data"
-    flow_run(episode_id, data_dir, sessions)  # first run: imports, caches, limits
+    clock = WorkClock()
+    clock.install()
+    flow_run(episode_id, data_dir, sessions, clock)  # first run: imports, caches, limits
     pure, flowed = [], []
-    for _ in range(args.repeats):
-        pure.append(pure_run(raw_dir, work))
-        flowed.append(flow_run(episode_id, data_dir, sessions))
+    for repeat in range(args.repeats):  # the order alternates, so neither always goes first
+        if repeat % 2:
+            flowed.append(flow_run(episode_id, data_dir, sessions, clock))
+        pure.append(pure_run(raw_dir, work, clock))
+        if not repeat % 2:
+            flowed.append(flow_run(episode_id, data_dir, sessions, clock))
 
     def median(rows: list[dict[str, float]], key: str) -> float:
         return statistics.median(row[key] for row in rows)
@@ -216,13 +348,15 @@ def main() -> None:
         "api_start_s": round(api_start, 2),
         "pure_s": {k: round(median(pure, k), 2) for k in stages},
         "flow_s": {k: round(median(flowed, k), 2)
-                   for k in ("convert", "align", "validate", "upload", "total")},
+                   for k in ("convert", "align", "validate", "upload", "total", "work", "own")},
         "conversion_overhead": round((flow_conversion - conversion) / conversion, 3),
         "flow_overhead_vs_conversion": round(
             (median(flowed, "total") - pure_total) / conversion, 3),
+        "flow_own_vs_conversion": round(median(flowed, "own") / conversion, 3),
         "runs": {"pure": pure, "flow": flowed},
     }  # fmt: skip
-    report["upload"] = upload_bench(data_dir / "processed" / "bench" / "0000", args.repeats)
+    if not args.no_s3:
+        report["upload"] = upload_bench(data_dir / "processed" / "bench" / "0000", args.repeats)
     print(json.dumps(report, indent=1))
 
 
