@@ -8,7 +8,9 @@ temporary data dir, without a database, and prints:
 - the robot recorder: rate (target 100 Hz +- 0.5 %), jitter p99, missed deadlines;
 - each arm's CAN cycle (all motors' round trips plus the handle) per tick;
 - camera frames recorded vs expected, and frames lost;
-- CPU per part, from each thread's /proc counters.
+- CPU per part, from each thread's /proc counters;
+- with --probe, which late teleop periods span a moment when a CPU itself stalled, as seen
+  by bench/stall_probe.c (a C thread per CPU, pinned, on SCHED_FIFO, in its own process).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import subprocess
 import tempfile
 import threading
 import time
@@ -84,14 +88,57 @@ class CpuByPart:
         return parts
 
 
+def late_periods(tick_ns: np.ndarray, over_ms: float = 15.0) -> list[tuple[int, float]]:
+    """(monotonic ns at the late tick, period in ms) for every period over `over_ms`: the
+    clock is system-wide, so a probe in another process can tell whether the whole machine
+    stalled at the same moment."""
+    periods = np.diff(tick_ns) / 1e6
+    return [(int(tick_ns[i + 1]), round(float(periods[i]), 2))
+            for i in np.flatnonzero(periods > over_ms)]  # fmt: skip
+
+
+class StallProbe:
+    """bench/stall_probe.c, built with gcc and run on SCHED_FIFO (when allowed) beside the rig:
+    the moments when the machine itself stalled."""
+
+    def __init__(self, seconds: float, workdir: Path) -> None:
+        binary = workdir / "stall_probe"
+        source = Path(__file__).with_name("stall_probe.c")
+        subprocess.run(["gcc", "-O2", "-pthread", "-o", str(binary), str(source)], check=True)
+        command = [str(binary), str(seconds), "3"]
+        if shutil.which("chrt") and subprocess.run(["chrt", "-f", "70", "true"]).returncode == 0:
+            command = ["chrt", "-f", "70", *command]
+        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+
+    def stalls(self) -> list[tuple[int, int, float]]:
+        """(cpu, monotonic ns at the late wake-up, ms late) for each wake-up over 3 ms late."""
+        self.process.terminate()
+        out, _ = self.process.communicate(timeout=10)
+        rows = (line.split() for line in out.splitlines())
+        return [(int(cpu), int(t), float(ms)) for cpu, t, ms in rows]
+
+
+def coinciding(late: list[tuple[int, float]], stalls: list[tuple[int, int, float]]) -> int:
+    """How many late periods contain a stall of some CPU (the period's span, +- 2 ms)."""
+    slack = 2_000_000
+    return sum(
+        any(end - round(ms * 1e6) - slack <= t <= end + slack for _, t, _ in stalls)
+        for end, ms in late
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--rig", type=Path, default=Path("config/rig.sim.toml"))
     parser.add_argument("--out", type=Path, default=Path("bench/results/rig_bench.json"))
+    parser.add_argument(
+        "--probe", action="store_true", help="run bench/stall_probe.c beside it (needs gcc)"
+    )
     args = parser.parse_args()
     config = load_rig(args.rig)
     with tempfile.TemporaryDirectory() as data_dir, CpuByPart() as cpu:
+        probe = StallProbe(args.duration + 60, Path(data_dir)) if args.probe else None
         began = time.monotonic()
         with open_rig(config) as devices:
             prepare_for_control_loops()
@@ -99,6 +146,7 @@ def main() -> None:
                                        instruction="", teacher="bench")  # fmt: skip
             (outcome,) = session.run(ScriptedControls(1, args.duration))
             teleops = [(t.follower.name, t.loop_stats(), t.tracking()) for t in session.teleops]
+            late = {t.follower.name: late_periods(t.tick_times_ns()) for t in session.teleops}
             cycles = {name: arm.cycle_times_ms() for name, arm in devices.arms.items()}
             metadata = json.loads((outcome.directory / "metadata.json").read_text())
         wall = time.monotonic() - began
@@ -113,7 +161,14 @@ def main() -> None:
                                 "p99": float(np.percentile(c, 99))} for name, c in cycles.items()},
         "camera_frames": metadata["camera_frames"], "grab_errors": metadata["grab_errors"],
         "cpu_s": cpu.by_part(), "cpu_total_s": cpu.total,
+        "teleop_late_periods": late,
     }  # fmt: skip
+    if probe is not None:
+        stalls = probe.stalls()
+        result["machine_stalls"] = stalls
+        result["late_periods_in_machine_stalls"] = {
+            name: coinciding(periods, stalls) for name, periods in late.items()
+        }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     print(
@@ -144,6 +199,14 @@ def main() -> None:
     for part, seconds in sorted(result["cpu_s"].items(), key=lambda kv: -kv[1]):
         print(f"| {part} | {seconds:.1f} | {seconds / wall:.0%} |")
     print(f"| all | {cpu.total:.1f} | {cpu.total / wall:.0%} (of 200 % on 2 cores) |")
+    print(f"\nteleop periods over 15 ms (monotonic ns, ms): {late}")
+    if probe is not None:
+        worst = max((ms for _, _, ms in result["machine_stalls"]), default=0.0)
+        print(
+            f"CPU stalls (a C SCHED_FIFO thread per CPU woken over 3 ms late): "
+            f"{len(result['machine_stalls'])}, worst {worst:.1f} ms; late teleop periods "
+            f"spanning one: {result['late_periods_in_machine_stalls']}"
+        )
 
 
 if __name__ == "__main__":

@@ -157,6 +157,10 @@ class Teleop:
     def loop_stats(self) -> PeriodStats:
         return self._loop.stats()
 
+    def tick_times_ns(self) -> np.ndarray:
+        """When each kept iteration started (monotonic ns), for locating late periods."""
+        return self._loop.tick_times_ns()
+
     def tracking(self) -> TrackingStats:
         errors = np.array(self._tracking)
         if errors.size == 0:
