@@ -95,20 +95,15 @@ class WorkClock:
 def children_cpu_s() -> float:
     """CPU seconds used so far by this process's child processes (the temporary Prefect
     server), from /proc."""
-    total = 0.0
+    from rig_bench import proc_cpu_s
+
     children: list[str] = []
     for task_dir in Path("/proc/self/task").iterdir():
         try:
             children += (task_dir / "children").read_text().split()
         except OSError:
             continue  # a thread that has just ended
-    for pid in children:
-        try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    return total
+    return sum(proc_cpu_s(Path(f"/proc/{pid}/stat")) for pid in children)
 
 
 def settle() -> None:

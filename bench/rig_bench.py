@@ -46,12 +46,18 @@ PARTS = {
 }
 
 
-def thread_cpu_s(native_id: int) -> float:
+def proc_cpu_s(stat: Path) -> float:
+    """User + system CPU seconds from a /proc `stat` file (a process's or a thread's); 0 if
+    it has gone."""
     try:
-        fields = Path(f"/proc/self/task/{native_id}/stat").read_text().rsplit(")", 1)[1].split()
+        fields = stat.read_text().rsplit(")", 1)[1].split()
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def thread_cpu_s(native_id: int) -> float:
+    return proc_cpu_s(Path(f"/proc/self/task/{native_id}/stat"))
 
 
 class CpuByPart:
@@ -86,15 +92,6 @@ class CpuByPart:
                 parts[part] = parts.get(part, 0.0) + cpu
         parts["SDK native threads + main"] = self.total - sum(parts.values())
         return parts
-
-
-def late_periods(tick_ns: np.ndarray, over_ms: float = 15.0) -> list[tuple[int, float]]:
-    """(monotonic ns at the late tick, period in ms) for every period over `over_ms`: the
-    clock is system-wide, so a probe in another process can tell whether the whole machine
-    stalled at the same moment."""
-    periods = np.diff(tick_ns) / 1e6
-    return [(int(tick_ns[i + 1]), round(float(periods[i]), 2))
-            for i in np.flatnonzero(periods > over_ms)]  # fmt: skip
 
 
 class StallProbe:
@@ -146,7 +143,7 @@ def main() -> None:
                                        instruction="", teacher="bench")  # fmt: skip
             (outcome,) = session.run(ScriptedControls(1, args.duration))
             teleops = [(t.follower.name, t.loop_stats(), t.tracking()) for t in session.teleops]
-            late = {t.follower.name: late_periods(t.tick_times_ns()) for t in session.teleops}
+            late = {t.follower.name: t.late_periods() for t in session.teleops}
             cycles = {name: arm.cycle_times_ms() for name, arm in devices.arms.items()}
             metadata = json.loads((outcome.directory / "metadata.json").read_text())
         wall = time.monotonic() - began

@@ -111,15 +111,28 @@ class DeadlineLoop:
     def stats(self) -> PeriodStats:
         return period_stats(self.tick_times_ns(), self.period_ns, self.missed)
 
+    def late_periods(self) -> list[tuple[int, float]]:
+        """(monotonic ns of the late tick, period in ms) for each period `stats` counts as a
+        missed deadline; the clock is system-wide, so other processes can be matched to it."""
+        ticks = self.tick_times_ns()
+        periods = np.diff(ticks)
+        return [(int(ticks[i + 1]), float(periods[i]) / 1e6)
+                for i in np.flatnonzero(_is_late(periods, self.period_ns))]  # fmt: skip
+
+
+def _is_late(periods_ns: np.ndarray, period_ns: int) -> np.ndarray:
+    # A period longer than 1.5x nominal means at least one deadline was not met.
+    return periods_ns > 1.5 * period_ns
+
 
 def period_stats(tick_ns: np.ndarray, period_ns: int, missed: int = 0) -> PeriodStats:
     """Statistics of the intervals between consecutive tick times (monotonic ns)."""
     if len(tick_ns) < 2:
         return PeriodStats(len(tick_ns), 0.0, 0.0, 0.0, missed, 0.0)
-    periods = np.diff(tick_ns) / 1e6
+    periods_ns = np.diff(tick_ns)
+    late = int(np.count_nonzero(_is_late(periods_ns, period_ns)))
+    periods = periods_ns / 1e6
     nominal = period_ns / 1e6
-    # A period longer than 1.5x nominal means at least one deadline was not met.
-    late = int(np.count_nonzero(periods > 1.5 * nominal))
     return PeriodStats(
         ticks=len(tick_ns),
         p50_ms=float(np.percentile(periods, 50)),

@@ -157,9 +157,9 @@ class Teleop:
     def loop_stats(self) -> PeriodStats:
         return self._loop.stats()
 
-    def tick_times_ns(self) -> np.ndarray:
-        """When each kept iteration started (monotonic ns), for locating late periods."""
-        return self._loop.tick_times_ns()
+    def late_periods(self) -> list[tuple[int, float]]:
+        """The periods counted as missed deadlines: (monotonic ns of the late tick, ms)."""
+        return self._loop.late_periods()
 
     def tracking(self) -> TrackingStats:
         errors = np.array(self._tracking)
