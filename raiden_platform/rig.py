@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import tomllib
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Self
 
@@ -45,8 +46,11 @@ class SimulationConfig(_Frozen):
     motor_latency_ms: float = Field(default=0.0, ge=0)
 
 
-class ArmPair(BaseModel):
-    model_config = ConfigDict(frozen=True)
+@dataclass(frozen=True, slots=True)
+class ArmPair:
+    """Derived from the validated arms, so a plain dataclass: building it must be cheap
+    (the sim cameras' pose publishers ask for the followers 180 times a second)."""
+
     side: Side
     leader: ArmConfig
     follower: ArmConfig

@@ -55,11 +55,11 @@ class SimMotor:
     command: dm.MitCommand = field(default_factory=dm.MitCommand)
     faults: MotorFaults = field(default_factory=MotorFaults)
     zero_offset_rad: float = 0.0
+    limits: dm.MotorLimits = field(init=False)
     _last_s: float | None = None
 
-    @property
-    def limits(self) -> dm.MotorLimits:
-        return dm.MOTOR_LIMITS[self.model]
+    def __post_init__(self) -> None:
+        self.limits = dm.MOTOR_LIMITS[self.model]
 
     def advance(self, now_s: float) -> None:
         """Integrate from the last update to `now_s` under the command held meanwhile."""
@@ -72,26 +72,35 @@ class SimMotor:
             self._step(dt)
 
     def _step(self, dt: float) -> None:
-        c = self.command
-        tau = 0.0
-        if self.enabled:
-            tau = (
-                c.kp * (c.position_rad - self.position_rad)
-                + c.kd * (c.velocity_rad_s - self.velocity_rad_s)
-                + c.torque_nm
-            )
-            tau = min(max(tau, -self.limits.t_max), self.limits.t_max)
-        # math, not numpy: this runs ~10^5 times a second on scalars.
-        friction = self.viscous * self.velocity_rad_s + self.coulomb * math.tanh(
-            self.velocity_rad_s / 0.01
-        )
-        self.velocity_rad_s += (tau - friction) / self.inertia * dt
-        self.position_rad += self.velocity_rad_s * dt
-        if not self.lower_rad <= self.position_rad <= self.upper_rad:
-            self.position_rad = min(max(self.position_rad, self.lower_rad), self.upper_rad)
-            self.velocity_rad_s = 0.0
+        # Locals and math, not attributes and numpy: this runs ~10^4 times a second.
+        position, velocity = self.position_rad, self.velocity_rad_s
+        tau = self._motor_torque(position, velocity)
+        friction = self.viscous * velocity + self.coulomb * math.tanh(velocity / 0.01)
+        velocity += (tau - friction) / self.inertia * dt
+        position += velocity * dt
+        if not self.lower_rad <= position <= self.upper_rad:
+            position = min(max(position, self.lower_rad), self.upper_rad)
+            velocity = 0.0
+        self.position_rad, self.velocity_rad_s = position, velocity
         self.torque_nm = tau
         self._heat(tau, dt)
+
+    def move_by_hand(self, position_rad: float, velocity_rad_s: float, now_s: float) -> None:
+        """A person moves the joint (a leader): no dynamics to integrate, but the motor still
+        pushes back with its MIT law, and that torque heats it."""
+        last = now_s if self._last_s is None else self._last_s
+        self._last_s = now_s
+        self.position_rad, self.velocity_rad_s = position_rad, velocity_rad_s
+        self.torque_nm = self._motor_torque(position_rad, velocity_rad_s)
+        self._heat(self.torque_nm, min(now_s - last, 0.1))
+
+    def _motor_torque(self, position: float, velocity: float) -> float:
+        if not self.enabled:
+            return 0.0
+        c = self.command
+        tau = c.kp * (c.position_rad - position) + c.kd * (c.velocity_rad_s - velocity)
+        t_max = self.limits.t_max
+        return min(max(tau + c.torque_nm, -t_max), t_max)
 
     def _heat(self, tau: float, dt: float) -> None:
         # Copper losses heat the coil (time constant ~60 s); the FET follows more slowly.
@@ -193,7 +202,8 @@ class SimMotorBus:
             if motor.faults.status == dm.MotorStatus.LOST_COMMUNICATION:
                 motor.faults.status = None
             return None  # real motors do not answer clear-error
-        motor.advance(now_s)
+        if not self._moved_by_hand(motor):
+            motor.advance(now_s)
         if special is dm.SpecialCommand.ENABLE:
             motor.enabled = True
             motor.command = dm.MitCommand(position_rad=motor.position_rad)
@@ -208,16 +218,20 @@ class SimMotorBus:
     def _reply(self, motor: SimMotor, now_s: float) -> tuple[int, bytes, float] | None:
         if motor.faults.no_reply:
             return None
-        if self.demonstration is not None and motor.motor_id <= 6:
+        if self._moved_by_hand(motor):
+            assert self.demonstration is not None
             # A person holds the leader: its joints go where the demonstration goes. One
             # evaluation serves a whole cycle's frames (they arrive within a millisecond).
             if self._pose_cache is None or abs(self._pose_cache[0] - now_s) > 0.0005:
                 self._pose_cache = (now_s, *self.demonstration.joints(now_s))
             _, positions, velocities = self._pose_cache
-            motor.position_rad = float(positions[motor.motor_id - 1])
-            motor.velocity_rad_s = float(velocities[motor.motor_id - 1])
+            joint = motor.motor_id - 1
+            motor.move_by_hand(float(positions[joint]), float(velocities[joint]), now_s)
         payload = dm.encode_feedback(motor.feedback(), motor.limits)
         return dm.reply_id(motor.motor_id), payload, motor.faults.latency_s
+
+    def _moved_by_hand(self, motor: SimMotor) -> bool:
+        return self.demonstration is not None and motor.motor_id <= 6
 
     def _answer_handle(self, now_s: float) -> tuple[int, bytes, float] | None:
         assert self.demonstration is not None
