@@ -8,7 +8,7 @@ temporary data dir, without a database, and prints:
 - the robot recorder: rate (target 100 Hz +- 0.5 %), jitter p99, missed deadlines;
 - each arm's CAN cycle (all motors' round trips plus the handle) per tick;
 - camera frames recorded vs expected, and frames lost;
-- CPU per part, from each thread's /proc counters;
+- CPU per part, from each thread's /proc counters, and the motor simulator's own process;
 - with --probe, which late teleop periods span a moment when a CPU itself stalled, as seen
   by bench/stall_probe.c (a C thread per CPU, pinned, on SCHED_FIFO, in its own process).
 """
@@ -69,7 +69,7 @@ class CpuByPart:
         self._thread = threading.Thread(target=self._run, name="bench-cpu", daemon=True)
 
     def _run(self) -> None:
-        while not self._stop.wait(0.2):
+        while not self._stop.wait(0.5):  # seldom: the sampler itself takes the GIL
             for thread in threading.enumerate():
                 if thread.native_id is not None:
                     self.last[thread.native_id] = (thread.name, thread_cpu_s(thread.native_id))
@@ -145,6 +145,10 @@ def main() -> None:
             teleops = [(t.follower.name, t.loop_stats(), t.tracking()) for t in session.teleops]
             late = {t.follower.name: t.late_periods() for t in session.teleops}
             cycles = {name: arm.cycle_times_ms() for name, arm in devices.arms.items()}
+            simulator = devices.simulator
+            own_process_sim_s = (
+                simulator.cpu_s() if simulator and not simulator.in_this_process else None
+            )
             metadata = json.loads((outcome.directory / "metadata.json").read_text())
         wall = time.monotonic() - began
     loop = metadata["robot_loop"]
@@ -158,6 +162,7 @@ def main() -> None:
                                 "p99": float(np.percentile(c, 99))} for name, c in cycles.items()},
         "camera_frames": metadata["camera_frames"], "grab_errors": metadata["grab_errors"],
         "cpu_s": cpu.by_part(), "cpu_total_s": cpu.total,
+        "simulator_process_cpu_s": own_process_sim_s,
         "teleop_late_periods": late,
     }  # fmt: skip
     if probe is not None:
@@ -195,7 +200,10 @@ def main() -> None:
     print("\n| part | CPU s | share of one core |\n|---|---|---|")
     for part, seconds in sorted(result["cpu_s"].items(), key=lambda kv: -kv[1]):
         print(f"| {part} | {seconds:.1f} | {seconds / wall:.0%} |")
-    print(f"| all | {cpu.total:.1f} | {cpu.total / wall:.0%} (of 200 % on 2 cores) |")
+    print(f"| all of the recording process | {cpu.total:.1f} | {cpu.total / wall:.0%} |")
+    if own_process_sim_s is not None:
+        print(f"| motor simulator, own process | {own_process_sim_s:.1f} | "
+              f"{own_process_sim_s / wall:.0%} |")  # fmt: skip
     print(f"\nteleop periods over 15 ms (monotonic ns, ms): {late}")
     if probe is not None:
         worst = max((ms for _, _, ms in result["machine_stalls"]), default=0.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -13,6 +14,7 @@ from pathlib import Path
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from flows.retry import is_transient_db_error
 from raiden_platform import episode as layout
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import check_connection, make_engine, make_session_factory
@@ -20,6 +22,9 @@ from raiden_platform.db.processing import EpisodeWork
 from raiden_platform.settings import Settings
 from raiden_platform.storage import MANIFEST_NAME, EpisodeArea, ObjectStore, episode_key
 from raiden_platform.storage.configured import configured_store
+
+STARTUP_DB_ATTEMPTS = 3
+STARTUP_DB_DELAY_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -72,13 +77,26 @@ def object_store(settings: Settings) -> ObjectStore:
     return S3ObjectStore(client, settings.s3_bucket)
 
 
+def _check_database(engine: Engine) -> None:
+    """Reachable and at the current schema. A connection dropped between the pool's ping and
+    the schema query (a server restart, an admin killing sessions) is tried again."""
+    for attempt in range(1, STARTUP_DB_ATTEMPTS + 1):
+        try:
+            check_connection(engine)
+            migrate.require_current(engine)
+            return
+        except Exception as exc:
+            if attempt == STARTUP_DB_ATTEMPTS or not is_transient_db_error(exc):
+                raise
+            time.sleep(STARTUP_DB_DELAY_S * attempt)
+
+
 @contextmanager
 def flow_context(settings: Settings) -> Iterator[FlowContext]:
     """Connect to the database (which must be at the current schema) and the object store."""
     engine = make_engine(settings.resolved_database_url)
     try:
-        check_connection(engine)
-        migrate.require_current(engine)
+        _check_database(engine)
         store = object_store(settings)
         yield FlowContext(settings, engine, make_session_factory(engine), store)
     finally:

@@ -20,6 +20,10 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 SWITCH_INTERVAL_S = 0.0005
+#: For threads that take the GIL briefly beside the 100 Hz loops (pose publishers, the joint
+#: writer). Below every loop, but real-time: a GIL holder on SCHED_OTHER can be preempted by
+#: the cameras' processes for milliseconds while every loop waits for the lock.
+HELPER_PRIORITY = 20
 
 
 @dataclass(frozen=True, slots=True)

@@ -46,6 +46,10 @@ class SimulationConfig(_Frozen):
     motor_latency_ms: float = Field(default=0.0, ge=0)
 
 
+#: The buses the motor simulator answers on (see rig_devices.start_motor_simulator).
+SIMULATED_INTERFACES = frozenset({"virtual", "sim_link"})
+
+
 @dataclass(frozen=True, slots=True)
 class ArmPair:
     """Derived from the validated arms, so a plain dataclass: building it must be cheap
@@ -78,6 +82,9 @@ class RigConfig(_Frozen):
         duplicates = sorted(n for n, count in names.items() if count > 1)
         if duplicates:
             raise ValueError(f"duplicate device name {duplicates[0]!r}")
+        simulated = {a.interface for a in self.arms} & SIMULATED_INTERFACES
+        if len(simulated) > 1:
+            raise ValueError("simulated arms must all use one interface, virtual or sim_link")
         channels = Counter((a.interface, a.channel) for a in self.arms)
         shared = sorted(ch for (_, ch), count in channels.items() if count > 1)
         if shared:
@@ -108,7 +115,7 @@ class RigConfig(_Frozen):
 
     @property
     def is_simulated(self) -> bool:
-        return any(a.interface == "virtual" for a in self.arms) or any(
+        return any(a.interface in SIMULATED_INTERFACES for a in self.arms) or any(
             c.type == "sim" for c in self.cameras
         )
 

@@ -1,5 +1,5 @@
-"""Opening a rig: the simulator (for virtual buses), the arms and the cameras, in that order,
-and closing them again in reverse, whatever failed in between."""
+"""Opening a rig: the motor simulator (for `virtual` or `sim_link` buses), the arms and the
+cameras, in that order, and closing them again in reverse, whatever failed in between."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ from raiden_platform.devices.camera_process import CameraProcess
 from raiden_platform.devices.config import ArmRole, Side
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
-from raiden_platform.devices.sim_rig import RigSimulator
+from raiden_platform.devices.sim_motor_process import MotorSimulatorProcess
+from raiden_platform.devices.sim_rig import MotorSimulator, RigSimulator
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.recording.teleop import Teleop
 from raiden_platform.rig import RigConfig
@@ -36,7 +37,7 @@ RECORDER_PHASE_S = 0.008
 @dataclass
 class RigDevices:
     config: RigConfig
-    simulator: RigSimulator | None
+    simulator: MotorSimulator | None
     arms: dict[str, YamArm] = field(default_factory=dict)
     cameras: dict[str, Camera] = field(default_factory=dict)
 
@@ -80,17 +81,23 @@ class RigDevices:
         ]
 
 
+def start_motor_simulator(config: RigConfig) -> MotorSimulator | None:
+    """The simulated motors the config's buses ask for, answering; None on a real rig."""
+    interfaces = {a.interface for a in config.arms}
+    seed, latency_s = config.simulation.seed, config.simulation.motor_latency_ms / 1000
+    if "sim_link" in interfaces:
+        return MotorSimulatorProcess(config.arms, seed=seed, latency_s=latency_s).start()
+    if "virtual" in interfaces:
+        return RigSimulator(config.arms, seed=seed, latency_s=latency_s).start()
+    return None
+
+
 @contextmanager
 def open_rig(config: RigConfig, *, arms: bool = True, cameras: bool = True) -> Iterator[RigDevices]:
     """Everything the config names, started; closed on exit even after an error."""
     with ExitStack() as stack:
-        simulator = None
-        if any(a.interface == "virtual" for a in config.arms):
-            simulator = RigSimulator(
-                config.arms,
-                seed=config.simulation.seed,
-                latency_s=config.simulation.motor_latency_ms / 1000,
-            ).start()
+        simulator = start_motor_simulator(config)
+        if simulator is not None:
             stack.callback(simulator.stop)
         devices = RigDevices(config=config, simulator=simulator)
         if arms:

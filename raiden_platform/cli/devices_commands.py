@@ -14,10 +14,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from raiden_platform.cli.output import info, stdout, table
 from raiden_platform.devices.config import PedalConfig
 from raiden_platform.devices.probe import probe_arm, probe_camera, probe_pedal
-from raiden_platform.devices.sim_rig import RigSimulator
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
-from raiden_platform.rig_devices import open_rig
+from raiden_platform.rig_devices import open_rig, start_motor_simulator
 
 RigOption = Annotated[
     Path, typer.Option("--rig", "-r", help="Rig config (TOML).", show_default=True)
@@ -44,7 +43,7 @@ def devices_command(ctx: typer.Context, rig: RigOption = DEFAULT_RIG_FILE) -> No
     """List the arms, cameras and foot pedal the rig config names, and whether each answers.
     Exits 1 if an arm, a camera or a required pedal does not."""
     config = load_rig(resolve_rig_file(rig))
-    simulator = RigSimulator(config.arms, seed=config.simulation.seed).start()
+    simulator = start_motor_simulator(config)
     try:
         arm_rows = []
         for arm in config.arms:
@@ -57,7 +56,8 @@ def devices_command(ctx: typer.Context, rig: RigOption = DEFAULT_RIG_FILE) -> No
                              f"{arm.interface}:{arm.channel}", motors,
                              "yes" if probe.reachable else "NO", probe.detail))  # fmt: skip
     finally:
-        simulator.stop()
+        if simulator is not None:
+            simulator.stop()
     stdout.print(table(f"Arms of rig {config.name!r} ({rig})",
                        ["arm", "role", "side", "bus", "motors", "reachable", "message"],
                        arm_rows))  # fmt: skip
@@ -115,7 +115,13 @@ def teleop_command(
             for teleop in teleops:
                 teleop.stop()
         cpu_s, wall_s = time.process_time() - cpu_start, time.monotonic() - wall_start
-        sim_cpu_s = devices.simulator.cpu_s() if devices.simulator else 0.0
+        simulator = devices.simulator
+        sim_cpu_s = simulator.cpu_s() if simulator else 0.0
+        # A simulator in this process is part of this process's CPU time; one in its own
+        # process is not.
+        in_here = simulator is not None and simulator.in_this_process
+        drivers_cpu_s = cpu_s - sim_cpu_s if in_here else cpu_s
+        total_cpu_s = cpu_s if in_here else cpu_s + sim_cpu_s
         rows = []
         for teleop in teleops:
             loop, tracking = teleop.loop_stats(), teleop.tracking()
@@ -135,8 +141,8 @@ def teleop_command(
     stdout.print(table("CAN buses", ["arm", "rate Hz", "cycle p50 ms", "cycle p99 ms",
                                      "timeouts"], arm_rows))  # fmt: skip
     info(
-        f"CPU: {cpu_s / wall_s:.0%} of one core in all; the motor simulator "
-        f"{sim_cpu_s / wall_s:.0%}, drivers and teleop {(cpu_s - sim_cpu_s) / wall_s:.0%}"
+        f"CPU: {total_cpu_s / wall_s:.0%} of one core in all; the motor simulator "
+        f"{sim_cpu_s / wall_s:.0%}, drivers and teleop {drivers_cpu_s / wall_s:.0%}"
     )
     if any(t.error for t in teleops):
         raise typer.Exit(1)

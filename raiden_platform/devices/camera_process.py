@@ -44,6 +44,7 @@ from raiden_platform.devices.config import (
 )
 from raiden_platform.devices.factory import PoseSource
 from raiden_platform.errors import CameraError, DeviceNotFoundError
+from raiden_platform.pacing import HELPER_PRIORITY, try_realtime_priority
 
 logger = logging.getLogger(__name__)
 
@@ -253,6 +254,7 @@ class CameraProcess(Camera):
 
     def _background(self) -> None:
         """Publish the follower pose for a simulated camera; refresh the clock offset."""
+        try_realtime_priority(HELPER_PRIORITY)
         next_refresh = time.monotonic() + OFFSET_REFRESH_S
         shared = None
         if self._memory is not None:

@@ -36,7 +36,9 @@ class ArmConfig(_Frozen):
     name: str = Field(pattern=NAME_PATTERN)
     role: ArmRole
     side: Side
-    interface: str = "socketcan"  # "virtual" = the simulator
+    #: python-can interface. The simulator answers on "sim_link" (from its own process, the
+    #: default rig) or "virtual" (in this process; tests that inject faults use it).
+    interface: str = "socketcan"
     channel: str = Field(min_length=1)
     bitrate: int = 1_000_000
     joint_motors: tuple[MotorModel, ...] = (

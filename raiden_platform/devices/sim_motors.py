@@ -1,5 +1,6 @@
-"""Simulated DM motors answering on python-can's `virtual` bus with exactly the frames real
-motors send. One responder thread per bus; the driver in dm_bus.py cannot tell the difference.
+"""Simulated DM motors answering on a CAN bus (python-can's `virtual` bus, or `sim_link` from a
+process of their own) with exactly the frames real motors send. One responder thread per bus;
+the driver in dm_bus.py cannot tell the difference.
 
 Physics per motor: the MIT law (tau = kp*(p_des-p) + kd*(v_des-v) + tau_ff) drives an inertia
 with viscous and Coulomb friction, hard joint limits, and first-order coil and FET temperatures.
@@ -14,6 +15,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -135,7 +137,11 @@ class SimMotorBus:
         *,
         demonstration: Demonstration | None = None,
         handle_device: int = 1,
+        interface: str = "virtual",
+        bus_options: dict[str, Any] | None = None,
     ) -> None:
+        """`interface`: "virtual" to answer drivers in this process, "sim_link" (with
+        `bus_options` side="device", host_pid=...) to answer them from a process of its own."""
         self.channel = channel
         self.motors = {motor.motor_id: motor for motor in motors}
         self.demonstration = demonstration
@@ -146,7 +152,7 @@ class SimMotorBus:
         self.cpu_s = 0.0
         self._stop = threading.Event()
         self._started_s = time.monotonic()
-        self._bus = can.Bus(interface="virtual", channel=channel)
+        self._bus = can.Bus(interface=interface, channel=channel, **(bus_options or {}))
         self._thread = threading.Thread(target=self._run, name=f"sim-bus-{channel}", daemon=True)
 
     def start(self) -> SimMotorBus:

@@ -1,10 +1,15 @@
-"""The motor side of a simulated rig: one SimMotorBus per arm on a `virtual` bus, with
-simulated people moving the leaders. Cameras are simulated separately (sim_camera.py)."""
+"""The motor side of a simulated rig: one SimMotorBus per arm, with simulated people moving the
+leaders. Cameras are simulated separately (sim_camera.py).
+
+`RigSimulator` answers the arms whose bus is `virtual`, in this process (tests reach into its
+motors to inject faults). For `sim_link` arms, sim_motor_process.py runs the same simulator
+in a process of its own."""
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -18,7 +23,21 @@ logger = logging.getLogger(__name__)
 WORKING_POSE_OFFSET_RAD = np.array([0.0, 0.8, 0.8, 0.0, 0.0, 0.0])
 
 
+class MotorSimulator(Protocol):
+    """What the rest of the rig sees of a simulator, in this process or in its own."""
+
+    in_this_process: bool
+
+    def press(self, button: str, duration_s: float = 0.15) -> None: ...
+
+    def cpu_s(self) -> float: ...
+
+    def stop(self) -> None: ...
+
+
 class RigSimulator:
+    in_this_process = True
+
     def __init__(
         self,
         arms: Sequence[ArmConfig],
@@ -26,8 +45,12 @@ class RigSimulator:
         seed: int = 0,
         latency_s: float = 0.0,
         buttons: tuple[ButtonPress, ...] = (),
+        interface: str = "virtual",
+        bus_options: dict[str, Any] | None = None,
     ) -> None:
-        self.arms = [a for a in arms if a.interface == "virtual"]
+        self.arms = [a for a in arms if a.interface == interface]
+        self.interface = interface
+        self.bus_options = bus_options
         self.seed = seed
         self.latency_s = latency_s
         self.buttons = buttons
@@ -65,7 +88,8 @@ class RigSimulator:
                 )
                 self.demonstrations[arm.side] = demonstration
             bus = SimMotorBus(arm.channel, self._motors(arm), demonstration=demonstration,
-                              handle_device=index + 1)  # fmt: skip
+                              handle_device=index + 1, interface=self.interface,
+                              bus_options=self.bus_options)  # fmt: skip
             self.buses[arm.name] = bus.start()
         logger.debug("simulator answering on %s", ", ".join(a.channel for a in self.arms))
         return self

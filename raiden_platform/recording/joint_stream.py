@@ -16,6 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from raiden_platform.atomic_files import write_with
+from raiden_platform.pacing import HELPER_PRIORITY, try_realtime_priority
 
 logger = logging.getLogger(__name__)
 
@@ -49,6 +50,7 @@ class JointStream:
                 self._values.setdefault(key, []).append(value)
 
     def _run(self) -> None:
+        try_realtime_priority(HELPER_PRIORITY)
         while not self._stop.wait(self.flush_interval_s):
             try:
                 self.flush()

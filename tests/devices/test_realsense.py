@@ -186,7 +186,10 @@ def _camera(hardware: FakeRealSense, **options: int) -> RealSenseCamera:
 def test_streams_and_records_through_the_sdk(hardware: FakeRealSense, tmp_path: Path) -> None:
     with _camera(hardware) as camera:
         assert camera.intrinsics().fx == 615.0 and camera.intrinsics().ppy == 239
-        frame = camera.grab(1.0)
+        # The SDK's syncer may hand out the first frames before both sensors run: colour
+        # alone. Within a few frames the pairs come.
+        grabbed = (camera.grab(1.0) for _ in range(10))
+        frame = next((f for f in grabbed if f is not None and f.depth is not None), None)
         assert frame is not None and frame.depth is not None
         assert frame.color.shape == (H, W, 3) and frame.depth.shape == (H, W)
         assert frame.color[0, 0, 0] == frame.depth[0, 0]  # the pair is one moment
