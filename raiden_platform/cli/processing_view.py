@@ -44,6 +44,9 @@ def prepare_prefect_environment(config_file: Path | None, *, quiet_console: bool
     os.environ.setdefault("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
     # A temporary API's telemetry cannot reach the internet from a lab's network: no noise.
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    # A temporary API on a new database migrates it first: ~20 s on a quiet 2-core machine,
+    # which is Prefect's whole default wait (the demo timed out on a busy one).
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
     if quiet_console:
         os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
 

@@ -19,6 +19,7 @@ import signal
 import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from typing import Any
 
 from pydantic import TypeAdapter
@@ -30,6 +31,7 @@ logger = logging.getLogger(__name__)
 
 INTERFACE = "sim_link"
 START_TIMEOUT_S = 30.0
+CALL_TIMEOUT_S = 5.0
 _ARMS: TypeAdapter[list[ArmConfig]] = TypeAdapter(list[ArmConfig])
 
 
@@ -64,6 +66,8 @@ def _serve(conn: Connection, arms_json: str, seed: int, latency_s: float, host_p
                 conn.send_bytes(json.dumps({"cpu_s": time.process_time()}).encode())
             elif command == "stop":
                 return
+            else:
+                conn.send_bytes(json.dumps({"error": f"unknown command {command!r}"}).encode())
     finally:
         simulator.stop()
 
@@ -78,7 +82,7 @@ class MotorSimulatorProcess:
         self.seed = seed
         self.latency_s = latency_s
         self._conn: Connection | None = None
-        self._process: Any = None
+        self._process: BaseProcess | None = None
 
     def start(self) -> MotorSimulatorProcess:
         context = mp.get_context("spawn")  # fork would copy the parent's threads' locks
@@ -110,9 +114,14 @@ class MotorSimulatorProcess:
             raise DeviceError("motor simulator is not running")
         try:
             self._conn.send_bytes(json.dumps({"command": command, **fields}).encode())
+            if not self._conn.poll(CALL_TIMEOUT_S):
+                raise DeviceError(f"motor simulator did not answer {command!r} within "
+                                  f"{CALL_TIMEOUT_S:.0f} s")  # fmt: skip
             reply: dict[str, Any] = json.loads(self._conn.recv_bytes())
         except (EOFError, OSError) as exc:
             raise DeviceError(f"motor simulator process died ({exc})") from exc
+        if "error" in reply:
+            raise DeviceError(f"motor simulator: {reply['error']}")
         return reply
 
     def press(self, button: str, duration_s: float = 0.15) -> None:
