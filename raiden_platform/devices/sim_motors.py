@@ -27,6 +27,7 @@ from raiden_platform.pacing import try_realtime_priority
 logger = logging.getLogger(__name__)
 
 MAX_SUBSTEP_S = 0.001
+SIMULATOR_PRIORITY = 35
 AMBIENT_C = 30.0
 
 
@@ -170,8 +171,10 @@ class SimMotorBus:
 
     def _run(self) -> None:
         # Real motors answer from their own microcontrollers; the simulator stands in for
-        # that hardware, so it must not wait behind the cameras for a core.
-        try_realtime_priority(45)
+        # that hardware, so it must not wait behind the cameras for a core. Below the arm
+        # threads (40), though: from its own process it would otherwise preempt a driver
+        # that holds a lock the teleop loop needs.
+        try_realtime_priority(SIMULATOR_PRIORITY)
         while not self._stop.is_set():
             message = self._bus.recv(timeout=0.05)
             if message is None:
