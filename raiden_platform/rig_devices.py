@@ -11,12 +11,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from raiden_platform.devices import sim_motor_process
 from raiden_platform.devices.camera import Camera
 from raiden_platform.devices.camera_process import CameraProcess
 from raiden_platform.devices.config import ArmRole, Side
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
-from raiden_platform.devices.sim_motor_process import MotorSimulatorProcess
 from raiden_platform.devices.sim_rig import MotorSimulator, RigSimulator
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.recording.teleop import Teleop
@@ -85,8 +85,10 @@ def start_motor_simulator(config: RigConfig) -> MotorSimulator | None:
     """The simulated motors the config's buses ask for, answering; None on a real rig."""
     interfaces = {a.interface for a in config.arms}
     seed, latency_s = config.simulation.seed, config.simulation.motor_latency_ms / 1000
-    if "sim_link" in interfaces:
-        return MotorSimulatorProcess(config.arms, seed=seed, latency_s=latency_s).start()
+    if sim_motor_process.INTERFACE in interfaces:
+        return sim_motor_process.MotorSimulatorProcess(
+            config.arms, seed=seed, latency_s=latency_s
+        ).start()
     if "virtual" in interfaces:
         return RigSimulator(config.arms, seed=seed, latency_s=latency_s).start()
     return None
