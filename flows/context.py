@@ -14,7 +14,7 @@ from pathlib import Path
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from flows.retry import is_transient_db_error
+from flows.retry import backoff, is_transient_db_error
 from raiden_platform import episode as layout
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import check_connection, make_engine, make_session_factory
@@ -23,7 +23,7 @@ from raiden_platform.settings import Settings
 from raiden_platform.storage import MANIFEST_NAME, EpisodeArea, ObjectStore, episode_key
 from raiden_platform.storage.configured import configured_store
 
-STARTUP_DB_ATTEMPTS = 3
+STARTUP_DB_RETRIES = 2
 STARTUP_DB_DELAY_S = 0.5
 
 
@@ -80,15 +80,16 @@ def object_store(settings: Settings) -> ObjectStore:
 def _check_database(engine: Engine) -> None:
     """Reachable and at the current schema. A connection dropped between the pool's ping and
     the schema query (a server restart, an admin killing sessions) is tried again."""
-    for attempt in range(1, STARTUP_DB_ATTEMPTS + 1):
+    delays = backoff(STARTUP_DB_RETRIES, STARTUP_DB_DELAY_S)
+    for delay in [*delays, None]:
         try:
             check_connection(engine)
             migrate.require_current(engine)
             return
         except Exception as exc:
-            if attempt == STARTUP_DB_ATTEMPTS or not is_transient_db_error(exc):
+            if delay is None or not is_transient_db_error(exc):
                 raise
-            time.sleep(STARTUP_DB_DELAY_S * attempt)
+            time.sleep(delay)
 
 
 @contextmanager

@@ -117,3 +117,12 @@ def test_file_errors(tmp_path: Path) -> None:
 def test_sim_camera_too_small_for_its_timecode(raw: dict[str, Any]) -> None:
     raw["cameras"][0].update(width=64, height=48)
     assert "64x48 is too small" in _error(raw)
+
+
+def test_a_rig_simulates_its_arms_one_way(tmp_path: Path) -> None:
+    text = SIM.read_text()
+    mixed = text.replace('interface = "sim_link"', 'interface = "virtual"', 1)
+    path = tmp_path / "rig.toml"
+    path.write_text(mixed)
+    with pytest.raises(ConfigError, match="one interface, virtual or sim_link"):
+        load_rig(path)

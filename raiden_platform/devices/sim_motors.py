@@ -64,11 +64,16 @@ class SimMotor:
     def __post_init__(self) -> None:
         self.limits = dm.MOTOR_LIMITS[self.model]
 
-    def advance(self, now_s: float) -> None:
-        """Integrate from the last update to `now_s` under the command held meanwhile."""
+    def _elapsed_s(self, now_s: float) -> float:
+        """Seconds since the last update, now `now_s`; at most 0.1, so a stalled simulator
+        cannot explode."""
         last = now_s if self._last_s is None else self._last_s
         self._last_s = now_s
-        remaining = min(now_s - last, 0.1)  # a stalled simulator must not explode
+        return min(now_s - last, 0.1)
+
+    def advance(self, now_s: float) -> None:
+        """Integrate from the last update to `now_s` under the command held meanwhile."""
+        remaining = self._elapsed_s(now_s)
         while remaining > 1e-9:
             dt = min(remaining, MAX_SUBSTEP_S)
             remaining -= dt
@@ -91,11 +96,9 @@ class SimMotor:
     def move_by_hand(self, position_rad: float, velocity_rad_s: float, now_s: float) -> None:
         """A person moves the joint (a leader): no dynamics to integrate, but the motor still
         pushes back with its MIT law, and that torque heats it."""
-        last = now_s if self._last_s is None else self._last_s
-        self._last_s = now_s
         self.position_rad, self.velocity_rad_s = position_rad, velocity_rad_s
         self.torque_nm = self._motor_torque(position_rad, velocity_rad_s)
-        self._heat(self.torque_nm, min(now_s - last, 0.1))
+        self._heat(self.torque_nm, self._elapsed_s(now_s))
 
     def _motor_torque(self, position: float, velocity: float) -> float:
         if not self.enabled:

@@ -7,7 +7,6 @@ import itertools
 import time
 import uuid
 from collections.abc import Iterator
-from pathlib import Path
 
 import can
 import numpy as np
@@ -18,8 +17,7 @@ from raiden_platform.devices.config import ArmRole
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.sim_motor_process import MotorSimulatorProcess
 from raiden_platform.devices.yam_arm import YamArm
-from raiden_platform.errors import ConfigError, DeviceError, DeviceTimeoutError
-from raiden_platform.rig import load_rig
+from raiden_platform.errors import DeviceError, DeviceTimeoutError
 from tests.fixtures.sim_rig import arm_config
 
 _channels = itertools.count()
@@ -151,12 +149,3 @@ def test_a_simulator_that_cannot_start_says_why() -> None:
             MotorSimulatorProcess([follower]).start()
     finally:
         first.stop()
-
-
-def test_a_rig_simulates_its_arms_one_way(tmp_path: Path) -> None:
-    text = (Path(__file__).parents[2] / "config" / "rig.sim.toml").read_text()
-    mixed = text.replace('interface = "sim_link"', 'interface = "virtual"', 1)
-    path = tmp_path / "rig.toml"
-    path.write_text(mixed)
-    with pytest.raises(ConfigError, match="one interface, virtual or sim_link"):
-        load_rig(path)
