@@ -223,12 +223,13 @@ class CameraProcess(Camera):
         if self._pose_source is not None:
             self._memory = SharedMemory(create=True, size=8 * self._pose_size)
         parent, child = mp.get_context("spawn").Pipe()
-        self._process = mp.get_context("spawn").Process(
+        process = mp.get_context("spawn").Process(
             target=_serve, name=f"camera-{self.name}", daemon=True,
             args=(child, _CONFIG.dump_json(self.config).decode(), self._seed,
                   self._memory.name if self._memory else None, self._pose_size),
         )  # fmt: skip
-        self._process.start()
+        process.start()
+        self._process = process  # only a started process: close() joins it
         child.close()
         self._conn = parent
         if not parent.poll(START_TIMEOUT_S):
@@ -285,6 +286,7 @@ class CameraProcess(Camera):
             self._process.join(timeout=5)
             if self._process.is_alive():
                 self._process.kill()
+            self._process = None
         if self._memory is not None:
             self._memory.close()
             self._memory.unlink()

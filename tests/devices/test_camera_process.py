@@ -80,3 +80,17 @@ def test_a_camera_that_cannot_be_made_is_one_clear_error() -> None:
     bad = _config().model_copy(update={"width": 8})
     with pytest.raises(CameraError, match="scene"):
         CameraProcess(bad).open()
+
+
+def test_a_process_that_cannot_start_raises_its_own_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    from multiprocessing.context import SpawnProcess
+
+    def refuse(self: SpawnProcess) -> None:
+        raise OSError("no more processes")
+
+    monkeypatch.setattr(SpawnProcess, "start", refuse)
+    camera = CameraProcess(_config(), pose_source=lambda: np.zeros(14))
+    # Not "can only join a started process" from close(); the shared memory is released.
+    with pytest.raises(OSError, match="no more processes"):
+        camera.open()
+    assert camera._memory is None and camera._process is None
