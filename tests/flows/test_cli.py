@@ -14,6 +14,7 @@ import uuid
 from datetime import timedelta
 from pathlib import Path
 
+import pytest
 from prefect.client.schemas.responses import DeploymentResponse
 from prefect.deployments import run_deployment
 from prefect.events import emit_event
@@ -85,6 +86,9 @@ def test_serve_without_a_prefect_api_says_how_to_get_one(processing: Processing)
     assert "prefect server start" in done.stderr and "Traceback" not in done.stderr
 
 
+# On SQLite, the database a new user has; serving is Prefect's part and does not depend on the
+# backend, whose flow paths the other tests run on both.
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
 def test_serve_processes_on_the_recorded_event_and_sweeps_the_rest(
     processing: Processing, prefect_api: str
 ) -> None:

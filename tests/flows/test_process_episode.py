@@ -118,6 +118,9 @@ def test_a_rerun_is_a_no_op(processing: Processing) -> None:
     assert {p: p.stat().st_mtime_ns for p in store.rglob("*") if p.is_file()} == objects
 
 
+# Reconverting is the same flow code on either database (their claim queries are tested on both
+# in tests/db); one backend keeps these two slow tests (~10 s each) in the suite's time budget.
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
 def test_a_converter_version_bump_reprocesses(
     processing: Processing, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -179,6 +182,8 @@ def test_a_missing_file_fails_with_its_name(processing: Processing) -> None:
     assert row.processing_error is not None and "robot_data.npz" in row.processing_error
 
 
+# One backend, as for the version bump above.
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
 def test_reprocess_converts_again_what_is_done_or_failed(processing: Processing) -> None:
     process_each(processing)
     with session_scope(processing.sessions) as session:
