@@ -60,16 +60,26 @@ def thread_cpu_s(native_id: int) -> float:
     return proc_cpu_s(Path(f"/proc/self/task/{native_id}/stat"))
 
 
+def steal_s() -> float:
+    """CPU time the hypervisor took from this VM's virtual CPUs since boot, all CPUs summed
+    (/proc/stat's 'steal' column): time when no thread of ours could run."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) / CLOCK_TICKS
+
+
 class CpuByPart:
     """Samples every Python thread's CPU counter while it lives, grouped by name prefix."""
 
     def __init__(self) -> None:
         self.last: dict[int, tuple[str, float]] = {}
+        self.steal: list[tuple[int, float]] = []  # (monotonic ns, steal_s()) per sample
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-cpu", daemon=True)
 
     def _run(self) -> None:
+        self.steal.append((time.monotonic_ns(), steal_s()))
         while not self._stop.wait(0.5):  # seldom: the sampler itself takes the GIL
+            self.steal.append((time.monotonic_ns(), steal_s()))
             for thread in threading.enumerate():
                 if thread.native_id is not None:
                     self.last[thread.native_id] = (thread.name, thread_cpu_s(thread.native_id))
@@ -124,6 +134,18 @@ def coinciding(late: list[tuple[int, float]], stalls: list[tuple[int, int, float
     )
 
 
+def in_steal(late: list[tuple[int, float]], steal: list[tuple[int, float]]) -> int:
+    """How many late periods end in a sampling interval (0.5 s) in which the hypervisor took
+    CPU time; coarse, a cross-check on the probe that needs no real-time priority."""
+    times = np.array([t for t, _ in steal])
+    stolen = np.diff(np.array([s for _, s in steal]))
+    found = 0
+    for end, _ in late:
+        i = int(np.searchsorted(times, end)) - 1
+        found += int(0 <= i < len(stolen) and stolen[i] > 0)
+    return found
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
@@ -164,6 +186,8 @@ def main() -> None:
         "cpu_s": cpu.by_part(), "cpu_total_s": cpu.total,
         "simulator_process_cpu_s": own_process_sim_s,
         "teleop_late_periods": late,
+        "steal_s": cpu.steal[-1][1] - cpu.steal[0][1],
+        "late_periods_in_steal": {name: in_steal(p, cpu.steal) for name, p in late.items()},
     }  # fmt: skip
     if probe is not None:
         stalls = probe.stalls()
@@ -205,6 +229,10 @@ def main() -> None:
         print(f"| motor simulator, own process | {own_process_sim_s:.1f} | "
               f"{own_process_sim_s / wall:.0%} |")  # fmt: skip
     print(f"\nteleop periods over 15 ms (monotonic ns, ms): {late}")
+    print(
+        f"CPU time taken by the hypervisor (steal): {result['steal_s']:.2f} s; late teleop "
+        f"periods in a 0.5 s interval with steal: {result['late_periods_in_steal']}"
+    )
     if probe is not None:
         worst = max((ms for _, _, ms in result["machine_stalls"]), default=0.0)
         print(
