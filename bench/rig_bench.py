@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from raiden_platform.pacing import prepare_for_control_loops
+from raiden_platform.pacing import host_steal_s, prepare_for_control_loops
 from raiden_platform.recording.controls import ScriptedControls
 from raiden_platform.recording.session import RecordingSession
 from raiden_platform.rig import load_rig
@@ -60,26 +60,19 @@ def thread_cpu_s(native_id: int) -> float:
     return proc_cpu_s(Path(f"/proc/self/task/{native_id}/stat"))
 
 
-def steal_s() -> float:
-    """CPU time the hypervisor took from this VM's virtual CPUs since boot, all CPUs summed
-    (/proc/stat's 'steal' column): time when no thread of ours could run."""
-    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
-    return int(fields[8]) / CLOCK_TICKS
-
-
 class CpuByPart:
     """Samples every Python thread's CPU counter while it lives, grouped by name prefix."""
 
     def __init__(self) -> None:
         self.last: dict[int, tuple[str, float]] = {}
-        self.steal: list[tuple[int, float]] = []  # (monotonic ns, steal_s()) per sample
+        self.steal: list[tuple[int, float]] = []  # (monotonic ns, host_steal_s()) per sample
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="bench-cpu", daemon=True)
 
     def _run(self) -> None:
-        self.steal.append((time.monotonic_ns(), steal_s()))
+        self.steal.append((time.monotonic_ns(), host_steal_s() or 0.0))
         while not self._stop.wait(0.5):  # seldom: the sampler itself takes the GIL
-            self.steal.append((time.monotonic_ns(), steal_s()))
+            self.steal.append((time.monotonic_ns(), host_steal_s() or 0.0))
             for thread in threading.enumerate():
                 if thread.native_id is not None:
                     self.last[thread.native_id] = (thread.name, thread_cpu_s(thread.native_id))

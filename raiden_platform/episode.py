@@ -84,6 +84,9 @@ class LoopTiming(_Model):
     period_max_ms: float
     missed_deadlines: int
     scheduling: str = "SCHED_OTHER"
+    #: CPU seconds a hypervisor took from the machine during the episode (Linux steal time):
+    #: deadlines missed then were missed by the machine, not the loop.
+    host_steal_s: float | None = None
 
 
 class RawMetadata(_Model):

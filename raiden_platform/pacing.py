@@ -14,12 +14,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 logger = logging.getLogger(__name__)
 
 SWITCH_INTERVAL_S = 0.0005
+PROC_STAT = Path("/proc/stat")
 #: For threads that take the GIL briefly beside the 100 Hz loops (pose publishers, the joint
 #: writer). Below every loop, but real-time: a GIL holder on SCHED_OTHER can be preempted by
 #: the cameras' processes for milliseconds while every loop waits for the lock.
@@ -168,3 +170,21 @@ def try_realtime_priority(priority: int = 50) -> str:
         logger.info("real-time priority not available (%s); staying on SCHED_OTHER", exc)
         return "SCHED_OTHER"
     return f"SCHED_FIFO:{priority}"
+
+
+def host_steal_s(proc_stat: Path = PROC_STAT) -> float | None:
+    """CPU seconds a hypervisor has taken from this machine's virtual CPUs since boot, all
+    CPUs summed (the 'steal' column of Linux's /proc/stat); None where it is not reported.
+    While it grows no thread here runs, so the deadlines missed then are the machine's."""
+    try:
+        with proc_stat.open() as stat:
+            fields = stat.readline().split()  # the first line: all CPUs
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def steal_since(start: float | None) -> float | None:
+    """Seconds of steal since an earlier host_steal_s() reading (None if either is missing)."""
+    now = host_steal_s()
+    return None if start is None or now is None else round(now - start, 3)

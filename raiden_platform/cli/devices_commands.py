@@ -14,7 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from raiden_platform.cli.output import info, stdout, table
 from raiden_platform.devices.config import PedalConfig
 from raiden_platform.devices.probe import probe_arm, probe_camera, probe_pedal
-from raiden_platform.pacing import prepare_for_control_loops
+from raiden_platform.pacing import host_steal_s, prepare_for_control_loops, steal_since
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import open_rig, start_motor_simulator
 
@@ -94,6 +94,7 @@ def teleop_command(
     """Mirror each leader onto its follower for a while, then report timing and tracking."""
     config = load_rig(resolve_rig_file(rig))
     cpu_start, wall_start = time.process_time(), time.monotonic()
+    steal_start = host_steal_s()
     with open_rig(config, cameras=False) as devices:
         prepare_for_control_loops()
         teleops = devices.teleops()
@@ -115,6 +116,7 @@ def teleop_command(
             for teleop in teleops:
                 teleop.stop()
         cpu_s, wall_s = time.process_time() - cpu_start, time.monotonic() - wall_start
+        stolen_s = steal_since(steal_start)
         simulator = devices.simulator
         sim_cpu_s = simulator.cpu_s() if simulator else 0.0
         # A simulator in this process is part of this process's CPU time; one in its own
@@ -144,6 +146,9 @@ def teleop_command(
         f"CPU: {total_cpu_s / wall_s:.0%} of one core in all; the motor simulator "
         f"{sim_cpu_s / wall_s:.0%}, drivers and teleop {drivers_cpu_s / wall_s:.0%}"
     )
+    if stolen_s and any(t.loop_stats().missed_deadlines for t in teleops):
+        info(f"the hypervisor took {stolen_s:.2f} s of CPU from this machine meanwhile (steal "
+             "time): deadlines missed then are the machine's, not the loops'")  # fmt: skip
     if any(t.error for t in teleops):
         raise typer.Exit(1)
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.episode import LoopTiming
-from raiden_platform.pacing import DeadlineLoop, try_realtime_priority
+from raiden_platform.pacing import DeadlineLoop, host_steal_s, steal_since, try_realtime_priority
 from raiden_platform.recording.joint_stream import JointStream
 
 logger = logging.getLogger(__name__)
@@ -41,8 +41,10 @@ class RobotRecorder:
         self._loop = DeadlineLoop(rate_hz, phase_s=phase_s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="robot-recorder", daemon=True)
+        self._steal_at_start: float | None = None
 
     def start(self) -> None:
+        self._steal_at_start = host_steal_s()
         self._thread.start()
 
     def stop(self) -> LoopTiming:
@@ -57,6 +59,7 @@ class RobotRecorder:
             period_max_ms=stats.max_ms,
             missed_deadlines=stats.missed_deadlines,
             scheduling=self.scheduling,
+            host_steal_s=steal_since(self._steal_at_start),
         )
 
     def sample(self) -> tuple[int, dict[str, np.ndarray]]:

@@ -20,6 +20,7 @@ from raiden_platform.db.states import RecordingState, Verdict
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.sim_motors import MotorFaults
 from raiden_platform.errors import CameraError, DeviceError
+from raiden_platform.pacing import host_steal_s
 from raiden_platform.recording import registration
 from raiden_platform.recording.controls import OperatorControls, ScriptedControls
 from raiden_platform.recording.episode_writer import verify_manifest
@@ -58,6 +59,10 @@ def test_two_episodes_are_committed_and_registered(
             assert len(stamps) == outcome.robot_samples
             assert np.all(np.diff(stamps) > 0)
             assert data[f"{follower}_joint_cmd"].shape == (len(stamps), 7)
+        loop = json.loads((outcome.directory / "metadata.json").read_text())["robot_loop"]
+        assert loop["samples"] == outcome.robot_samples and loop["missed_deadlines"] >= 0
+        if host_steal_s() is not None:  # Linux reports it: the episode's share is recorded
+            assert 0 <= loop["host_steal_s"] < 5
     with session_scope(catalog_sessions) as db:
         rows = status.list_status(db, limit=None)
         assert {r.episode_id for r in rows} == {o.episode_id for o in outcomes}
