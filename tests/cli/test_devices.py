@@ -99,3 +99,24 @@ def test_teleop_run_reports_timing_and_tracking() -> None:
     assert result.exit_code == 0, result.output
     for expected in ("follower_left", "follower_right", "CAN buses", "the motor simulator"):
         assert expected in result.stdout
+
+
+def test_teleop_names_the_hypervisor_when_it_took_the_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Deadlines missed while the VM's steal time grew: the run says whose they were."""
+    import dataclasses
+
+    from raiden_platform.cli import devices_commands
+    from raiden_platform.recording.teleop import Teleop
+
+    measured = Teleop.loop_stats
+    monkeypatch.setattr(devices_commands, "steal_since", lambda start: 0.25)
+
+    def two_missed(self: Teleop) -> object:
+        return dataclasses.replace(measured(self), missed_deadlines=2)
+
+    monkeypatch.setattr(Teleop, "loop_stats", two_missed)
+    result = runner.invoke(
+        app, ["teleop", "--rig", str(REPO / "config/rig.sim.toml"), "--duration", "0.5"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "the hypervisor took 0.25 s of CPU" in " ".join(result.stdout.split())
