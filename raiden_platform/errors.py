@@ -128,6 +128,11 @@ class CameraError(DeviceError):
     """A camera SDK call failed."""
 
 
+class EmergencyStop(RaidenError):
+    """The operator asked for a soft e-stop: the followers hold, then go home, and the
+    session ends. Not a fault of the rig."""
+
+
 # --- storage (raiden_platform.storage) ---
 
 

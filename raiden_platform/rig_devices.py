@@ -4,7 +4,8 @@ cameras, in that order, and closing them again in reverse, whatever failed in be
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+import threading
+from collections.abc import Collection, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 
@@ -19,6 +20,7 @@ from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
 from raiden_platform.devices.sim_rig import MotorSimulator, RigSimulator
 from raiden_platform.devices.yam_arm import YamArm
+from raiden_platform.errors import RaidenError
 from raiden_platform.recording.teleop import Teleop
 from raiden_platform.rig import RigConfig
 
@@ -64,6 +66,25 @@ class RigDevices:
                 if handle is not None:
                     top, bottom = top or handle.top_button, bottom or handle.bottom_button
         return top, bottom
+
+    def home_followers(self, skip: Collection[str] = ()) -> None:
+        """Take every follower that still answers home, together, before its motors are
+        switched off: a DM motor without torque lets its arm fall."""
+        movers = [
+            threading.Thread(target=self._home, args=(follower,), name=f"home-{follower.name}")
+            for follower in self.followers()
+            if follower.name not in skip and follower.error is None
+        ]
+        for mover in movers:
+            mover.start()
+        for mover in movers:
+            mover.join()
+
+    def _home(self, follower: YamArm) -> None:
+        try:
+            follower.home(self.config.teleop.home_duration_s)
+        except RaidenError as exc:
+            logger.warning("could not take %s home: %s", follower.name, exc)
 
     def teleops(self) -> list[Teleop]:
         settings = self.config.teleop

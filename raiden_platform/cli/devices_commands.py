@@ -119,6 +119,7 @@ def teleop_command(
         stolen_s = steal_since(steal_start)
         simulator = devices.simulator
         sim_cpu_s = simulator.cpu_s() if simulator else 0.0
+        devices.home_followers()  # after the measurement; their motors go off next
         # A simulator in this process is part of this process's CPU time; one in its own
         # process is not.
         in_here = simulator is not None and simulator.in_this_process

@@ -142,9 +142,11 @@ def record_command(
                       "background as soon as it commits.")] = False,
 ) -> None:  # fmt: skip
     """Record episodes on the rig. Interactive by default (handle buttons, the rig's foot
-    pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits; the bottom button
-    while recording stops the episode as a failure; on the simulated rig t and b press the
-    simulated handle's top and bottom buttons); with --episodes it runs unattended."""
+    pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits, e is a soft e-stop
+    (followers hold, then go home; the session ends); the bottom button while recording
+    stops the episode as a failure; on the simulated rig t and b press the simulated
+    handle's top and bottom buttons); with --episodes it runs unattended. At the end the
+    followers go home before their motors are switched off."""
     cli: CliState = ctx.obj
     config = load_rig(resolve_rig_file(rig))
     data_dir = cli.settings.data_dir

@@ -23,7 +23,7 @@ import time
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from pydantic import TypeAdapter
@@ -48,8 +48,10 @@ from raiden_platform.pacing import HELPER_PRIORITY, try_realtime_priority
 
 logger = logging.getLogger(__name__)
 
+# cast: mypy's incremental cache loses the TypeForm of an Annotated union on a second run
+# and then rejects the argument; the declared type is what callers see.
 _CONFIG: TypeAdapter[SimCameraConfig | RealSenseCameraConfig | ZedCameraConfig] = TypeAdapter(
-    CameraConfig
+    cast(Any, CameraConfig)
 )
 _ERRORS: dict[str, type[Exception]] = {"DeviceNotFoundError": DeviceNotFoundError}
 OFFSET_REFRESH_S = 1.0

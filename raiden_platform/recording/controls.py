@@ -3,8 +3,9 @@
 `ScriptedControls` runs fixed-length episodes with a preset verdict (automation, the demo,
 tests). `OperatorControls` takes the leader handle's buttons (top: start/stop, then top =
 success, bottom = failure; bottom while recording stops the episode as a failure), keys from a
-terminal (Enter: start/stop; s/f/p: verdict; q: quit) and the optional foot pedal (left:
-start/stop; middle: success, right: failure, which while recording also stop the episode).
+terminal (Enter: start/stop; s/f/p: verdict; q: quit; e: soft e-stop) and the optional foot
+pedal (left: start/stop; middle: success, right: failure, which while recording also stop the
+episode).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Protocol
 from raiden_platform.db.states import Verdict
 from raiden_platform.devices.config import PedalConfig
 from raiden_platform.devices.foot_pedal import FootPedal, Pedal, open_foot_pedal
+from raiden_platform.errors import EmergencyStop
 
 
 class EpisodeControls(Protocol):
@@ -57,6 +59,8 @@ ButtonReader = Callable[[], tuple[bool, bool]]  # (top, bottom) held on any lead
 KeyReader = Callable[[float], str | None]  # one key within the timeout, or None
 
 VERDICT_KEYS = {"s": Verdict.SUCCESS, "f": Verdict.FAILURE, "p": Verdict.PENDING}
+#: At any prompt: the followers hold where they are, then go home, and the session ends.
+ESTOP_KEYS = ("e", "E")
 START_STOP = ("top", "\n", "\r", " ", "pedal_left")
 #: During recording these stop the episode and give its verdict at once, as upstream does: the
 #: operator's hands are on the leaders, and a take that went wrong needs no second decision.
@@ -112,7 +116,14 @@ class OperatorControls:
         return f"pedal_{pedal.value}"
 
     def _next_event(self, abort: threading.Event, timeout_s: float | None = None) -> str | None:
-        """'top', 'bottom', 'pedal_<left|middle|right>' or a key; None on abort or timeout."""
+        """'top', 'bottom', 'pedal_<left|middle|right>' or a key; None on abort or timeout.
+        Raises EmergencyStop for the e-stop key, whatever the prompt."""
+        event = self._next_input(abort, timeout_s)
+        if event in ESTOP_KEYS:
+            raise EmergencyStop("soft e-stop by the operator (the e key)")
+        return event
+
+    def _next_input(self, abort: threading.Event, timeout_s: float | None) -> str | None:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not abort.is_set():
             if deadline is not None and time.monotonic() > deadline:
@@ -143,7 +154,8 @@ class OperatorControls:
             pass
         self._forced_verdict = None
         pedal = ", the left pedal" if self._has_pedal else ""
-        self.on_prompt(f"ready: start an episode with the top button{pedal} or Enter (q quits)")
+        self.on_prompt(f"ready: start an episode with the top button{pedal} or Enter "
+                       "(q quits, e: e-stop)")  # fmt: skip
         while True:
             event = self._next_event(abort)
             if event is None or event == "q":
@@ -156,7 +168,7 @@ class OperatorControls:
         pedal = (", the left pedal or Enter (bottom button or right pedal: stop as failure, "
                  "middle pedal: stop as success)" if self._has_pedal
                  else " or Enter (bottom button: stop as failure)")  # fmt: skip
-        self.on_prompt(f"recording: stop with the top button{pedal}")
+        self.on_prompt(f"recording: stop with the top button{pedal}; e: e-stop")
         while True:
             event = self._next_event(abort)
             if event is None or event in START_STOP:

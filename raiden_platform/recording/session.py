@@ -31,7 +31,7 @@ from raiden_platform.db.states import Verdict
 from raiden_platform.devices.camera import RecordingSummary
 from raiden_platform.devices.camera_capture import CameraCapture
 from raiden_platform.episode import RawMetadata
-from raiden_platform.errors import ConfigError, RaidenError
+from raiden_platform.errors import ConfigError, EmergencyStop, RaidenError
 from raiden_platform.recording import registration
 from raiden_platform.recording.after_commit import CommittedEpisode
 from raiden_platform.recording.controls import EpisodeControls
@@ -110,6 +110,9 @@ class RecordingSession:
     def _fail(self, error: BaseException) -> None:
         if self.failure is None:
             self.failure = error
+        if isinstance(error, EmergencyStop):
+            for teleop in self.teleops:
+                teleop.soft_estop()  # hold where they are now, then home
         self._abort.set()
 
     def run(self, controls: EpisodeControls) -> list[EpisodeOutcome]:
@@ -128,20 +131,9 @@ class RecordingSession:
                 self.outcomes.append(self.record_episode(controls))
         finally:
             for teleop in teleops:
-                teleop.stop()
-            if self.failure is not None:
-                self._home_followers()
+                teleop.stop()  # after a soft e-stop, once it has held and gone home
+            self.devices.home_followers(skip={t.follower.name for t in teleops if t.went_home})
         return self.outcomes
-
-    def _home_followers(self) -> None:
-        """After a fault, take every follower that still answers home."""
-        for follower in self.devices.followers():
-            if follower.error is not None:
-                continue
-            try:
-                follower.home(self.devices.config.teleop.home_duration_s)
-            except RaidenError as exc:
-                logger.warning("could not home %s after the fault: %s", follower.name, exc)
 
     # --- one episode -----------------------------------------------------------------------
 
@@ -200,8 +192,8 @@ class RecordingSession:
         summaries = self._stop_cameras(recording, writer)
         ended = datetime.now(UTC)
         complete = self.failure is None
-        verdict = controls.verdict() if complete else Verdict.PENDING
-        reason = "stopped by the operator" if complete else f"fault: {self.failure}"
+        verdict = self._ask_verdict(controls) if complete else Verdict.PENDING
+        reason = "stopped by the operator" if complete else self._stop_reason()
         metadata = self._metadata(
             start_info,
             index,
@@ -254,6 +246,16 @@ class RecordingSession:
             registered,
             reason,
         )
+
+    def _ask_verdict(self, controls: EpisodeControls) -> Verdict:
+        try:
+            return controls.verdict()
+        except EmergencyStop as exc:  # the take itself is whole: kept, its verdict pending
+            self._fail(exc)
+            return Verdict.PENDING
+
+    def _stop_reason(self) -> str:
+        return f"{'e-stop' if isinstance(self.failure, EmergencyStop) else 'fault'}: {self.failure}"
 
     def _start_cameras(self, writer: EpisodeWriter, start_times: dict[str, int]) -> list[str]:
         """Start every camera's recording in parallel; returns those that started. A camera

@@ -65,6 +65,8 @@ class Teleop:
         self.velocity_feedforward = velocity_feedforward
         self.mode = TeleopMode.STOPPED
         self.error: BaseException | None = None
+        #: True once a soft e-stop has taken the follower home.
+        self.went_home = False
         self.scheduling = "SCHED_OTHER"
         self._loop = DeadlineLoop(rate_hz, phase_s=phase_s)
         self._stop = threading.Event()
@@ -81,9 +83,12 @@ class Teleop:
         self._thread.start()
 
     def stop(self) -> None:
-        self._stop.set()
+        """Stop mirroring. A soft e-stop under way first finishes its hold and homing."""
+        if not self._estop.is_set():
+            self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=self.soft_estop_hold_s + self.home_duration_s + 2)
+        self._stop.set()
         self.mode = TeleopMode.STOPPED
 
     def soft_estop(self) -> None:
@@ -152,6 +157,7 @@ class Teleop:
         if self._stop.wait(self.soft_estop_hold_s):
             return
         self.follower.home(self.home_duration_s, stop=self._stop)
+        self.went_home = not self._stop.is_set()  # a hard e-stop cuts the homing short
         self.mode = TeleopMode.STOPPED
 
     def loop_stats(self) -> PeriodStats:

@@ -29,6 +29,8 @@ def small_rig_file(directory: Path, cameras_in_own_process: bool = False) -> Pat
 name = "sim-kill"
 reference_camera = "scene"
 cameras_in_own_process = {str(cameras_in_own_process).lower()}
+[teleop]
+home_duration_s = 0.3
 [[arms]]
 name = "leader_left"
 role = "leader"

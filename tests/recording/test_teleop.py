@@ -65,15 +65,33 @@ def test_soft_estop_holds_then_homes() -> None:
         teleop.stop()
 
 
+def test_stop_lets_a_soft_estop_hold_and_go_home_first() -> None:
+    leader_cfg, follower_cfg = arm_config(ArmRole.LEADER), arm_config(ArmRole.FOLLOWER)
+    with simulated_arms(leader_cfg, follower_cfg) as (_, (leader, follower)):
+        teleop = Teleop(leader, follower, soft_estop_hold_s=0.3, home_duration_s=0.3,
+                        realtime=False)  # fmt: skip
+        teleop.start()
+        time.sleep(0.3)
+        teleop.soft_estop()
+        began = time.monotonic()
+        teleop.stop()  # the end of a session, right after the e-stop
+        assert time.monotonic() - began >= 0.55  # held 0.3 s and homed for 0.3 s
+        assert teleop.went_home and not teleop.is_alive
+        assert np.allclose(follower.commanded(), [0, 0, 0, 0, 0, 0, 1.0])
+
+
 def test_hard_estop_switches_the_follower_off() -> None:
     leader_cfg, follower_cfg = arm_config(ArmRole.LEADER), arm_config(ArmRole.FOLLOWER)
     with simulated_arms(leader_cfg, follower_cfg) as (sim, (leader, follower)):
         teleop = Teleop(leader, follower, realtime=False)
         teleop.start()
         time.sleep(0.2)
+        teleop.soft_estop()  # a hard e-stop cuts a soft one short
+        time.sleep(0.1)
         teleop.hard_estop()
         motors = sim.buses[follower.name].motors
         assert not any(m.enabled for m in motors.values())
+        assert not teleop.went_home
 
 
 def test_a_dying_leader_stops_teleop_and_holds_the_follower() -> None:
