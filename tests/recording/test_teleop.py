@@ -1,12 +1,15 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.config import ArmRole
+from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.recording.teleop import Teleop, TeleopMode
 from tests.fixtures.sim_rig import arm_config, simulated_arms
 
@@ -46,13 +49,20 @@ def test_step_limit_prevents_a_jump() -> None:
         assert np.all(moved <= 0.01 * (teleop.loop_stats().ticks + 1) + 1e-9)
 
 
-def test_soft_estop_holds_then_homes() -> None:
+@contextmanager
+def _mirroring_with_short_estop(seconds: float) -> Iterator[tuple[Teleop, YamArm]]:
+    """A pair mirroring for `seconds`, with a 0.3 s e-stop hold and 0.3 s homing."""
     leader_cfg, follower_cfg = arm_config(ArmRole.LEADER), arm_config(ArmRole.FOLLOWER)
     with simulated_arms(leader_cfg, follower_cfg) as (_, (leader, follower)):
         teleop = Teleop(leader, follower, soft_estop_hold_s=0.3, home_duration_s=0.3,
                         realtime=False)  # fmt: skip
         teleop.start()
-        time.sleep(0.5)
+        time.sleep(seconds)
+        yield teleop, follower
+
+
+def test_soft_estop_holds_then_homes() -> None:
+    with _mirroring_with_short_estop(0.5) as (teleop, follower):
         teleop.soft_estop()
         time.sleep(0.15)
         assert teleop.mode is TeleopMode.HOLDING
@@ -66,12 +76,7 @@ def test_soft_estop_holds_then_homes() -> None:
 
 
 def test_stop_lets_a_soft_estop_hold_and_go_home_first() -> None:
-    leader_cfg, follower_cfg = arm_config(ArmRole.LEADER), arm_config(ArmRole.FOLLOWER)
-    with simulated_arms(leader_cfg, follower_cfg) as (_, (leader, follower)):
-        teleop = Teleop(leader, follower, soft_estop_hold_s=0.3, home_duration_s=0.3,
-                        realtime=False)  # fmt: skip
-        teleop.start()
-        time.sleep(0.3)
+    with _mirroring_with_short_estop(0.3) as (teleop, follower):
         teleop.soft_estop()
         began = time.monotonic()
         teleop.stop()  # the end of a session, right after the e-stop
