@@ -84,8 +84,8 @@ class LoopTiming(_Model):
     period_max_ms: float
     missed_deadlines: int
     scheduling: str = "SCHED_OTHER"
-    #: CPU seconds a hypervisor took from the machine during the episode (Linux steal time):
-    #: deadlines missed then were missed by the machine, not the loop.
+    #: CPU seconds a hypervisor took from the machine's virtual CPUs during the episode (Linux
+    #: steal time): a loop on a CPU the host holds cannot keep its deadline.
     host_steal_s: float | None = None
 
 

@@ -175,7 +175,7 @@ def try_realtime_priority(priority: int = 50) -> str:
 def host_steal_s(proc_stat: Path = PROC_STAT) -> float | None:
     """CPU seconds a hypervisor has taken from this machine's virtual CPUs since boot, all
     CPUs summed (the 'steal' column of Linux's /proc/stat); None where it is not reported.
-    While it grows no thread here runs, so the deadlines missed then are the machine's."""
+    While it grows the host holds a virtual CPU, and a thread on it cannot run."""
     try:
         with proc_stat.open() as stat:
             fields = stat.readline().split()  # the first line: all CPUs

@@ -68,12 +68,13 @@ class RigDevices:
         return top, bottom
 
     def home_followers(self, skip: Collection[str] = ()) -> None:
-        """Take every follower that still answers home, together, before its motors are
-        switched off: a DM motor without torque lets its arm fall."""
+        """Take every follower that still runs home, together, before its motors are
+        switched off: a DM motor without torque lets its arm fall. Daemon threads: a second
+        Ctrl-C meanwhile leaves them to the rig's close, which switches the motors off."""
         movers = [
-            threading.Thread(target=self._home, args=(follower,), name=f"home-{follower.name}")
-            for follower in self.followers()
-            if follower.name not in skip and follower.error is None
+            threading.Thread(target=self._home, args=(f,), name=f"home-{f.name}", daemon=True)
+            for f in self.followers()
+            if f.name not in skip and f.is_running
         ]
         for mover in movers:
             mover.start()

@@ -149,7 +149,7 @@ def teleop_command(
     )
     if stolen_s and any(t.loop_stats().missed_deadlines for t in teleops):
         info(f"the hypervisor took {stolen_s:.2f} s of CPU from this machine meanwhile (steal "
-             "time): deadlines missed then are the machine's, not the loops'")  # fmt: skip
+             "time): a loop on a CPU the host held could not keep its deadline")  # fmt: skip
     if any(t.error for t in teleops):
         raise typer.Exit(1)
 

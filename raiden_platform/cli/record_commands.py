@@ -21,7 +21,7 @@ from raiden_platform.cli.terminal_keys import key_reader
 from raiden_platform.db import catalog
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import Verdict
-from raiden_platform.errors import RaidenError, UserError
+from raiden_platform.errors import EmergencyStop, RaidenError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording import registration
 from raiden_platform.recording.after_commit import RawUploader, RecordedEvents
@@ -182,7 +182,7 @@ def record_command(
             try:
                 outcomes = session.run(controls)
             except KeyboardInterrupt:
-                info("interrupted: the episode in progress is kept as incomplete")
+                info("interrupted: an episode being recorded is kept as incomplete")
                 outcomes = session.outcomes
             finally:
                 events.close()
@@ -198,6 +198,10 @@ def record_command(
     stdout.print(table(f"Recorded into {data_dir}", ["episode", "id", "verdict", "complete",
                                                      "robot samples", "camera frames",
                                                      "in database"], rows))  # fmt: skip
+    if isinstance(session.failure, EmergencyStop):
+        # Not a fault, but not a normal end either: a script running the session should know.
+        info("session ended by the soft e-stop: the followers held, then went home")
+        raise typer.Exit(1)
     if session.failure is not None:
         raise UserError(f"recording stopped: {session.failure}")
 

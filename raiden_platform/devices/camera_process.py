@@ -230,7 +230,12 @@ class CameraProcess(Camera):
             args=(child, _CONFIG.dump_json(self.config).decode(), self._seed,
                   self._memory.name if self._memory else None, self._pose_size),
         )  # fmt: skip
-        process.start()
+        try:
+            process.start()
+        except BaseException:
+            parent.close()
+            child.close()
+            raise
         self._process = process  # only a started process: close() joins it
         child.close()
         self._conn = parent

@@ -93,6 +93,11 @@ class YamArm:
         return self.config.role is ArmRole.LEADER
 
     @property
+    def is_running(self) -> bool:
+        """Its control thread is cycling the bus: commands reach the motors."""
+        return self._thread is not None and self._thread.is_alive() and not self._stop.is_set()
+
+    @property
     def has_gripper(self) -> bool:
         return self.config.gripper_motor is not None
 
@@ -254,6 +259,8 @@ class YamArm:
         loop = DeadlineLoop(rate_hz, keep_ticks=int(duration_s * rate_hz) + 2)
         began = time.monotonic()
         while loop.wait(stop):
+            if self.error is not None:  # nothing reaches the motors any more
+                raise DeviceError(f"arm {self.name} stopped: {self.error}", device=self.name)
             fraction = (time.monotonic() - began) / duration_s
             self.command_joint_pos(minimum_jerk(start, goal, fraction))
             if fraction >= 1.0:

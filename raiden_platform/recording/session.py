@@ -132,7 +132,9 @@ class RecordingSession:
         finally:
             for teleop in teleops:
                 teleop.stop()  # after a soft e-stop, once it has held and gone home
-            self.devices.home_followers(skip={t.follower.name for t in teleops if t.went_home})
+            self.devices.home_followers(
+                skip={t.follower.name for t in teleops if t.went_home or t.is_alive}
+            )
         return self.outcomes
 
     # --- one episode -----------------------------------------------------------------------

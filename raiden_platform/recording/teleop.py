@@ -89,6 +89,10 @@ class Teleop:
         if self._thread is not None:
             self._thread.join(timeout=self.soft_estop_hold_s + self.home_duration_s + 2)
         self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1)
+            if self._thread.is_alive():
+                logger.warning("teleop %s did not stop", self.follower.name)
         self.mode = TeleopMode.STOPPED
 
     def soft_estop(self) -> None:

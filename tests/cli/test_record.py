@@ -80,8 +80,9 @@ class _Terminal:
 
 
 @contextmanager
-def _interactive_record(rig: Path) -> Iterator[_Terminal]:
-    """`raiden record` (interactive) on a pseudo-terminal; on exit it must have quit cleanly."""
+def _interactive_record(rig: Path, exit_status: int = 0) -> Iterator[_Terminal]:
+    """`raiden record` (interactive) on a pseudo-terminal; on exit it must have ended with
+    `exit_status` (0: quit cleanly)."""
     main_fd, child_fd = pty.openpty()
     process = subprocess.Popen(
         [sys.executable, "-m", "raiden_platform.cli", "record", "--rig", str(rig),
@@ -92,7 +93,7 @@ def _interactive_record(rig: Path) -> Iterator[_Terminal]:
     os.close(child_fd)
     try:
         yield _Terminal(main_fd)
-        assert process.wait(timeout=30) == 0
+        assert process.wait(timeout=30) == exit_status
     finally:
         if process.poll() is None:
             process.kill()
@@ -165,3 +166,18 @@ def test_a_camera_that_is_not_there_is_one_line_naming_it(tmp_path: Path) -> Non
     assert result.exit_code == 2, result.output
     line = result.stderr.strip()
     assert line.count("\n") == 0 and "123456789012" in line and "scene" in line
+
+
+@pytest.mark.slow
+def test_e_is_a_soft_estop_that_keeps_the_episode_and_ends_the_session(tmp_path: Path) -> None:
+    _prepare()
+    with _interactive_record(_small_rig(tmp_path), exit_status=1) as terminal:
+        terminal.expect("ready: start an episode")
+        terminal.send(b"\n")
+        terminal.expect("e: e-stop")
+        time.sleep(0.5)
+        terminal.send(b"e")
+        terminal.expect("(incomplete: e-stop: soft e-stop by the operator (the e key))")
+        terminal.expect("session ended by the soft e-stop")
+    status = json.loads(runner.invoke(app, ["status", "--json"]).stdout)
+    assert [e["recording_state"] for e in status["episodes"]] == ["incomplete"]

@@ -48,6 +48,7 @@ def test_two_episodes_are_committed_and_registered(
         session = RecordingSession(devices, data_dir, catalog_sessions, task="pick_cube",
                                    instruction="do pick_cube", teacher="ada")  # fmt: skip
         outcomes = session.run(ScriptedControls(2, 1.0, Verdict.SUCCESS))
+        commanded_at_close = devices.arms[follower].commanded()
     assert [o.index for o in outcomes] == [0, 1]
     for outcome in outcomes:
         assert outcome.complete and outcome.registered
@@ -63,6 +64,8 @@ def test_two_episodes_are_committed_and_registered(
         assert loop["samples"] == outcome.robot_samples and loop["missed_deadlines"] >= 0
         if host_steal_s() is not None:  # Linux reports it: the episode's share is recorded
             assert 0 <= loop["host_steal_s"] < 5
+    # The session ended by taking the follower home before its motors went off.
+    assert np.allclose(commanded_at_close, [0, 0, 0, 0, 0, 0, 1.0])
     with session_scope(catalog_sessions) as db:
         rows = status.list_status(db, limit=None)
         assert {r.episode_id for r in rows} == {o.episode_id for o in outcomes}

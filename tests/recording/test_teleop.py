@@ -88,15 +88,18 @@ def test_stop_lets_a_soft_estop_hold_and_go_home_first() -> None:
 def test_hard_estop_switches_the_follower_off() -> None:
     leader_cfg, follower_cfg = arm_config(ArmRole.LEADER), arm_config(ArmRole.FOLLOWER)
     with simulated_arms(leader_cfg, follower_cfg) as (sim, (leader, follower)):
-        teleop = Teleop(leader, follower, realtime=False)
+        teleop = Teleop(leader, follower, soft_estop_hold_s=0.1, home_duration_s=1.0,
+                        realtime=False)  # fmt: skip
         teleop.start()
         time.sleep(0.2)
-        teleop.soft_estop()  # a hard e-stop cuts a soft one short
-        time.sleep(0.1)
-        teleop.hard_estop()
+        teleop.soft_estop()
+        time.sleep(0.4)  # held, and now on its way home
+        teleop.hard_estop()  # cuts the homing short
         motors = sim.buses[follower.name].motors
         assert not any(m.enabled for m in motors.values())
+        teleop.stop()
         assert not teleop.went_home
+        assert not np.allclose(follower.commanded(), [0, 0, 0, 0, 0, 0, 1.0])
 
 
 def test_a_dying_leader_stops_teleop_and_holds_the_follower() -> None:
