@@ -214,11 +214,24 @@ def _motion(times_ns: np.ndarray, origin_ns: int, column: int) -> np.ndarray:
     return 0.6 * np.sin(2 * np.pi * 0.7 * t + column) + 0.4 * np.sin(2 * np.pi * 1.0 * t)
 
 
+#: The largest |second derivative| of `_motion`, rad/s^2.
+_MOTION_ACCEL_MAX = 0.6 * (2 * np.pi * 0.7) ** 2 + 0.4 * (2 * np.pi * 1.0) ** 2
+
+
+def _allowed_error(grid_ns: np.ndarray, times_ns: np.ndarray) -> np.ndarray:
+    """1 mrad, or where the recorder paused (a stalled machine leaves a 20-40 ms gap)
+    linear interpolation's own bound over the gap around the grid point: h^2/8 * max|f''|."""
+    after = np.clip(np.searchsorted(times_ns, grid_ns), 1, len(times_ns) - 1)
+    gap_s = (times_ns[after] - times_ns[after - 1]) / 1e9
+    return np.maximum(1e-3, 1.05 * _MOTION_ACCEL_MAX * gap_s**2 / 8)
+
+
 def test_interpolated_joints_are_within_a_milliradian_of_ground_truth(
     recorded: RecordedEpisodes, tmp_path: Path
 ) -> None:
     """The follower joints are replaced by a known function of time, sampled at the
-    recorder's real (jittery) timestamps; the output must match that function on the grid."""
+    recorder's real (jittery) timestamps; the output must match that function on the grid:
+    within 1 mrad, or interpolation's own bound where the recorder paused."""
     import hashlib
 
     raw = recorded.copy_to(tmp_path)[0]
@@ -239,11 +252,13 @@ def test_interpolated_joints_are_within_a_milliradian_of_ground_truth(
     convert_episode(raw, out)
     with np.load(out / layout.LOWDIM_FILE) as lowdim:
         grid, joints = lowdim[layout.GRID_KEY], lowdim[layout.JOINTS_KEY]
+    allowed = _allowed_error(grid, times)
+    assert np.median(allowed) == 1e-3  # the recorder kept its 100 Hz nearly everywhere
     for block in range(2):
         for column in range(7):
             truth = _motion(grid, origin, column)
             error = np.abs(joints[:, block * 7 + column] - truth)
-            assert error.max() < 1e-3, (block, column, error.max())
+            assert (error < allowed).all(), (block, column, error.max())
 
 
 def _stored_pngs(recording: Path, topic: str) -> set[str]:
