@@ -19,10 +19,10 @@ def test_sigkill_mid_episode_loses_at_most_a_second(tmp_path: Path) -> None:
         assert runner.invoke(app, args).exit_code == 0
     rig = small_rig_file(tmp_path)
     rng = random.Random(11)
-    for _ in range(3):
+    for _ in range(2):  # bench/kill_bench.py kills 20 times; two keep the suite's time
         result = run_once(Path.cwd(), rig, rng, dict(os.environ))
         # Lost joint data: time recorded before the kill minus what was recovered. The
         # recorder starts a moment after "recording" is printed, so this over-counts a bit.
         assert result.killed_after_s - result.recovered_s <= 1.0, result
     status = runner.invoke(app, ["status", "--json", "--state", "incomplete"]).stdout
-    assert '"total": 3' in status
+    assert '"total": 2' in status
