@@ -4,8 +4,10 @@ after a crash or a database outage."""
 from __future__ import annotations
 
 import logging
+import signal
 import sys
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -158,7 +160,8 @@ def record_command(
             f"opening rig {config.name!r} ({len(config.arms)} arms, "
             f"{len(config.cameras)} cameras)..."
         )
-        with open_rig(config) as devices, key_reader() as keys, ExitStack() as inputs:
+        with _sigterm_as_ctrl_c(), open_rig(config) as devices, key_reader() as keys, \
+                ExitStack() as inputs:  # fmt: skip
             prepare_for_control_loops()
             session = RecordingSession(devices, data_dir, sessions, task=task_name,
                                        instruction=instruction, teacher=teacher_name,
@@ -204,6 +207,22 @@ def record_command(
         raise typer.Exit(1)
     if session.failure is not None:
         raise UserError(f"recording stopped: {session.failure}")
+
+
+@contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[None]:
+    """SIGTERM (kill, systemd, docker stop) stops a session as Ctrl-C does: the episode being
+    recorded is kept as incomplete and the followers go home. Left at its default, it would end
+    the process at once, and the followers' motors, no longer commanded, would let go."""
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt("stopped by SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def recover_command(ctx: typer.Context) -> None:

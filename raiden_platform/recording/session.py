@@ -183,8 +183,8 @@ class RecordingSession:
         try:
             if self.failure is None:
                 controls.wait_stop(self._abort)
-        except KeyboardInterrupt:  # Ctrl-C: stop cleanly and keep the episode as incomplete
-            self._fail(KeyboardInterrupt("interrupted by Ctrl-C"))
+        except KeyboardInterrupt as exc:  # Ctrl-C: stop cleanly, keep the episode as incomplete
+            self._fail(KeyboardInterrupt(str(exc) or "interrupted by Ctrl-C"))
         except Exception as exc:  # e.g. a faulted leader's buttons: a fault like any other
             self._fail(exc)
         timing = recorder.stop()

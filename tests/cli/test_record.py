@@ -7,6 +7,7 @@ import json
 import os
 import pty
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -179,5 +180,34 @@ def test_e_is_a_soft_estop_that_keeps_the_episode_and_ends_the_session(tmp_path:
         terminal.send(b"e")
         terminal.expect("(incomplete: e-stop: soft e-stop by the operator (the e key))")
         terminal.expect("session ended by the soft e-stop")
+    status = json.loads(runner.invoke(app, ["status", "--json"]).stdout)
+    assert [e["recording_state"] for e in status["episodes"]] == ["incomplete"]
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_session_as_ctrl_c_does(tmp_path: Path) -> None:
+    """A supervisor's SIGTERM: the episode being recorded is kept as incomplete, the follower
+    goes home, and the command ends with one line saying why."""
+    _prepare()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "raiden_platform.cli", "record", "--rig", str(_small_rig(tmp_path)),
+         "--task", "pick_cube", "--teacher", "ada", "--episodes", "1", "--duration", "60"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "COLUMNS": "200"},
+    )  # fmt: skip
+    try:
+        assert process.stdout is not None
+        for line in process.stdout:
+            if "recording pick_cube/0000" in line:
+                break
+        time.sleep(1.0)
+        process.send_signal(signal.SIGTERM)
+        output, _ = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 2, output
+    assert "(incomplete: fault: stopped by SIGTERM)" in output
+    assert "recording stopped: stopped by SIGTERM" in output and "Traceback" not in output
     status = json.loads(runner.invoke(app, ["status", "--json"]).stdout)
     assert [e["recording_state"] for e in status["episodes"]] == ["incomplete"]
