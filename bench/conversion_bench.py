@@ -36,8 +36,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from raiden_platform.conversion.realsense_frames import RealSenseReader  # noqa: E402
-from raiden_platform.conversion.realsense_reader import read_realsense_frames  # noqa: E402
+from raiden_platform.conversion.readers.realsense_frames import RealSenseReader  # noqa: E402
+from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames  # noqa: E402
 from raiden_platform.conversion.writers import encode_png, png_params  # noqa: E402
 
 CAMERAS = ("scene", "left_wrist", "right_wrist")
@@ -96,7 +96,7 @@ _CHILD = """
 import json, resource, sys, time
 from pathlib import Path
 from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode
-from raiden_platform.conversion.realsense_frames import RealSenseReader
+from raiden_platform.conversion.readers.realsense_frames import RealSenseReader
 raw, out, max_gap_ms, mode = Path(sys.argv[1]), Path(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 if mode == "depth":  # as if depth were not registered to colour (a real D4xx)
     RealSenseReader._depth_png_is_output = lambda self, depth: False

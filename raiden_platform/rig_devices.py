@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from raiden_platform.devices import sim_motor_process
 from raiden_platform.devices.camera import Camera
 from raiden_platform.devices.camera_process import CameraProcess
 from raiden_platform.devices.config import ArmRole, Side
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
-from raiden_platform.devices.sim_rig import MotorSimulator, RigSimulator
+from raiden_platform.devices.sim import motor_process as sim_motor_process
+from raiden_platform.devices.sim.rig import MotorSimulator, RigSimulator
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.errors import RaidenError
 from raiden_platform.recording.teleop import Teleop

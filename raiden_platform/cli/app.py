@@ -105,7 +105,8 @@ def main_callback(
     """raiden-platform: record demonstrations on a rig, process them into training data, and
     track every episode in SQL.
 
-    Settings come from RAIDEN_* environment variables and an optional TOML file; see README.
+    Settings come from RAIDEN_* environment variables and an optional TOML
+    file; see docs/settings.md.
     """
     state = CliState(config_file=config, debug=debug)
     ctx.obj = state

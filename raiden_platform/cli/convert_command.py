@@ -200,7 +200,7 @@ def convert(
 ) -> None:
     """Convert raw episodes to PNG frames, depth maps and aligned joints, then validate them.
 
-    Outputs go to <data_dir>/processed/<task>/<index>/ (see the README for the layout). An
+    Outputs go to <data_dir>/processed/<task>/<index>/ (see docs/conversion.md for the layout). An
     output that is already current (same raw data, converter version and parameters) is left
     alone. A bad episode fails with one line naming the file; the others go on. Works on the
     files only: `raiden process` also records states in the database and uploads.

@@ -45,7 +45,7 @@ def serve_command(
     if url is None:
         raise UserError(
             "no Prefect API: start one with `prefect server start` and set "
-            "PREFECT_API_URL=http://127.0.0.1:4200/api (see README)"
+            "PREFECT_API_URL=http://127.0.0.1:4200/api (see docs/processing.md)"
         )
     cli.sessions()  # the database must be reachable and current before anything is served
     settings = cli.settings

@@ -1,9 +1,10 @@
 """Frame writers: lossless PNG colour and 16-bit depth in millimetres.
 
 Depth becomes uint16 millimetres, rounded (not truncated), 0 where invalid (no return, NaN,
-or beyond 65.535 m). PNG: zlib level 1, RLE strategy, SUB filter, chosen by measuring (the
-README has the table): on noisy camera frames about 2x faster than OpenCV's level 1 default
-and 15 % smaller. cv2 releases the GIL while encoding, so a thread pool uses every core.
+or beyond 65.535 m). PNG: zlib level 1, RLE strategy, SUB filter, chosen by measuring
+(docs/benchmarks.md has the table): on noisy camera frames about 2x faster than OpenCV's
+level 1 default and 15 % smaller. cv2 releases the GIL while encoding, so a thread pool uses
+every core.
 """
 
 from __future__ import annotations

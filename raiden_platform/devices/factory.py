@@ -23,7 +23,7 @@ def make_camera(
 ) -> Camera:
     match config:
         case SimCameraConfig():
-            from raiden_platform.devices.sim_camera import SimCamera
+            from raiden_platform.devices.sim.camera import SimCamera
 
             return SimCamera(
                 config.name,

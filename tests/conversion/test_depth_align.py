@@ -10,13 +10,13 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from raiden_platform.conversion.depth_align import (
+from raiden_platform.conversion.frames import Intrinsics
+from raiden_platform.conversion.readers.depth_align import (
     DepthAligner,
     Extrinsics,
     deproject_pixels,
     project_points,
 )
-from raiden_platform.conversion.frames import Intrinsics
 from raiden_platform.conversion.writers import depth_to_millimetres
 
 COEFFS = (0.12, -0.25, 0.0015, -0.001, 0.08)

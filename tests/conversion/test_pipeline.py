@@ -18,7 +18,7 @@ from raiden_platform.conversion.pipeline import (
     extract_in_subprocess,
     prepare,
 )
-from raiden_platform.conversion.realsense_reader import read_realsense_frames
+from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames
 from raiden_platform.devices.timecode import read_timecode
 from raiden_platform.episode import Manifest
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes

@@ -1,4 +1,4 @@
-"""The README's example for loading a processed episode runs as written."""
+"""The docs' example for loading a processed episode runs as written."""
 
 from __future__ import annotations
 
@@ -12,14 +12,15 @@ import pytest
 from raiden_platform.conversion.pipeline import convert_episode
 from tests.fixtures.episodes import record_episodes
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+ROOT = Path(__file__).resolve().parents[2]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
 def _example(name: str) -> str:
-    match = re.search(rf"<!-- readme-example: {name} -->\n```python\n(.*?)```", README.read_text(),
-                      re.DOTALL)  # fmt: skip
-    assert match, f"README example {name!r} not found"
-    return match.group(1)
+    pattern = rf"<!-- readme-example: {name} -->\n```python\n(.*?)```"
+    found = [m.group(1) for p in PAGES for m in re.finditer(pattern, p.read_text(), re.DOTALL)]
+    assert len(found) == 1, f"docs example {name!r} found {len(found)} times"
+    return found[0]
 
 
 def test_loading_a_processed_episode_as_the_readme_shows(
@@ -31,7 +32,7 @@ def test_loading_a_processed_episode_as_the_readme_shows(
     monkeypatch.chdir(tmp_path)
     output = io.StringIO()
     with contextlib.redirect_stdout(output):
-        exec(compile(_example("load-processed"), "README.md", "exec"), {})
+        exec(compile(_example("load-processed"), "docs/conversion.md", "exec"), {})
     words = output.getvalue().split()
     assert words[0] == "pick_cube" and int(words[1]) > 10
     assert "(120, 160, 3)" in output.getvalue() and "uint16" in output.getvalue()

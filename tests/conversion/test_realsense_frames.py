@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from raiden_platform.conversion.realsense_frames import RealSenseReader
+from raiden_platform.conversion.readers.realsense_frames import RealSenseReader
 from raiden_platform.optics import Intrinsics
 from tests.fixtures.realsense_bag import OLD_BAG, old_bag_sidecar, sha256_of
 

@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raiden_platform.conversion import realsense_reader
-from raiden_platform.conversion.realsense_reader import (
+from raiden_platform.conversion.readers import realsense_reader
+from raiden_platform.conversion.readers.realsense_reader import (
     RealSenseFrame,
     count_container_frames,
     read_realsense_frames,
 )
 from raiden_platform.devices.camera import RecordingSummary
-from raiden_platform.devices.sim_camera import SimCamera
-from raiden_platform.devices.sim_scene import ARM_COLOURS
+from raiden_platform.devices.sim.camera import SimCamera
+from raiden_platform.devices.sim.scene import ARM_COLOURS
 from raiden_platform.errors import EpisodeDataError
 from tests.fixtures.realsense_bag import (
     OLD_BAG,

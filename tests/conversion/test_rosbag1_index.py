@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raiden_platform.conversion.realsense_reader import count_container_frames
-from raiden_platform.conversion.rosbag1_index import MAGIC, chunk_problems, read_bag_index
+from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+from raiden_platform.conversion.readers.rosbag1_index import MAGIC, chunk_problems, read_bag_index
 from raiden_platform.errors import EpisodeDataError
 from tests.fixtures.realsense_bag import (
     COLOR_TOPIC,

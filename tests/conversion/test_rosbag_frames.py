@@ -16,13 +16,13 @@ import cv2
 import numpy as np
 import pytest
 
-from raiden_platform.conversion import rosbag_frames
 from raiden_platform.conversion.extract import extract_camera
-from raiden_platform.conversion.realsense_frames import RealSenseReader
-from raiden_platform.conversion.realsense_reader import read_realsense_frames
-from raiden_platform.conversion.rosbag_frames import png_streams, read_container_frames
+from raiden_platform.conversion.readers import rosbag_frames
+from raiden_platform.conversion.readers.realsense_frames import RealSenseReader
+from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames
+from raiden_platform.conversion.readers.rosbag_frames import png_streams, read_container_frames
 from raiden_platform.devices.camera import RecordingSummary
-from raiden_platform.devices.sim_camera import SimCamera
+from raiden_platform.devices.sim.camera import SimCamera
 from raiden_platform.errors import EpisodeDataError
 
 pytest.importorskip("pyrealsense2")

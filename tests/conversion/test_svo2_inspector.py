@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.writer import CompressionType
 
-from raiden_platform.conversion.svo2_inspector import (
+from raiden_platform.conversion.readers.svo2_inspector import (
     FOOTER_DTYPE,
     Svo2Report,
     analyse_timing,
@@ -378,14 +378,14 @@ def test_analyse_timing_edges() -> None:
 
 def test_inspecting_logs_one_line(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path = write_svo2(tmp_path / "s.svo2", regular_times(3))
-    with caplog.at_level(logging.INFO, logger="raiden_platform.conversion.svo2_inspector"):
+    with caplog.at_level(logging.INFO, logger="raiden_platform.conversion.readers.svo2_inspector"):
         inspect_svo2(path)
     assert [r.getMessage() for r in caplog.records] == [f"inspected {path}: 3 frames, 0 problems"]
 
 
 def test_the_inspector_needs_neither_the_sdk_nor_the_database() -> None:
     code = (
-        "import sys, raiden_platform.conversion.svo2_inspector\n"
+        "import sys, raiden_platform.conversion.readers.svo2_inspector\n"
         "bad = [m for m in ('pyzed', 'sqlalchemy', 'prefect', 'boto3') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )

@@ -16,7 +16,7 @@ from types import ModuleType
 import numpy as np
 import pytest
 
-from raiden_platform.conversion.zed_reader import ZedReader
+from raiden_platform.conversion.readers.zed_reader import ZedReader
 from raiden_platform.devices.zed import ZedCamera
 from raiden_platform.errors import ConfigError, EpisodeDataError
 from tests.fixtures.pyzed_fake import FAKES, fake_pyzed
@@ -67,7 +67,7 @@ def svo(sl: ModuleType, tmp_path: Path) -> Path:
 
 def test_importing_the_module_does_not_import_pyzed() -> None:
     code = (
-        "import sys, raiden_platform.conversion.zed_reader\n"
+        "import sys, raiden_platform.conversion.readers.zed_reader\n"
         "assert not [m for m in sys.modules if m.split('.')[0] == 'pyzed'], sys.modules\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(FAKES), *sys.path])}

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raiden_platform.conversion.realsense_reader import count_container_frames
+from raiden_platform.conversion.readers.realsense_reader import count_container_frames
 from raiden_platform.devices.camera_process import CameraProcess
 from raiden_platform.devices.config import SimCameraConfig
 from raiden_platform.errors import CameraError

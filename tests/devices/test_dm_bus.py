@@ -10,8 +10,8 @@ import pytest
 
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.dm_bus import DmMotorBus
-from raiden_platform.devices.sim_demonstration import ButtonPress, Demonstration
-from raiden_platform.devices.sim_motors import SimMotor, SimMotorBus
+from raiden_platform.devices.sim.demonstration import ButtonPress, Demonstration
+from raiden_platform.devices.sim.motors import SimMotor, SimMotorBus
 from raiden_platform.errors import CanBusError, DeviceTimeoutError, MotorFaultError
 
 LIMITS = dm.MOTOR_LIMITS[dm.MotorModel.DM4310]

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from raiden_platform.conversion.realsense_reader import (
+from raiden_platform.conversion.readers.realsense_reader import (
     count_container_frames,
     read_realsense_frames,
 )
@@ -52,8 +52,8 @@ def test_the_installed_sdk_records_db3() -> None:
 def test_importing_the_backends_loads_no_sdk() -> None:
     code = (
         "import sys\n"
-        "import raiden_platform.devices.realsense, raiden_platform.devices.sim_camera\n"
-        "import raiden_platform.conversion.realsense_reader\n"
+        "import raiden_platform.devices.realsense, raiden_platform.devices.sim.camera\n"
+        "import raiden_platform.conversion.readers.realsense_reader\n"
         "assert 'pyrealsense2' not in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -12,14 +12,14 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from raiden_platform.conversion.realsense_reader import (
+from raiden_platform.conversion.readers.realsense_reader import (
     RealSenseFrame,
     count_container_frames,
     read_realsense_frames,
 )
 from raiden_platform.devices.camera import CameraFrame, RecordingSummary
 from raiden_platform.devices.recording_file import partial_path_for
-from raiden_platform.devices.sim_camera import SimCamera
+from raiden_platform.devices.sim.camera import SimCamera
 from raiden_platform.devices.timecode import BLOCK_PX, read_timecode
 from raiden_platform.errors import CameraError
 

@@ -15,7 +15,7 @@ import pytest
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.config import ArmRole
 from raiden_platform.devices.dm_bus import DmMotorBus
-from raiden_platform.devices.sim_motor_process import MotorSimulatorProcess
+from raiden_platform.devices.sim.motor_process import MotorSimulatorProcess
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.errors import DeviceError, DeviceTimeoutError
 from tests.fixtures.sim_rig import arm_config

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from raiden_platform.devices.sim_scene import ArmScene
+from raiden_platform.devices.sim.scene import ArmScene
 from raiden_platform.devices.timecode import BLOCK_PX, CODE_BITS, read_timecode, stamp_timecode
 
 INT63 = st.integers(min_value=0, max_value=2**63 - 1)

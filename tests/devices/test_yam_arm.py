@@ -7,7 +7,7 @@ import pytest
 
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.config import ArmRole
-from raiden_platform.devices.sim_demonstration import ButtonPress
+from raiden_platform.devices.sim.demonstration import ButtonPress
 from raiden_platform.errors import DeviceError
 from tests.fixtures.sim_rig import arm_config, simulated_arms
 

@@ -1,5 +1,5 @@
-"""The README's lab, on loopback: `prefect server start` on a PostgreSQL database of its own, a
-process work pool, the deployments registered by `raiden serve --pool`, two
+"""The lab of docs/processing.md, on loopback: `prefect server start` on a PostgreSQL
+database of its own, a process work pool, the deployments registered by `raiden serve --pool`, two
 `prefect worker start --limit 2` workers, and `raiden record` on the simulated rig, whose
 `raiden.episode.recorded` events each become one run. Every episode is converted and uploaded
 once, the runs are spread over both workers, a sweep run afterwards finds nothing left, and

@@ -18,7 +18,7 @@ from raiden_platform.db.states import Verdict
 from raiden_platform.devices.camera import RecordingSummary
 from raiden_platform.devices.config import ArmRole
 from raiden_platform.devices.foot_pedal import Pedal
-from raiden_platform.devices.sim_demonstration import ButtonPress
+from raiden_platform.devices.sim.demonstration import ButtonPress
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.recording import session as session_module
 from raiden_platform.recording.controls import OperatorControls, attach_pedal

@@ -18,7 +18,7 @@ from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import EpisodeFile
 from raiden_platform.db.states import RecordingState, Verdict
 from raiden_platform.devices import dm_protocol as dm
-from raiden_platform.devices.sim_motors import MotorFaults
+from raiden_platform.devices.sim.motors import MotorFaults
 from raiden_platform.errors import CameraError, DeviceError
 from raiden_platform.pacing import host_steal_s
 from raiden_platform.recording import registration

@@ -1,8 +1,8 @@
 """FAKE `pyzed.sl` FOR TESTS. THIS IS NOT THE ZED SDK AND TALKS TO NO CAMERA.
 
 The smallest subset of the ZED SDK's Python API that `raiden_platform.devices.zed` (live,
-recording) and `raiden_platform.conversion.zed_reader` (SVO playback) use, with the same names
-and call shapes (checked against stereolabs/zed-python-api `src/pyzed/sl.pyx` and its
+recording) and `raiden_platform.conversion.readers.zed_reader` (SVO playback) use, with the
+same names and call shapes (checked against stereolabs/zed-python-api `src/pyzed/sl.pyx` and its
 generated stubs, and its SVO samples). Tests put `tests/fakes` on sys.path for one test at a
 time.
 

@@ -8,8 +8,8 @@ Each check gives passed/failed, the measured value, the threshold and a message 
 the `validation_checks` table). A failed `error` check blocks upload; a `warning` does not.
 Severities default per check (`DEFAULT_SEVERITY`) and can be overridden by name. A check whose
 input is missing or corrupt fails as an `error` naming the file: validation never raises for
-bad data. The checks live in `validation_checks` (data) and `validation_integrity` (files);
-what they expect on disk is in `validation_inputs`.
+bad data. The checks live in `checks` (data) and `integrity` (files); what they
+expect on disk is in `inputs`.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from raiden_platform.conversion import validation_checks as data
-from raiden_platform.conversion import validation_integrity as files
-from raiden_platform.conversion.validation_checks import Finding, JointLimits, Severity
-from raiden_platform.conversion.validation_inputs import EpisodeInputs, InputError
+from raiden_platform.conversion.validation import checks as data
+from raiden_platform.conversion.validation import integrity as files
+from raiden_platform.conversion.validation.checks import Finding, JointLimits, Severity
+from raiden_platform.conversion.validation.inputs import EpisodeInputs, InputError
 
 logger = logging.getLogger(__name__)
 

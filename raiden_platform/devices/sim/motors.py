@@ -4,7 +4,7 @@ the driver in dm_bus.py cannot tell the difference.
 
 Physics per motor: the MIT law (tau = kp*(p_des-p) + kd*(v_des-v) + tau_ff) drives an inertia
 with viscous and Coulomb friction, hard joint limits, and first-order coil and FET temperatures.
-A leader's joints are moved by a simulated person (sim_demonstration.Demonstration) instead.
+A leader's joints are moved by a simulated person (sim.demonstration.Demonstration) instead.
 Faults can be injected per motor: no reply, a status code, extra latency.
 """
 
@@ -21,7 +21,7 @@ import can
 import numpy as np
 
 from raiden_platform.devices import dm_protocol as dm
-from raiden_platform.devices.sim_demonstration import Demonstration
+from raiden_platform.devices.sim.demonstration import Demonstration
 from raiden_platform.pacing import try_realtime_priority
 
 logger = logging.getLogger(__name__)

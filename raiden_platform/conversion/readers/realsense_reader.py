@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from raiden_platform.conversion.rosbag1_index import read_bag_index
+from raiden_platform.conversion.readers.rosbag1_index import read_bag_index
 from raiden_platform.errors import EpisodeDataError
 
 logger = logging.getLogger(__name__)

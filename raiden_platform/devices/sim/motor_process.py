@@ -36,7 +36,7 @@ _ARMS: TypeAdapter[list[ArmConfig]] = TypeAdapter(list[ArmConfig])
 
 
 def _serve(conn: Connection, arms_json: str, seed: int, latency_s: float, host_pid: int) -> None:
-    from raiden_platform.devices.sim_rig import RigSimulator
+    from raiden_platform.devices.sim.rig import RigSimulator
     from raiden_platform.pacing import prepare_for_control_loops
 
     # Ctrl-C reaches the whole process group; the drivers' process decides when to stop,

@@ -1,8 +1,8 @@
 """The motor side of a simulated rig: one SimMotorBus per arm, with simulated people moving the
-leaders. Cameras are simulated separately (sim_camera.py).
+leaders. Cameras are simulated separately (sim/camera.py).
 
 `RigSimulator` answers the arms whose bus is `virtual`, in this process (tests reach into its
-motors to inject faults). For `sim_link` arms, sim_motor_process.py runs the same simulator
+motors to inject faults). For `sim_link` arms, sim/motor_process.py runs the same simulator
 in a process of its own."""
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from raiden_platform.devices.config import ArmConfig, ArmRole, Side
-from raiden_platform.devices.sim_demonstration import ButtonPress, Demonstration
-from raiden_platform.devices.sim_motors import SimMotor, SimMotorBus
+from raiden_platform.devices.sim.demonstration import ButtonPress, Demonstration
+from raiden_platform.devices.sim.motors import SimMotor, SimMotorBus
 
 logger = logging.getLogger(__name__)
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from raiden_platform.conversion.frames import CameraFrame, CameraInfo, Intrinsics
-from raiden_platform.conversion.svo2_inspector import Svo2Report, inspect_svo2
+from raiden_platform.conversion.readers.svo2_inspector import Svo2Report, inspect_svo2
 from raiden_platform.conversion.writers import depth_to_millimetres
 from raiden_platform.errors import EpisodeDataError
 from raiden_platform.zed_sdk import sdk_member

@@ -26,7 +26,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.devices.recording_file import prepare_recording, publish_recording
-from raiden_platform.devices.sim_scene import ArmScene, default_pose
+from raiden_platform.devices.sim.scene import ArmScene, default_pose
 from raiden_platform.devices.timecode import stamp_timecode
 from raiden_platform.errors import CameraError
 

@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from raiden_platform.conversion import layout
-from raiden_platform.conversion.validation_inputs import EpisodeInputs, InputError, as_number
+from raiden_platform.conversion.validation.inputs import EpisodeInputs, InputError, as_number
 
 Severity = Literal["error", "warning"]
 #: Per arm, (lower, upper) joint limits in rad, checked against lowdim's `<arm>_joint_pos`.

@@ -9,11 +9,11 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from raiden_platform.atomic_files import sha256_file
-from raiden_platform.conversion.realsense_reader import count_container_frames
-from raiden_platform.conversion.rosbag1_index import chunk_problems, read_bag_index
-from raiden_platform.conversion.svo2_inspector import inspect_svo2
-from raiden_platform.conversion.validation_checks import Finding
-from raiden_platform.conversion.validation_inputs import (
+from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+from raiden_platform.conversion.readers.rosbag1_index import chunk_problems, read_bag_index
+from raiden_platform.conversion.readers.svo2_inspector import inspect_svo2
+from raiden_platform.conversion.validation.checks import Finding
+from raiden_platform.conversion.validation.inputs import (
     EpisodeInputs,
     InputError,
     is_safe_relative,

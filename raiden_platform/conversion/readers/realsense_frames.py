@@ -26,15 +26,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from raiden_platform.conversion.depth_align import DepthAligner, Extrinsics
 from raiden_platform.conversion.frames import CameraFrame, CameraInfo, ClockKind, Intrinsics
-from raiden_platform.conversion.realsense_reader import (
+from raiden_platform.conversion.readers.depth_align import DepthAligner, Extrinsics
+from raiden_platform.conversion.readers.realsense_reader import (
     COUNTED_SUFFIXES,
     RealSenseFrame,
     count_container_frames,
     read_realsense_frames,
 )
-from raiden_platform.conversion.rosbag_frames import png_streams, read_container_frames
+from raiden_platform.conversion.readers.rosbag_frames import png_streams, read_container_frames
 from raiden_platform.conversion.writers import MILLIMETRE, decode_png, png_depth_size
 from raiden_platform.errors import EpisodeDataError
 

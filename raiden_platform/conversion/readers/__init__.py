@@ -14,11 +14,11 @@ ZED_SUFFIXES = (".svo2", ".svo")
 def open_reader(path: Path, *, zed_depth_mode: str = "NEURAL") -> CameraReader:
     """A reader for the recording at `path` (not yet opened; use it as a context manager)."""
     if path.suffix in REALSENSE_SUFFIXES:
-        from raiden_platform.conversion.realsense_frames import RealSenseReader
+        from raiden_platform.conversion.readers.realsense_frames import RealSenseReader
 
         return RealSenseReader(path)
     if path.suffix in ZED_SUFFIXES:
-        from raiden_platform.conversion.zed_reader import ZedReader
+        from raiden_platform.conversion.readers.zed_reader import ZedReader
 
         return ZedReader(path, depth_mode=zed_depth_mode)
     raise EpisodeDataError(

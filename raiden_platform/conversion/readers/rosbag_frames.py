@@ -28,7 +28,7 @@ from collections.abc import Generator
 from dataclasses import dataclass
 from pathlib import Path
 
-from raiden_platform.conversion.realsense_reader import RealSenseFrame
+from raiden_platform.conversion.readers.realsense_reader import RealSenseFrame
 from raiden_platform.conversion.writers import check_png_chunks, png_rgb_size
 from raiden_platform.errors import EpisodeDataError
 
