@@ -49,6 +49,7 @@ from raiden_platform.errors import (
     EpisodeDataError,
     StorageError,
 )
+from raiden_platform.upstream_episode import raw_files_dir
 
 
 class BlockingChecksFailed(Exception):
@@ -257,7 +258,7 @@ class EpisodeRun:
         raw_dir, processed_dir = ctx.raw_dir(work), ctx.processed_dir(work)
         raw_files = manifest_files(raw_dir)
         trees = {
-            "raw": TreeToUpload(raw_dir, ctx.key_prefix(work, "raw"), raw_files),
+            "raw": TreeToUpload(raw_files_dir(raw_dir), ctx.key_prefix(work, "raw"), raw_files),
             "processed": TreeToUpload(
                 processed_dir, ctx.key_prefix(work, "processed"), manifest_files(processed_dir)
             ),

@@ -8,7 +8,14 @@
         manifest.json        sha256 and size of every file; written last: the commit marker
 
 An episode without a manifest, or with `complete: false` in it, is incomplete: recovery moves it
-to <data_dir>/quarantine/. Pure: no database, no devices.
+to <data_dir>/quarantine/. An episode recorded by the upstream toolkit and imported has, in
+its place, only `upstream.json` (where its files are) and `manifest.json` (their sha256, taken
+at import): its own files stay where they are, unchanged (`upstream_episode`).
+
+`robot_data.npz` and `metadata.json` follow the seed recorder's names and types (version 2;
+upstream-spec §2.4-2.5): keys `<role>_<l|r>_<obs>` (`follower_l_joint_pos_7d`), `camera_fps`
+one int. Version 1 (before 2026-12-17) named keys after the rig's arms and kept `camera_fps`
+per camera; both load into the same model. Pure: no database, no devices.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from raiden_platform.errors import InvalidNameError
 
@@ -33,7 +40,13 @@ CAMERAS_DIR = "cameras"
 MANIFEST_FILE = "manifest.json"
 CALIBRATION_FILE = "calibration_results.json"
 LOCK_FILE = ".raiden-record.lock"
-METADATA_VERSION = 1
+IMPORT_RECORD_FILE = "upstream.json"
+#: 1: robot keys named after the rig's arms, camera_fps per camera. 2: the seed recorder's names.
+METADATA_VERSION = 2
+SEED_SIDES = {"left": "l", "right": "r"}
+#: The YAM's joint limits (rad), for arms whose recording does not state them (upstream's).
+YAM_JOINT_LOWER_RAD = (-2.6, -0.1, -0.1, -1.6, -1.6, -2.1)
+YAM_JOINT_UPPER_RAD = (2.6, 3.6, 3.6, 1.6, 1.6, 2.1)
 
 _SLUG = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _INDEX_DIR = re.compile(r"\d{4,}")
@@ -72,6 +85,11 @@ def relative_to_data(data_dir: Path, path: Path) -> str:
     return path.resolve().relative_to(data_dir.resolve()).as_posix()
 
 
+def robot_key_prefix(role: str, side: str) -> str:
+    """The seed recorder's name for an arm in robot_data.npz: `follower_l`, `leader_r`."""
+    return f"{role}_{SEED_SIDES[side]}"
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -99,12 +117,17 @@ class RawMetadata(_Model):
     robot_frames: int
     robot_hz: float
     cameras: list[str]
-    camera_fps: dict[str, int]
+    camera_fps: int
     control: str = "leader"
     complete: bool
+    converted: bool = False  # upstream's converter sets it; this platform never does
     camera_start_times_ns: dict[str, int] = Field(default_factory=dict)
+    #: host - camera clock (ns) at the first sample, for cameras with their own clock.
+    realsense_clock_offsets: dict[str, int] = Field(default_factory=dict)
     # --- added by raiden-platform ---
     metadata_version: int = METADATA_VERSION
+    #: Each camera's rate, written when the rates differ (camera_fps is then the reference's).
+    camera_fps_by_camera: dict[str, int] = Field(default_factory=dict)
     episode_id: uuid.UUID
     episode_index: int
     teacher: str
@@ -123,6 +146,41 @@ class RawMetadata(_Model):
     camera_config: dict[str, Any] = Field(default_factory=dict)
     #: The latest calibration result when the session started (its file is copied alongside).
     calibration: dict[str, Any] | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _upgrade(cls, data: Any) -> Any:
+        """Version 1 kept camera_fps per camera: now camera_fps_by_camera, and camera_fps the
+        reference camera's (the seed's one int)."""
+        if isinstance(data, dict) and isinstance(data.get("camera_fps"), dict):
+            rates = {str(k): v for k, v in data["camera_fps"].items()}
+            reference = data.get("reference_camera")
+            fps = rates.get(reference) if reference in rates else next(iter(rates.values()), 30)
+            data = {**data, "camera_fps": fps,
+                    "camera_fps_by_camera": data.get("camera_fps_by_camera") or rates}  # fmt: skip
+            data.setdefault("metadata_version", 1)
+        return data
+
+    def fps(self, camera: str) -> int:
+        return self.camera_fps_by_camera.get(camera, self.camera_fps)
+
+    def robot_key_prefixes(self) -> dict[str, str]:
+        """robot_data.npz key prefix -> arm name. Version 1 named keys after the arms."""
+        if self.metadata_version < 2:
+            return {}
+        return {
+            robot_key_prefix(arm["role"], arm["side"]): arm["name"]
+            for arm in self.rig_config.get("arms", [])
+            if isinstance(arm, dict) and arm.get("side") in SEED_SIDES and "name" in arm
+        }
+
+
+def seed_camera_fields(rates: dict[str, int], reference: str) -> dict[str, Any]:
+    """metadata.json's camera_fps (one int, as the seed writes), plus the per-camera map under
+    its own name when the rates differ."""
+    fps = rates.get(reference, next(iter(rates.values()), 30))
+    return {"camera_fps": fps, **({"camera_fps_by_camera": rates} if len(set(rates.values())) > 1
+                                  else {})}  # fmt: skip
 
 
 class ManifestEntry(BaseModel):

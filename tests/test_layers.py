@@ -15,9 +15,10 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.devices": {"raiden_platform.episode"},
     "raiden_platform.recording": {
         "raiden_platform.devices", "raiden_platform.episode", "raiden_platform.rig",
-        "raiden_platform.db",
+        "raiden_platform.db", "raiden_platform.upstream_episode",
     },
-    "raiden_platform.conversion": {"raiden_platform.episode"},
+    "raiden_platform.conversion": {"raiden_platform.episode", "raiden_platform.upstream_episode"},
+    "raiden_platform.upstream_episode": {"raiden_platform.episode"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
 }  # fmt: skip
@@ -27,7 +28,10 @@ SHARED = {
     "raiden_platform.zed_sdk",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
-FORBIDDEN_EXTERNAL = {"raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"}}
+FORBIDDEN_EXTERNAL = {
+    area: {"sqlalchemy", "prefect", "boto3", "alembic"}
+    for area in ("raiden_platform.conversion", "raiden_platform.upstream_episode")
+}
 
 
 def _module_name(path: Path) -> str:

@@ -26,7 +26,7 @@ from raiden_platform.conversion.extract import COLOR, DEPTH, ExtractedCamera
 from raiden_platform.conversion.frames import Intrinsics
 from raiden_platform.conversion.inputs import RawEpisode, RobotArrays, joint_keys
 from raiden_platform.conversion.sync import MissingPolicy, SyncResult, sync_cameras
-from raiden_platform.episode import METADATA_FILE, ROBOT_DATA_FILE, Manifest, ManifestEntry
+from raiden_platform.episode import METADATA_FILE, Manifest, ManifestEntry
 from raiden_platform.errors import EpisodeDataError
 
 Int64Array = npt.NDArray[np.int64]
@@ -61,10 +61,11 @@ def _clock(raw: RawEpisode, camera: str, extracted: ExtractedCamera) -> ClockFit
         return host_clock()
     samples = raw.metadata.clock_offset_samples.get(camera)
     if not samples:
+        metadata_path = (raw.files_dir or raw.raw_dir) / METADATA_FILE
         raise EpisodeDataError(
-            f"{raw.raw_dir / METADATA_FILE}: no clock offset samples for "
+            f"{metadata_path}: no clock offset samples for "
             f"camera {camera!r}, whose timestamps are on its own clock",
-            path=str(raw.raw_dir / METADATA_FILE),
+            path=str(metadata_path),
         )
     return fit_clock([(int(h), int(c)) for h, c in samples])
 
@@ -91,7 +92,7 @@ def _sync(
     policy: MissingPolicy,
     max_gap_ns: int,
 ) -> SyncResult:
-    robot_path = raw.raw_dir / ROBOT_DATA_FILE
+    robot_path = raw.robot_file
     robot_times = np.asarray(robot["timestamps"], dtype=np.int64)
     for name, camera_times in times.items():
         if np.any(np.diff(camera_times) <= 0):

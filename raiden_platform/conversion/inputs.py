@@ -4,10 +4,16 @@ Everything is checked before any frame is decoded, so a bad episode fails in mil
 and leaves nothing behind: the metadata, the manifest (present and complete), each camera
 file (present, size as the manifest says), and the robot data (readable, with timestamps and
 the follower arrays the joints are made of).
+
+An episode imported from the upstream toolkit is read through `upstream_episode`: its import
+record says where its files are, its manifest was taken at import, and its metadata is
+adapted into `RawMetadata`. Robot arrays are keyed by arm name in memory (`follower_left_...`)
+whatever the file's version named them (see `episode`), so the output is the same.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import zipfile
@@ -21,6 +27,7 @@ from pydantic import ValidationError
 
 from raiden_platform.episode import (
     CAMERAS_DIR,
+    IMPORT_RECORD_FILE,
     MANIFEST_FILE,
     METADATA_FILE,
     ROBOT_DATA_FILE,
@@ -28,6 +35,13 @@ from raiden_platform.episode import (
     RawMetadata,
 )
 from raiden_platform.errors import EpisodeDataError
+from raiden_platform.upstream_episode import (
+    ImportRecord,
+    camera_order,
+    parse_upstream_metadata,
+    read_import_record,
+    to_raw_metadata,
+)
 
 RobotArrays = dict[str, npt.NDArray[np.generic]]
 GRIPPER_CLOSED, GRIPPER_OPEN = 0.0, 1.0
@@ -55,10 +69,28 @@ class RawEpisode:
     camera_files: dict[str, Path]  # reference camera first
     camera_configs: dict[str, dict[str, Any]]
     followers: list[Follower]  # left before right
+    #: Where robot_data.npz and cameras/ are: raw_dir, or an imported episode's source.
+    files_dir: Path | None = None
+    #: An imported episode's cameras in upstream's converter order, when upstream's rule is to
+    #: pick the reference camera from the decoded timestamps (`with_reference`); else empty.
+    reference_candidates: tuple[str, ...] = ()
 
     @property
     def reference(self) -> str:
         return self.metadata.reference_camera
+
+    @property
+    def robot_file(self) -> Path:
+        return (self.files_dir or self.raw_dir) / ROBOT_DATA_FILE
+
+    def with_reference(self, camera: str) -> RawEpisode:
+        """The same episode with `camera` as its reference (and first in camera_files)."""
+        metadata = self.metadata.model_copy(update={"reference_camera": camera})
+        order = [camera] + [c for c in self.camera_files if c != camera]
+        return dataclasses.replace(
+            self, metadata=metadata, camera_files={c: self.camera_files[c] for c in order},
+            camera_configs={c: self.camera_configs[c] for c in order}, reference_candidates=(),
+        )  # fmt: skip
 
 
 def _read_json(path: Path) -> Any:
@@ -94,20 +126,70 @@ def _followers(metadata: RawMetadata, path: Path) -> list[Follower]:
     return sorted(found, key=lambda f: (f.side != "left", f.name))
 
 
+def _import_record(raw_dir: Path) -> ImportRecord | None:
+    try:
+        return read_import_record(raw_dir)
+    except (OSError, ValueError) as exc:
+        path = raw_dir / IMPORT_RECORD_FILE
+        raise _bad(path, f"unreadable import record ({str(exc).splitlines()[0]})") from exc
+
+
+def _imported_metadata(raw_dir: Path, record: ImportRecord, manifest: Manifest) -> RawMetadata:
+    source = record.source(raw_dir)
+    if record.problem:
+        raise _bad(source, f"refused at import: {record.problem}")
+    metadata_path = source / METADATA_FILE
+    try:
+        upstream = parse_upstream_metadata(metadata_path)
+    except ValueError as exc:
+        raise _bad(metadata_path, str(exc)) from None
+    robot_path = source / ROBOT_DATA_FILE
+    try:
+        with robot_path.open("rb") as file, np.load(file, allow_pickle=False) as data:
+            keys = list(data.files)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise _bad(robot_path, f"not a readable .npz ({exc})") from exc
+    names = [e.path.removeprefix(f"{CAMERAS_DIR}/") for e in manifest.files
+             if e.path.startswith(f"{CAMERAS_DIR}/")]  # fmt: skip
+    try:
+        return to_raw_metadata(upstream, record, keys, names)
+    except ValidationError as exc:
+        raise _bad(metadata_path, f"invalid upstream metadata: {_first_error(exc)}") from exc
+
+
 def load_raw_episode(raw_dir: Path) -> RawEpisode:
+    record = _import_record(raw_dir)
     metadata_path = raw_dir / METADATA_FILE
+    manifest_path = raw_dir / MANIFEST_FILE
+    manifest_bytes = manifest_path.read_bytes() if manifest_path.is_file() else None
+    if record is not None:
+        if manifest_bytes is None:
+            raise _bad(manifest_path, "missing: the import record has no manifest (import again)")
+        manifest = _manifest(manifest_path, manifest_bytes)
+        metadata = _imported_metadata(raw_dir, record, manifest)
+        return _episode(raw_dir, record.source(raw_dir), metadata, manifest, manifest_bytes,
+                        candidates=record.reference_camera is None)  # fmt: skip
     try:
         metadata = RawMetadata.model_validate(_read_json(metadata_path))
     except ValidationError as exc:
         raise _bad(metadata_path, f"invalid metadata: {_first_error(exc)}") from exc
-    manifest_path = raw_dir / MANIFEST_FILE
-    manifest_bytes = manifest_path.read_bytes() if manifest_path.is_file() else None
     if manifest_bytes is None:
         raise _bad(manifest_path, "missing: the episode was never committed (see `raiden recover`)")
+    manifest = _manifest(manifest_path, manifest_bytes)
+    return _episode(raw_dir, raw_dir, metadata, manifest, manifest_bytes, candidates=False)
+
+
+def _manifest(path: Path, content: bytes) -> Manifest:
     try:
-        manifest = Manifest.model_validate_json(manifest_bytes)
+        return Manifest.model_validate_json(content)
     except ValidationError as exc:
-        raise _bad(manifest_path, f"invalid manifest: {_first_error(exc)}") from exc
+        raise _bad(path, f"invalid manifest: {_first_error(exc)}") from exc
+
+
+def _episode(raw_dir: Path, files_dir: Path, metadata: RawMetadata, manifest: Manifest,
+             manifest_bytes: bytes, *, candidates: bool) -> RawEpisode:  # fmt: skip
+    metadata_path = files_dir / METADATA_FILE
+    manifest_path = raw_dir / MANIFEST_FILE
     if not manifest.complete or not metadata.complete:
         raise _bad(manifest_path, "the episode is marked incomplete; it is not converted")
     if manifest.episode_id != metadata.episode_id:
@@ -127,7 +209,8 @@ def load_raw_episode(raw_dir: Path) -> RawEpisode:
         c for c in metadata.cameras if c != metadata.reference_camera
     ]
     for camera in order:
-        files[camera] = _camera_file(raw_dir, camera, manifest)
+        files[camera] = _camera_file(files_dir, camera, manifest)
+    names = [p.name for p in files.values()]
     return RawEpisode(
         raw_dir=raw_dir,
         metadata=metadata,
@@ -135,6 +218,8 @@ def load_raw_episode(raw_dir: Path) -> RawEpisode:
         camera_files=files,
         camera_configs={c: configs.get(c, {}) for c in order},
         followers=_followers(metadata, metadata_path),
+        files_dir=files_dir,
+        reference_candidates=tuple(camera_order(metadata.cameras, names)) if candidates else (),
     )
 
 
@@ -156,16 +241,26 @@ def _camera_file(raw_dir: Path, camera: str, manifest: Manifest) -> Path:
     return path
 
 
+def _arm_key(key: str, prefixes: dict[str, str]) -> str:
+    """`follower_l_joint_pos` -> `follower_left_joint_pos` (the arm's name)."""
+    for prefix, name in prefixes.items():
+        if key.startswith(prefix + "_"):
+            return name + key[len(prefix) :]
+    return key
+
+
 def load_robot_data(raw: RawEpisode) -> RobotArrays:
-    """robot_data.npz, checked: timestamps plus each follower's 7-D joints and commands."""
-    path = raw.raw_dir / ROBOT_DATA_FILE
+    """robot_data.npz, checked: timestamps plus each follower's 7-D joints and commands,
+    keyed by arm name."""
+    path = raw.robot_file
     if not path.is_file():
         raise _bad(path, "missing")
+    prefixes = raw.metadata.robot_key_prefixes()
     try:
         # An open file of our own, so a corrupt archive cannot leak numpy's handle.
         with path.open("rb") as file, np.load(file, allow_pickle=False) as data:
-            arrays: RobotArrays = {key: data[key] for key in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            arrays: RobotArrays = {_arm_key(key, prefixes): data[key] for key in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
         raise _bad(path, f"not a readable .npz ({exc})") from exc
     required = ["timestamps"] + [key for f in raw.followers for key in joint_keys(f)]
     missing = [key for key in required if key not in arrays]

@@ -30,6 +30,7 @@ from typing import Any
 from raiden_platform.atomic_files import fsync_dir
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.assemble import assemble
+from raiden_platform.conversion.clocks import fit_clock
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
 from raiden_platform.conversion.extract_process import extract_in_child
 from raiden_platform.conversion.inputs import (
@@ -41,6 +42,7 @@ from raiden_platform.conversion.inputs import (
 from raiden_platform.conversion.readers import needs_own_process, open_reader
 from raiden_platform.conversion.sync import CameraSync, MissingPolicy
 from raiden_platform.errors import EpisodeDataError
+from raiden_platform.upstream_episode import choose_reference
 
 logger = logging.getLogger(__name__)
 SCRATCH_DIR = ".scratch"  # inside the staging dir: frames by recording position
@@ -191,6 +193,8 @@ class ConversionJob:
         if self.up_to_date:
             return self.existing_result()
         try:
+            if self.raw.reference_candidates:
+                self.raw = _upstream_reference(self.raw, extracted)
             assembled = assemble(
                 self.raw,
                 self.robot,
@@ -258,6 +262,27 @@ class ConversionJob:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
                 self._pool = None
+
+
+def _upstream_reference(raw: RawEpisode, extracted: dict[str, ExtractedCamera]) -> RawEpisode:
+    """An imported episode's reference camera by upstream's rule, from decoded timestamps."""
+    first: dict[str, int | None] = {}
+    for camera, cam in extracted.items():
+        times = cam.source_timestamps()
+        samples = raw.metadata.clock_offset_samples.get(camera)
+        if not len(times):
+            first[camera] = None
+        elif cam.info["clock"] == "host":
+            first[camera] = int(times[0])
+        elif samples:
+            fit = fit_clock([(int(h), int(c)) for h, c in samples])
+            first[camera] = int(fit.to_host(times[:1])[0])
+        else:
+            first[camera] = None
+    chosen = choose_reference(list(raw.reference_candidates), first)
+    if chosen != raw.reference:
+        logger.info("%s: reference camera %s (upstream's rule)", raw.raw_dir, chosen)
+    return raw.with_reference(chosen)
 
 
 def extract_in_subprocess(

@@ -10,6 +10,7 @@ from typing import Annotated, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from raiden_platform.devices.dm_protocol import MotorModel
+from raiden_platform.episode import YAM_JOINT_LOWER_RAD, YAM_JOINT_UPPER_RAD
 
 NAME_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Six = tuple[float, float, float, float, float, float]
@@ -54,8 +55,8 @@ class ArmConfig(_Frozen):
     gripper_kd: float = 0.5
     gripper_open_rad: float = 0.0
     gripper_closed_rad: float = -2.5
-    joint_lower_rad: Six = (-2.6, -0.1, -0.1, -1.6, -1.6, -2.1)
-    joint_upper_rad: Six = (2.6, 3.6, 3.6, 1.6, 1.6, 2.1)
+    joint_lower_rad: Six = YAM_JOINT_LOWER_RAD
+    joint_upper_rad: Six = YAM_JOINT_UPPER_RAD
     limit_margin_rad: float = Field(default=0.05, ge=0)
     home_rad: Six = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     control_rate_hz: float = Field(default=250.0, gt=0, le=1000)

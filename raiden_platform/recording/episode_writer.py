@@ -71,12 +71,21 @@ def finish_episode(directory: Path, metadata: RawMetadata) -> Manifest:
     arrays = consolidate_chunks(chunks_dir) if chunks_dir.is_dir() else {}
     if arrays:
         write_robot_data(directory / layout.ROBOT_DATA_FILE, arrays)
-    write_json_atomic(directory / layout.METADATA_FILE, metadata.model_dump(mode="json"))
+    write_json_atomic(directory / layout.METADATA_FILE, metadata_json(metadata))
     shutil.rmtree(chunks_dir, ignore_errors=True)
     (directory / PARTIAL_METADATA_FILE).unlink(missing_ok=True)
     manifest = build_manifest(directory, metadata.episode_id, metadata.complete)
     write_json_atomic(directory / layout.MANIFEST_FILE, manifest.model_dump(mode="json"))
     return manifest
+
+
+def metadata_json(metadata: RawMetadata) -> dict[str, Any]:
+    """metadata.json's content: the per-camera rates only where they differ (the seed has
+    only `camera_fps`)."""
+    data = metadata.model_dump(mode="json")
+    if not data.get("camera_fps_by_camera"):
+        data.pop("camera_fps_by_camera", None)
+    return data
 
 
 def load_manifest_or_fail(directory: Path) -> Manifest:

@@ -101,7 +101,7 @@ def recover_episode(data_dir: Path, directory: Path, software_version: str) -> R
             "robot_frames": len(stamps),
             "robot_hz": round(len(stamps) / seconds, 1) if seconds > 0 else 0.0,
             "cameras": cameras,
-            "camera_fps": known.get("camera_fps", {}),
+            "camera_fps": known.get("camera_fps", 30),
             "complete": False,
             "episode_id": known.get("episode_id", str(uuid.uuid4())),
             "episode_index": index,

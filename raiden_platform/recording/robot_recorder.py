@@ -1,5 +1,9 @@
 """The robot recorder: every arm's observation and every follower's command at 100 Hz on a
-deadline schedule, stamped on the reference camera's clock, streamed to disk as it goes."""
+deadline schedule, stamped on the reference camera's clock, streamed to disk as it goes.
+
+Keys are `<prefix>_<obs>`, the prefix being the seed recorder's name for the arm
+(`follower_l`, `leader_r`; `key_prefixes`), so upstream tools read robot_data.npz as theirs:
+joint/gripper observations float64, `<prefix>_joint_pos_7d` and `_joint_cmd` float32 (7,)."""
 
 from __future__ import annotations
 
@@ -28,8 +32,11 @@ class RobotRecorder:
         realtime: bool = True,
         on_failure: Callable[[BaseException], None] | None = None,
         phase_s: float = 0.0,
+        key_prefixes: dict[str, str] | None = None,
     ) -> None:
         self.arms = arms
+        #: arm name -> key prefix in robot_data.npz (default: the arm's name).
+        self.key_prefixes = {name: (key_prefixes or {}).get(name, name) for name in arms}
         self.clock_ns = clock_ns
         self.stream = stream
         self.rate_hz = rate_hz
@@ -67,14 +74,15 @@ class RobotRecorder:
         t_ns = self.clock_ns()
         values: dict[str, np.ndarray] = {}
         for name, arm in self.arms.items():
+            prefix = self.key_prefixes[name]
             observation = arm.get_observations()
             for key, array in observation.arrays().items():
-                values[f"{name}_{key}"] = array
+                values[f"{prefix}_{key}"] = array
             if observation.gripper_pos is not None:
-                values[f"{name}_joint_pos_7d"] = np.concatenate(
+                values[f"{prefix}_joint_pos_7d"] = np.concatenate(
                     [observation.joint_pos, observation.gripper_pos]
                 ).astype(np.float32)
-                values[f"{name}_joint_cmd"] = arm.commanded().astype(np.float32)
+                values[f"{prefix}_joint_cmd"] = arm.commanded().astype(np.float32)
         return t_ns, values
 
     def _run(self) -> None:

@@ -146,7 +146,9 @@ class RecordingSession:
             "task_instruction": self.instruction, "teacher": self.teacher, "rig": config.name,
             "reference_camera": config.reference_camera,
             "cameras": [c.name for c in config.cameras],
-            "camera_fps": {c.name: c.fps for c in config.cameras},
+            **layout.seed_camera_fields({c.name: c.fps for c in config.cameras},
+                                        config.reference_camera),
+            "metadata_version": layout.METADATA_VERSION, "control": "leader",
             "started_at": started.isoformat(), "software_version": __version__,
             "rig_config": config.describe(),
             "calibration": self.calibration,
@@ -175,8 +177,11 @@ class RecordingSession:
         }
         for capture in captures.values():
             capture.start()
+        prefixes = {a.name: layout.robot_key_prefix(a.role.value, a.side.value)
+                    for a in self.devices.config.arms}  # fmt: skip
         recorder = RobotRecorder(self.devices.arms, reference.timestamp_ns, writer.joints,
-                                 on_failure=self._fail, phase_s=RECORDER_PHASE_S)  # fmt: skip
+                                 on_failure=self._fail, phase_s=RECORDER_PHASE_S,
+                                 key_prefixes=prefixes)  # fmt: skip
         recorder.start()
         began = time.monotonic()
         self.on_event(f"recording {self.task}/{index:04d} ({episode_id})")
@@ -311,6 +316,11 @@ class RecordingSession:
             "clock_offset_samples": {
                 name: [(s.host_ns, s.camera_ns) for s in summary.clock_samples]
                 for name, summary in summaries.items()
+            },
+            # The seed's one offset per camera on its own clock: host - camera, first sample.
+            "realsense_clock_offsets": {
+                name: summary.clock_samples[0].host_ns - summary.clock_samples[0].camera_ns
+                for name, summary in summaries.items() if summary.clock_samples
             },
             "camera_frames": {name: summary.frames for name, summary in summaries.items()},
             "grab_errors": {

@@ -163,7 +163,7 @@ def test_joints_are_the_robot_data_on_the_grid(converted: tuple[Path, Path]) -> 
         assert times[0] <= grid[0] and grid[-1] <= times[-1]  # never extrapolated
         names = sorted(
             {k.removesuffix("_joint_pos_7d") for k in robot.files if k.endswith("_7d")},
-            key=lambda n: "right" in n,
+            key=lambda n: n.endswith("_r"),  # the seed's names: follower_l, follower_r
         )
         for block, name in enumerate(names):
             truth = robot[f"{name}_joint_pos_7d"].astype(np.float64)

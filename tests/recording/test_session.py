@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
+from raiden_platform import episode as layout
 from raiden_platform.db import episodes as db_episodes
 from raiden_platform.db import status
 from raiden_platform.db.engine import session_scope
@@ -44,6 +45,7 @@ def test_two_episodes_are_committed_and_registered(
     data_dir = tmp_path / "data"
     config = small_sim_rig()
     follower = config.pairs()[0].follower.name
+    prefix = layout.robot_key_prefix("follower", config.pairs()[0].side.value)  # follower_l
     with open_rig(config) as devices:
         session = RecordingSession(devices, data_dir, catalog_sessions, task="pick_cube",
                                    instruction="do pick_cube", teacher="ada")  # fmt: skip
@@ -59,7 +61,7 @@ def test_two_episodes_are_committed_and_registered(
             stamps = data["timestamps"]
             assert len(stamps) == outcome.robot_samples
             assert np.all(np.diff(stamps) > 0)
-            assert data[f"{follower}_joint_cmd"].shape == (len(stamps), 7)
+            assert data[f"{prefix}_joint_cmd"].shape == (len(stamps), 7)
         loop = json.loads((outcome.directory / "metadata.json").read_text())["robot_loop"]
         assert loop["samples"] == outcome.robot_samples and loop["missed_deadlines"] >= 0
         if host_steal_s() is not None:  # Linux reports it: the episode's share is recorded

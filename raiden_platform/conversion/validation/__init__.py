@@ -205,7 +205,8 @@ def validate_episode(
         "depth_valid_ratio": lambda: data.check_depth_valid(
             inputs, t.min_depth_valid_ratio, t.depth_samples_per_camera),
         "timestamps_monotonic": lambda: data.check_monotonic(inputs),
-        "raw_manifest": lambda: files.check_manifest(inputs.raw_dir, hash_threads),
+        "raw_manifest": lambda: files.check_manifest(inputs.raw_dir, hash_threads,
+                                                     inputs.files_dir),
         "processed_manifest": lambda: files.check_manifest(inputs.processed_dir, hash_threads),
         "source_manifest": lambda: files.check_source_manifest(inputs),
         "container_integrity": lambda: files.check_containers(inputs),

@@ -29,6 +29,7 @@ import numpy.typing as npt
 
 from raiden_platform.conversion import layout
 from raiden_platform.episode import CAMERAS_DIR, ROBOT_DATA_FILE, ManifestEntry
+from raiden_platform.upstream_episode import raw_files_dir
 
 CONTAINER_SUFFIXES = (".svo2", ".db3", ".bag")
 Arrays = dict[str, npt.NDArray[Any]]
@@ -139,15 +140,18 @@ class EpisodeInputs:
 
     raw_dir: Path
     processed_dir: Path
+    #: Where the raw files are: raw_dir, or an imported episode's upstream directory.
+    files_dir: Path = field(init=False)
     metadata: Loaded = field(init=False)
     lowdim: Loaded = field(init=False)
     robot: Loaded = field(init=False)
     _timestamps: dict[str, Loaded] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
+        self.files_dir = raw_files_dir(self.raw_dir)
         self.metadata = load_json(self.processed_dir / layout.METADATA_FILE)
         self.lowdim = load_npz(self.processed_dir / layout.LOWDIM_FILE)
-        self.robot = load_npz(self.raw_dir / ROBOT_DATA_FILE)
+        self.robot = load_npz(self.files_dir / ROBOT_DATA_FILE)
 
     @property
     def cameras(self) -> list[str]:
@@ -202,5 +206,5 @@ class EpisodeInputs:
         return sorted((self.processed_dir / kind / camera).glob("*.png"))
 
     def containers(self) -> list[Path]:
-        directory = self.raw_dir / CAMERAS_DIR
+        directory = self.files_dir / CAMERAS_DIR
         return sorted(p for p in directory.glob("*") if p.suffix in CONTAINER_SUFFIXES)

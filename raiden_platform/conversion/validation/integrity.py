@@ -20,7 +20,12 @@ from raiden_platform.conversion.validation.inputs import (
     load_manifest_entries,
     lookup,
 )
-from raiden_platform.episode import CAMERAS_DIR, MANIFEST_FILE, ManifestEntry
+from raiden_platform.episode import (
+    CAMERAS_DIR,
+    IMPORT_RECORD_FILE,
+    MANIFEST_FILE,
+    ManifestEntry,
+)
 from raiden_platform.errors import EpisodeDataError
 
 _SHOWN_PROBLEMS = 5
@@ -42,11 +47,13 @@ def _summary(problems: list[str], what: str) -> str:
     return f"{count} with {what}: {shown}{more}"
 
 
-def check_manifest(directory: Path, hash_threads: int) -> Finding:
+def check_manifest(directory: Path, hash_threads: int, files_dir: Path | None = None) -> Finding:
     """Every file the manifest lists exists with its size and sha256, and nothing else is
     there. Sizes first (cheap); only files of the right size are hashed, in a thread pool
-    (sha256 releases the GIL, so the threads read and hash in parallel)."""
+    (sha256 releases the GIL, so the threads read and hash in parallel). An imported
+    episode's manifest is in `directory`, its files in `files_dir` (upstream's directory)."""
     manifest_path = directory / MANIFEST_FILE
+    directory = files_dir or directory
     entries, fields = load_manifest_entries(manifest_path).get()
     problems: list[str] = []
     if fields.get("complete") is False:
@@ -74,7 +81,7 @@ def check_manifest(directory: Path, hash_threads: int) -> Finding:
     listed = {entry.path for entry in entries}
     on_disk = (p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file())
     problems += [f"{path}: not in the manifest" for path in sorted(on_disk)
-                 if path not in listed and path != MANIFEST_FILE
+                 if path not in listed and path not in (MANIFEST_FILE, IMPORT_RECORD_FILE)
                  and not path.endswith(".partial")]  # fmt: skip
     if not problems:
         return Finding(True, 0.0, 0.0, f"{len(entries)} files match {manifest_path}")
@@ -152,4 +159,4 @@ def check_containers(inputs: EpisodeInputs) -> Finding:
         found.append(f"{name}: {facts}")
     if not problems:
         return Finding(True, 0.0, 0.0, "; ".join(found))
-    return Finding(False, float(bad), 0.0, _summary(problems, str(inputs.raw_dir / CAMERAS_DIR)))
+    return Finding(False, float(bad), 0.0, _summary(problems, str(inputs.files_dir / CAMERAS_DIR)))
