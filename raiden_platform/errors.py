@@ -66,6 +66,26 @@ class InvalidNameError(UserError):
     """A name that must be a slug is not one."""
 
 
+class EpisodeIndexTakenError(UserError):
+    """Registering an episode whose task/index another live episode (or another directory)
+    already holds. One line naming the episode."""
+
+    def __init__(self, episode: str, holder: str) -> None:
+        self.episode = episode
+        self.holder = holder
+        super().__init__(f"episode {episode} is already taken by {holder}: not registered")
+
+
+class UpstreamChangedError(UserError):
+    """An imported upstream episode whose files changed on disk since its import."""
+
+    def __init__(self, episode: str, path: str, problem: str) -> None:
+        self.episode = episode
+        self.path = path
+        super().__init__(f"{path}: {problem} since episode {episode} was imported; refused "
+                         "(restore the file, or import it under another task)")  # fmt: skip
+
+
 class DatabaseUnavailableError(UserError):
     """The database cannot be reached. The message never carries a password."""
 

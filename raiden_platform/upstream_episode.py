@@ -136,7 +136,7 @@ def choose_reference(order: list[str], first_host_ns: dict[str, int | None]) -> 
     return order[0]
 
 
-def _parse_time(value: str) -> datetime | None:
+def parse_upstream_time(value: str) -> datetime | None:
     """Upstream writes local time without a zone; it is taken as UTC (the zone is recorded
     nowhere)."""
     try:
@@ -164,7 +164,7 @@ def to_raw_metadata(upstream: UpstreamMetadata, record: ImportRecord, robot_keys
                     file_names: list[str]) -> RawMetadata:  # fmt: skip
     """The platform's metadata for an imported episode (see the module doc)."""
     order = camera_order(upstream.cameras, file_names)
-    ended = _parse_time(upstream.timestamp) or record.imported_at
+    ended = parse_upstream_time(upstream.timestamp) or record.imported_at
     suffix = {Path(n).stem: Path(n).suffix for n in file_names}
     cameras = [{"name": c, "type": "zed" if suffix.get(c, "").startswith(".svo") else "realsense",
                 "upside_down": c in FLIPPED_CAMERAS} for c in order]  # fmt: skip

@@ -37,6 +37,7 @@ from raiden_platform.recording.controls import (
 from raiden_platform.recording.lock import data_dir_lock
 from raiden_platform.recording.recovery import recover_all
 from raiden_platform.recording.session import RecordingSession
+from raiden_platform.recording.upstream_db import UpstreamDatabase
 from raiden_platform.recording.upstream_import import import_directory
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import RigDevices, open_rig
@@ -250,6 +251,12 @@ def register_command(
                           "without modifying their files.")] = None,
     teacher: Annotated[str, typer.Option("--teacher", help="Teacher for imported episodes "
                        "(upstream metadata does not name one).")] = "imported",
+    upstream_db: Annotated[Path | None, typer.Option("--upstream-db", help="The upstream "
+                           "toolkit's database directory (~/.config/raiden/db): verdict, "
+                           "teacher and task instruction of each imported episode.")] = None,
+    reference_camera: Annotated[str | None, typer.Option("--reference-camera", help="The "
+                                "camera whose clock the imported robot data is on (default: "
+                                "upstream's rule, the first ZED, else the first bag).")] = None,
 ) -> None:  # fmt: skip
     """Register committed episodes that were saved while the database was unreachable, or
     (with --import) episodes recorded by the upstream toolkit."""
@@ -257,7 +264,9 @@ def register_command(
     data_dir = cli.settings.data_dir
     sessions = cli.sessions()
     if import_dir is not None:
-        _import_upstream(sessions, import_dir, data_dir, teacher, cli.settings.rig)
+        database = UpstreamDatabase(upstream_db) if upstream_db is not None else None
+        _import_upstream(sessions, import_dir, data_dir, teacher, cli.settings.rig, database,
+                         reference_camera)  # fmt: skip
         return
     pending = registration.unregistered_episodes(sessions, data_dir)
     for directory, state in pending:
@@ -268,17 +277,24 @@ def register_command(
 
 
 def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path,
-                     teacher: str, rig: str) -> None:  # fmt: skip
+                     teacher: str, rig: str, database: UpstreamDatabase | None,
+                     reference_camera: str | None) -> None:  # fmt: skip
     if not root.is_dir():
         raise UserError(f"{root} is not a directory of upstream episodes (<task>/<NNNN>/)")
-    with session_scope(sessions) as session:
-        imported = import_directory(session, root, data_dir, teacher, rig)
+    imported = import_directory(sessions, root, data_dir, teacher, rig, upstream_db=database,
+                                reference_camera=reference_camera)  # fmt: skip
     if not imported:
         info(f"no upstream episodes (<task>/<NNNN>/metadata.json) under {root}")
         return
-    stdout.print(table(f"Imported from {root}", ["episode", "id", "new", "warnings"], [
-        (f"{i.task}/{i.index:04d}", str(i.episode_id)[:8], "yes" if i.new else "already",
-         "; ".join(i.warnings) or "-") for i in imported]))  # fmt: skip
+    shown = {"imported": "yes", "already": "already", "failed": "failed", "refused": "refused"}
+    rows = [(f"{i.task}/{i.index:04d}", str(i.episode_id)[:8] if i.episode_id else "-",
+             shown[i.outcome], i.reason or "; ".join(i.warnings) or "-")
+            for i in imported]  # fmt: skip
+    stdout.print(table(f"Imported from {root}", ["episode", "id", "new", "reason"],
+                       rows))  # fmt: skip
+    refused = [i for i in imported if i.outcome == "refused"]
+    if refused:
+        raise UserError(f"{len(refused)} of {len(imported)} episodes refused: {refused[0].reason}")
 
 
 def register(app: typer.Typer) -> None:

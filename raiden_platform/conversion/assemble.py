@@ -74,13 +74,13 @@ def _on_reference(
     raw: RawEpisode, extracted: dict[str, ExtractedCamera]
 ) -> tuple[dict[str, Int64Array], dict[str, ClockFit]]:
     fits = {name: _clock(raw, name, cam) for name, cam in extracted.items()}
-    reference = fits[raw.reference]
+    # An imported episode's robot data is on host time (upstream's), so its timeline is too.
+    reference = host_clock() if raw.robot_on_host else fits[raw.reference]
     times = {}
     for name, cam in extracted.items():
         source = cam.source_timestamps()
-        times[name] = (
-            source if name == raw.reference else to_reference(source, fits[name], reference)
-        )
+        on_reference = name == raw.reference and not raw.robot_on_host
+        times[name] = source if on_reference else to_reference(source, fits[name], reference)
     return times, fits
 
 

@@ -74,6 +74,8 @@ class RawEpisode:
     #: An imported episode's cameras in upstream's converter order, when upstream's rule is to
     #: pick the reference camera from the decoded timestamps (`with_reference`); else empty.
     reference_candidates: tuple[str, ...] = ()
+    #: Robot timestamps on host time (upstream's), not on the reference camera's clock.
+    robot_on_host: bool = False
 
     @property
     def reference(self) -> str:
@@ -167,8 +169,9 @@ def load_raw_episode(raw_dir: Path) -> RawEpisode:
             raise _bad(manifest_path, "missing: the import record has no manifest (import again)")
         manifest = _manifest(manifest_path, manifest_bytes)
         metadata = _imported_metadata(raw_dir, record, manifest)
-        return _episode(raw_dir, record.source(raw_dir), metadata, manifest, manifest_bytes,
-                        candidates=record.reference_camera is None)  # fmt: skip
+        episode = _episode(raw_dir, record.source(raw_dir), metadata, manifest, manifest_bytes,
+                           candidates=record.reference_camera is None)  # fmt: skip
+        return dataclasses.replace(episode, robot_on_host=True)
     try:
         metadata = RawMetadata.model_validate(_read_json(metadata_path))
     except ValidationError as exc:

@@ -30,7 +30,7 @@ from typing import Any
 from raiden_platform.atomic_files import fsync_dir
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.assemble import assemble
-from raiden_platform.conversion.clocks import fit_clock
+from raiden_platform.conversion.clocks import ClockFit, fit_clock, host_clock
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
 from raiden_platform.conversion.extract_process import extract_in_child
 from raiden_platform.conversion.inputs import (
@@ -264,24 +264,23 @@ class ConversionJob:
                 self._pool = None
 
 
+def _host_fit(raw: RawEpisode, camera: str, extracted: ExtractedCamera) -> ClockFit | None:
+    """The camera's clock as a fit to host time (None: on its own clock, with no samples)."""
+    if extracted.info["clock"] == "host":
+        return host_clock()
+    samples = raw.metadata.clock_offset_samples.get(camera)
+    return fit_clock([(int(h), int(c)) for h, c in samples]) if samples else None
+
+
 def _upstream_reference(raw: RawEpisode, extracted: dict[str, ExtractedCamera]) -> RawEpisode:
-    """An imported episode's reference camera by upstream's rule, from decoded timestamps."""
+    """An imported episode's reference camera by upstream's rule (§3.3): the first camera in
+    its converter's order whose first frame, on host time, is after 2020."""
     first: dict[str, int | None] = {}
     for camera, cam in extracted.items():
-        times = cam.source_timestamps()
-        samples = raw.metadata.clock_offset_samples.get(camera)
-        if not len(times):
-            first[camera] = None
-        elif cam.info["clock"] == "host":
-            first[camera] = int(times[0])
-        elif samples:
-            fit = fit_clock([(int(h), int(c)) for h, c in samples])
-            first[camera] = int(fit.to_host(times[:1])[0])
-        else:
-            first[camera] = None
+        times, fit = cam.source_timestamps(), _host_fit(raw, camera, cam)
+        first[camera] = int(fit.to_host(times[:1])[0]) if fit and len(times) else None
     chosen = choose_reference(list(raw.reference_candidates), first)
-    if chosen != raw.reference:
-        logger.info("%s: reference camera %s (upstream's rule)", raw.raw_dir, chosen)
+    logger.info("%s: reference camera %s (upstream's rule)", raw.raw_dir, chosen)
     return raw.with_reference(chosen)
 
 

@@ -48,6 +48,18 @@ def is_incomplete(directory: Path) -> bool:
         return True  # an unreadable manifest cannot vouch for anything
 
 
+def is_foreign(directory: Path) -> bool:
+    """An imported episode's record, or an upstream episode copied in (its metadata.json
+    has no episode_id, and no recording of ours is under way): never recovered, since
+    recovery rewrites and moves files."""
+    if (directory / layout.IMPORT_RECORD_FILE).exists():
+        return True
+    if (directory / PARTIAL_METADATA_FILE).exists():
+        return False
+    known = _known(directory)
+    return bool(known) and "episode_id" not in known
+
+
 def find_incomplete(data_dir: Path) -> list[Path]:
     raw = data_dir / layout.RAW_DIR
     if not raw.is_dir():
@@ -57,6 +69,7 @@ def find_incomplete(data_dir: Path) -> list[Path]:
         for task in sorted(p for p in raw.iterdir() if p.is_dir())
         for index in layout.existing_indices(data_dir, task.name)
         if is_incomplete(episode_dir := layout.episode_dir(data_dir, task.name, index))
+        and not is_foreign(episode_dir)
     ]
 
 

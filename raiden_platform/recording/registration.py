@@ -14,9 +14,10 @@ from raiden_platform import episode as layout
 from raiden_platform.db import episodes as db_episodes
 from raiden_platform.db.catalog import ensure_rig, get_task, get_teacher
 from raiden_platform.db.engine import session_scope
-from raiden_platform.db.models import Episode, EpisodeFile
+from raiden_platform.db.models import Episode, EpisodeFile, Task
 from raiden_platform.db.states import FileKind, RecordingState, Verdict
 from raiden_platform.episode import Manifest, RawMetadata
+from raiden_platform.errors import EpisodeIndexTakenError
 from raiden_platform.recording.recovery import RecoveredEpisode
 
 logger = logging.getLogger(__name__)
@@ -41,11 +42,27 @@ def _add_files(session: Session, episode_id: uuid.UUID, manifest: Manifest) -> N
         )
 
 
+def ensure_index_free(session: Session, task: str, index: int, label: str) -> None:
+    """Raise EpisodeIndexTakenError when a live episode already holds task/index (the
+    database's unique index would refuse the row with an opaque IntegrityError)."""
+    holder = session.scalar(
+        select(Episode).join(Task).where(
+            Task.name == task, Episode.episode_index == index,
+            Episode.recording_state.in_([RecordingState.RECORDING, RecordingState.RECORDED]),
+        )
+    )  # fmt: skip
+    if holder is not None:
+        raise EpisodeIndexTakenError(label, f"episode {holder.id} ({holder.raw_path})")
+
+
 def register_directory(
     session: Session, data_dir: Path, directory: Path, state: RecordingState
 ) -> Episode:
     """Insert the episode (and its files) described by `directory`'s metadata and manifest."""
     metadata, manifest = _read(directory)
+    if state is RecordingState.RECORDED:
+        label = f"{metadata.task_name}/{metadata.episode_index:04d}"
+        ensure_index_free(session, metadata.task_name, metadata.episode_index, label)
     new = db_episodes.NewEpisode(
         id=metadata.episode_id,
         task=metadata.task_name,
@@ -101,7 +118,9 @@ def _committed_directories(data_dir: Path) -> list[tuple[Path, RecordingState]]:
         root = data_dir / area
         if root.is_dir():
             found += [(manifest.parent, state)
-                      for manifest in sorted(root.glob(f"*/*/{layout.MANIFEST_FILE}"))]  # fmt: skip
+                      for manifest in sorted(root.glob(f"*/*/{layout.MANIFEST_FILE}"))
+                      # an import record: registered by `register --import`, not from here
+                      if not (manifest.parent / layout.IMPORT_RECORD_FILE).exists()]  # fmt: skip
     return found
 
 
