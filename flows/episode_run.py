@@ -258,7 +258,9 @@ class EpisodeRun:
         raw_dir, processed_dir = ctx.raw_dir(work), ctx.processed_dir(work)
         raw_files = manifest_files(raw_dir)
         trees = {
-            "raw": TreeToUpload(raw_files_dir(raw_dir), ctx.key_prefix(work, "raw"), raw_files),
+            "raw": TreeToUpload(
+                raw_files_dir(raw_dir), ctx.key_prefix(work, "raw"), raw_files, raw_dir
+            ),
             "processed": TreeToUpload(
                 processed_dir, ctx.key_prefix(work, "processed"), manifest_files(processed_dir)
             ),

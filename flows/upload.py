@@ -21,6 +21,7 @@ class TreeToUpload:
     root_dir: Path
     key_prefix: str
     files: list[FileRecord]  # the manifest's entries (the manifest itself is added last)
+    manifest_dir: Path | None = None  # where manifest.json is, when not in root_dir (imports)
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +59,14 @@ def upload_episode(
             sink.bytes_sent(label, min(offset + done, total), total)
 
         files = [TreeFile(f.relative_path, f.sha256, f.size_bytes) for f in tree.files]
-        put = upload_tree(store, tree.root_dir, tree.key_prefix, files, progress=report)
+        put = upload_tree(
+            store,
+            tree.root_dir,
+            tree.key_prefix,
+            files,
+            progress=report,
+            manifest_dir=tree.manifest_dir,
+        )
         results += put
         done_before += sum(f.size_bytes for f in tree.files)
         listed = {f.relative_path for f in tree.files}

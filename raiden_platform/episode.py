@@ -105,6 +105,9 @@ class LoopTiming(_Model):
     #: CPU seconds a hypervisor took from the machine's virtual CPUs during the episode (Linux
     #: steal time): a loop on a CPU the host holds cannot keep its deadline.
     host_steal_s: float | None = None
+    #: Samples stamped 1 ns after the previous because the clock reading stepped back.
+    clock_steps_back: int = 0
+    largest_step_back_ms: float = 0.0
 
 
 class RawMetadata(_Model):

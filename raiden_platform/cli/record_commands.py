@@ -26,7 +26,7 @@ from raiden_platform.db.states import Verdict
 from raiden_platform.errors import EmergencyStop, RaidenError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording import registration
-from raiden_platform.recording.after_commit import RawUploader, RecordedEvents
+from raiden_platform.recording.after_commit import CommittedEpisode, RawUploader, RecordedEvents
 from raiden_platform.recording.controls import (
     EpisodeControls,
     KeyReader,
@@ -283,6 +283,11 @@ def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path
         raise UserError(f"{root} is not a directory of upstream episodes (<task>/<NNNN>/)")
     imported = import_directory(sessions, root, data_dir, teacher, rig, upstream_db=database,
                                 reference_camera=reference_camera)  # fmt: skip
+    events = RecordedEvents()  # wakes the served processing flow, as a recording does
+    for i in imported:
+        if i.outcome == "imported" and i.episode_id is not None:
+            events.submit(CommittedEpisode(i.episode_id, i.task, i.index, rig, i.directory))
+    events.close()
     if not imported:
         info(f"no upstream episodes (<task>/<NNNN>/metadata.json) under {root}")
         return

@@ -49,6 +49,12 @@ class RobotRecorder:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="robot-recorder", daemon=True)
         self._steal_at_start: float | None = None
+        self._last_t_ns: int | None = None
+        #: Samples whose clock reading was not after the previous one, and the largest such
+        #: step back (ns): a camera clock estimate that moves to a better host/camera pair
+        #: can step back by a millisecond; the sample is stamped 1 ns after the previous.
+        self.clock_steps_back = 0
+        self.largest_step_back_ns = 0
 
     def start(self) -> None:
         self._steal_at_start = host_steal_s()
@@ -67,11 +73,13 @@ class RobotRecorder:
             missed_deadlines=stats.missed_deadlines,
             scheduling=self.scheduling,
             host_steal_s=steal_since(self._steal_at_start),
+            clock_steps_back=self.clock_steps_back,
+            largest_step_back_ms=round(self.largest_step_back_ns / 1e6, 3),
         )
 
     def sample(self) -> tuple[int, dict[str, np.ndarray]]:
         # The timestamp is taken just before the observations are read.
-        t_ns = self.clock_ns()
+        t_ns = self._monotonic(self.clock_ns())
         values: dict[str, np.ndarray] = {}
         for name, arm in self.arms.items():
             prefix = self.key_prefixes[name]
@@ -84,6 +92,15 @@ class RobotRecorder:
                 ).astype(np.float32)
                 values[f"{prefix}_joint_cmd"] = arm.commanded().astype(np.float32)
         return t_ns, values
+
+    def _monotonic(self, t_ns: int) -> int:
+        last = self._last_t_ns
+        if last is not None and t_ns <= last:
+            self.clock_steps_back += 1
+            self.largest_step_back_ns = max(self.largest_step_back_ns, last - t_ns)
+            t_ns = last + 1
+        self._last_t_ns = t_ns
+        return t_ns
 
     def _run(self) -> None:
         if self.realtime:

@@ -223,6 +223,7 @@ def upload_tree(
     manifest_name: str | None = MANIFEST_NAME,
     *,
     progress: TreeProgress | None = None,
+    manifest_dir: Path | None = None,
 ) -> list[PutResult]:
     """Upload `files` (relative to `root_dir`) to `<key_prefix>/<relative_path>`, the manifest
     last, and return one PutResult per file in upload order.
@@ -230,6 +231,8 @@ def upload_tree(
     The manifest is the completion marker: a reader that finds it can trust every other file
     is there. It is `root_dir/manifest_name`, taken from `files` if listed there and hashed
     here otherwise (a manifest does not list itself). `manifest_name=None` uploads no marker.
+    `manifest_dir`: the manifest is there, not in `root_dir` (an imported episode's files stay
+    in upstream's directory, its manifest is in the data dir).
     A file whose size differs from the declared one raises ChecksumMismatchError before
     anything is sent for it. Objects already present are skipped, so a re-run resumes.
     """
@@ -242,7 +245,7 @@ def upload_tree(
         manifest = next((e for e in entries if e.relative_path == manifest_name), None)
         entries = [e for e in entries if e.relative_path != manifest_name]
         if manifest is None:
-            manifest = _describe_local_file(root_dir, manifest_name)
+            manifest = _describe_local_file(manifest_dir or root_dir, manifest_name)
         entries.append(manifest)
 
     prefix = key_prefix.strip("/")
@@ -252,7 +255,9 @@ def upload_tree(
     tracker = _TreeProgress(sum(e.size_bytes for e in entries), progress)
     results: list[PutResult] = []
     for entry, key in zip(entries, keys, strict=True):
-        local_path = root_dir / entry.relative_path
+        is_manifest = manifest_name is not None and entry is entries[-1]
+        base = manifest_dir if is_manifest and manifest_dir is not None else root_dir
+        local_path = base / entry.relative_path
         size_bytes = local_path.stat().st_size
         if size_bytes != entry.size_bytes:
             raise ChecksumMismatchError(
