@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -149,7 +150,7 @@ def _imported_metadata(raw_dir: Path, record: ImportRecord, manifest: Manifest) 
     try:
         with robot_path.open("rb") as file, np.load(file, allow_pickle=False) as data:
             keys = list(data.files)
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, zlib.error) as exc:
         raise _bad(robot_path, f"not a readable .npz ({exc})") from exc
     names = [e.path.removeprefix(f"{CAMERAS_DIR}/") for e in manifest.files
              if e.path.startswith(f"{CAMERAS_DIR}/")]  # fmt: skip
@@ -263,7 +264,7 @@ def load_robot_data(raw: RawEpisode) -> RobotArrays:
         # An open file of our own, so a corrupt archive cannot leak numpy's handle.
         with path.open("rb") as file, np.load(file, allow_pickle=False) as data:
             arrays: RobotArrays = {_arm_key(key, prefixes): data[key] for key in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, zlib.error) as exc:
         raise _bad(path, f"not a readable .npz ({exc})") from exc
     required = ["timestamps"] + [key for f in raw.followers for key in joint_keys(f)]
     missing = [key for key in required if key not in arrays]

@@ -24,6 +24,8 @@ import hashlib
 import logging
 import shutil
 import uuid
+import zipfile
+import zlib
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -184,7 +186,7 @@ def _problems(source: Path, metadata: UpstreamMetadata | None, reference: str | 
     try:
         with robot.open("rb") as file, np.load(file, allow_pickle=False) as data:
             stamps = data["timestamps"] if "timestamps" in data.files else None
-    except (OSError, ValueError, EOFError, KeyError) as exc:
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error) as exc:
         problems.append(f"{robot}: not readable ({exc})")
         return problems, warnings
     if stamps is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from raiden_platform.conversion.frames import CameraReader
+from raiden_platform.conversion.readers.guard import GuardedReader
 from raiden_platform.errors import EpisodeDataError
 
 REALSENSE_SUFFIXES = (".db3", ".bag")
@@ -12,15 +13,16 @@ ZED_SUFFIXES = (".svo2", ".svo")
 
 
 def open_reader(path: Path, *, zed_depth_mode: str = "NEURAL") -> CameraReader:
-    """A reader for the recording at `path` (not yet opened; use it as a context manager)."""
+    """A reader for the recording at `path` (not yet opened; use it as a context manager).
+    Whatever its SDK raises comes out as an EpisodeDataError naming the file (`guard`)."""
     if path.suffix in REALSENSE_SUFFIXES:
         from raiden_platform.conversion.readers.realsense_frames import RealSenseReader
 
-        return RealSenseReader(path)
+        return GuardedReader(RealSenseReader(path), path)
     if path.suffix in ZED_SUFFIXES:
         from raiden_platform.conversion.readers.zed_reader import ZedReader
 
-        return ZedReader(path, depth_mode=zed_depth_mode)
+        return GuardedReader(ZedReader(path, depth_mode=zed_depth_mode), path)
     raise EpisodeDataError(
         f"{path}: no reader for {path.suffix or 'files without an extension'}"
         f" (known: {', '.join(REALSENSE_SUFFIXES + ZED_SUFFIXES)})",

@@ -9,6 +9,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from raiden_platform.atomic_files import sha256_file
+from raiden_platform.conversion.readers.guard import as_data_error
 from raiden_platform.conversion.readers.realsense_reader import count_container_frames
 from raiden_platform.conversion.readers.rosbag1_index import chunk_problems, read_bag_index
 from raiden_platform.conversion.readers.svo2_inspector import inspect_svo2
@@ -142,6 +143,8 @@ def _container_problems(path: Path) -> tuple[list[str], str]:
         return [str(exc)], ""
     except OSError as exc:
         return [f"unreadable ({exc.strerror or exc})"], ""
+    except Exception as exc:  # whatever a container library raises on a damaged file
+        return [str(as_data_error(path, exc))], ""
 
 
 def check_containers(inputs: EpisodeInputs) -> Finding:
