@@ -155,3 +155,61 @@ def _run(source_root: Path, data_dir: Path) -> tuple[str, str]:
         return "crashed", traceback.format_exc()
     finally:
         engine.dispose()
+
+
+# --- damaged copies, for the fuzz test ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Variant:
+    bag: str  # file name in the fixture dir
+    kind: str  # "truncate", "zero", "flip"
+    offsets: tuple[int, ...]  # truncate: (size,); zero: (start, length); flip: bit positions
+
+    @property
+    def name(self) -> str:
+        return f"{self.bag}:{self.kind}{list(self.offsets)}"
+
+    def damage(self, data: bytes) -> bytes:
+        if self.kind == "truncate":
+            return data[: self.offsets[0]]
+        buffer = bytearray(data)
+        if self.kind == "zero":
+            start, length = self.offsets
+            buffer[start : start + length] = bytes(len(buffer[start : start + length]))
+        else:
+            for bit in self.offsets:
+                buffer[bit // 8] ^= 1 << (bit % 8)
+        return bytes(buffer)
+
+
+def variants(sizes: dict[str, int], per_bag: int, seed: int) -> list[Variant]:
+    """`per_bag` damaged copies of each bag, a third of each kind, from `seed`."""
+    import random
+
+    rng = random.Random(seed)
+    found = []
+    for bag, size in sorted(sizes.items()):
+        for i in range(per_bag):
+            kind = ("truncate", "zero", "flip")[i % 3]
+            if kind == "truncate":
+                offsets: tuple[int, ...] = (rng.randrange(0, size),)
+            elif kind == "zero":
+                offsets = (rng.randrange(0, size), rng.choice((1, 16, 512, 4096, 65536)))
+            else:
+                offsets = tuple(sorted(rng.randrange(0, size * 8)
+                                       for _ in range(rng.choice((1, 2, 8)))))  # fmt: skip
+            found.append(Variant(bag, kind, offsets))
+    return found
+
+
+def run_variant(variant: Variant, bags_dir: str, times_ns: list[int],
+                offset_ns: int | None) -> Outcome:  # fmt: skip
+    """One damaged copy, wrapped, imported, converted and validated in a scratch dir."""
+    with tempfile.TemporaryDirectory(prefix="fuzz-") as scratch:
+        root = Path(scratch)
+        source = wrap_bag(Path(bags_dir) / variant.bag, root / "up", "fuzz", 0, times_ns,
+                          offset_ns)  # fmt: skip
+        camera = source / "cameras" / f"{CAMERA}.bag"
+        camera.write_bytes(variant.damage(camera.read_bytes()))
+        return run_episode(variant.name, str(root / "up"), str(root / "data"))

@@ -62,3 +62,46 @@ def test_a_device_clock_without_an_offset_is_refused_naming_the_metadata(
     outcome = run_episode("no-offset", str(tmp_path / "up"), str(tmp_path / "data"))
     assert outcome.result == "refused" and outcome.output == "", outcome
     assert "metadata.json: no clock offset samples for camera 'd435'" in outcome.message
+
+
+FUZZ_SEED = 20261217
+FUZZ_PER_BAG = 100
+VARIANT_TIMEOUT_S = 30.0
+HANG_S = 4 * VARIANT_TIMEOUT_S  # waiting on a result also waits for the one before it
+
+
+@pytest.mark.slow
+def test_damaged_real_bags_never_crash_hang_or_print(bags: Path) -> None:
+    """Truncated, zero-filled and bit-flipped copies of both bags (200, seeded), in two worker
+    processes: each ends within 30 s as valid, converted, or refused with one line and no
+    output; none with a traceback."""
+    import multiprocessing
+
+    from tests.conversion.real_realsense import run_variant, variants
+
+    inputs = {
+        LEROBOT_BAG: (colour_times_ns(bags / LEROBOT_BAG), None),
+        LIBREALSENSE_BAG: (colour_times_ns(bags / LIBREALSENSE_BAG), DEVICE_CLOCK_OFFSET_NS),
+    }
+    sizes = {name: (bags / name).stat().st_size for name in inputs}
+    todo = variants(sizes, FUZZ_PER_BAG, FUZZ_SEED)
+    context = multiprocessing.get_context("spawn")  # no fork of a process with SDK threads
+    with context.Pool(2, maxtasksperchild=50) as pool:
+        pending = [(v, pool.apply_async(run_variant, (v, str(bags), *inputs[v.bag])))
+                   for v in todo]  # fmt: skip
+        outcomes = []
+        for variant, result in pending:
+            try:  # in order, two at a time: a hang shows here; slowness in `seconds` below
+                outcomes.append(result.get(timeout=HANG_S))
+            except multiprocessing.TimeoutError:
+                pytest.fail(f"{variant.name} hung: no result within {HANG_S} s")
+    crashed = [o for o in outcomes if o.result == "crashed"]
+    assert not crashed, crashed[0].message
+    slow = [o for o in outcomes if o.seconds > VARIANT_TIMEOUT_S]
+    assert not slow, [(o.name, o.seconds) for o in slow]
+    refused = [o for o in outcomes if o.result == "refused"]
+    noisy = [o for o in refused if o.output or "\n" in o.message or o.leftovers]
+    assert not noisy, [(o.name, o.message, o.output, o.leftovers) for o in noisy[:3]]
+    assert all(o.message.startswith(("import ", "/")) for o in refused)
+    counts = {r: sum(o.result == r for o in outcomes) for r in ("valid", "converted", "refused")}
+    assert len(outcomes) == 200 and counts["refused"] >= 50, counts

@@ -64,23 +64,17 @@ def _assert_uploaded(env: Processing, tmp_path: Path) -> None:
     assert not list((tmp_path / "upstream").rglob("upstream.json"))  # nothing written there
 
 
+# One backend: what differs by backend is the flows' own code, which their tests run on both.
 @pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
-def test_event_flow_sweep_and_reprocess_take_imported_episodes(
+def test_every_processing_path_takes_imported_episodes(
     imported: Processing, tmp_path: Path
 ) -> None:
-    first = imported.episodes[0]
-    # What the event trigger runs: process-episode with the event's episode UUID.
-    assert process_episode(str(first))["outcome"] == "uploaded"
-    assert sweep() == {"uploaded": 2}
+    first, second, _ = imported.episodes
+    named = CliRunner().invoke(app, ["process", str(first)[:8]])  # `raiden process`
+    assert named.exit_code == 0 and "1 of 1 episodes uploaded" in named.stdout, named.output
+    # What the `raiden.episode.recorded` trigger runs: process-episode with the event's UUID.
+    assert process_episode(str(second))["outcome"] == "uploaded"
+    assert sweep() == {"uploaded": 1}
     _assert_uploaded(imported, tmp_path)
     assert reprocess(task="pour_tea") == {"uploaded": 3}
-    _assert_uploaded(imported, tmp_path)
-
-
-@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
-def test_raiden_process_takes_imported_episodes(imported: Processing, tmp_path: Path) -> None:
-    named = CliRunner().invoke(app, ["process", "pour_tea/0"])
-    assert named.exit_code == 0 and "1 of 1 episodes uploaded" in named.stdout, named.output
-    pending = CliRunner().invoke(app, ["process", "--pending"])
-    assert pending.exit_code == 0 and "2 of 2 episodes uploaded" in pending.stdout, pending.output
     _assert_uploaded(imported, tmp_path)

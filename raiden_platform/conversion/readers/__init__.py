@@ -18,7 +18,7 @@ def open_reader(path: Path, *, zed_depth_mode: str = "NEURAL") -> CameraReader:
     if path.suffix in REALSENSE_SUFFIXES:
         from raiden_platform.conversion.readers.realsense_frames import RealSenseReader
 
-        return GuardedReader(RealSenseReader(path), path)
+        return GuardedReader(RealSenseReader(path), path, quiet_stderr=True)
     if path.suffix in ZED_SUFFIXES:
         from raiden_platform.conversion.readers.zed_reader import ZedReader
 

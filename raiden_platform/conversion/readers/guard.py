@@ -6,11 +6,13 @@ staged, instead of a traceback."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Iterator
 from pathlib import Path
 
 from raiden_platform.conversion.frames import CameraFrame, CameraInfo, CameraReader
+from raiden_platform.conversion.readers.native_stderr import quiet_native_stderr
 from raiden_platform.errors import EpisodeDataError
 
 logger = logging.getLogger(__name__)
@@ -31,12 +33,16 @@ def as_data_error(path: Path, exc: BaseException, frame: int | None = None) -> E
 class GuardedReader:
     """A `CameraReader` whose SDK and container errors are EpisodeDataErrors."""
 
-    def __init__(self, reader: CameraReader, path: Path) -> None:
+    def __init__(self, reader: CameraReader, path: Path, *, quiet_stderr: bool = False) -> None:
         self._reader = reader
         self.path = path
         self.last_frame: int | None = None
+        self._quiet = contextlib.ExitStack()
+        self._quiet_stderr = quiet_stderr
 
     def __enter__(self) -> GuardedReader:
+        if self._quiet_stderr:  # until close(): the SDK prints while frames are read, too
+            self._quiet.enter_context(quiet_native_stderr())
         try:
             self._reader.__enter__()
         except Exception as exc:
@@ -68,10 +74,14 @@ class GuardedReader:
         try:
             self._reader.close()
         except Exception as exc:  # the frames are out or the error is reported already
-            logger.warning("closing %s: %s", self.path, exc)
+            logger.debug("closing %s: %s", self.path, exc)
+        finally:
+            self._quiet.close()
 
     def _close_quietly(self) -> None:
         try:
             self._reader.close()
         except Exception as exc:
             logger.debug("closing %s after a failed open: %s", self.path, exc)
+        finally:
+            self._quiet.close()

@@ -192,8 +192,8 @@ class RealSenseReader:
         self.unpaired_color += len(colors) if self.info.has_depth else 0
         for c in colors:
             yield self._camera_frame(c, None)
-        if self.unpaired_color or self.unpaired_depth:
-            logger.warning(
+        if self.unpaired_color or self.unpaired_depth:  # also in the output's metadata
+            logger.info(
                 "%s: %d colour frames without depth, %d depth frames without colour",
                 self.path,
                 self.unpaired_color,
