@@ -115,3 +115,23 @@ def test_a_byte_missing_between_chunks(tmp_path: Path) -> None:
     path.write_bytes(data[: chunk.chunk_pos - 1] + data[chunk.chunk_pos :])
     with pytest.raises(EpisodeDataError, match=r"shifted\.bag: not a readable ROS1 bag"):
         read_bag_index(path)  # index_pos no longer points at the index
+
+
+def test_damage_inside_a_compressed_chunk_is_found_by_reading_the_bag_whole(
+    tmp_path: Path,
+) -> None:
+    """The index check cannot see it; decompressing every chunk (rosbags) can."""
+    from raiden_platform.conversion.readers.rosbag1_full import full_read_problems
+
+    assert full_read_problems(OLD_BAG) == []
+    data = bytearray(OLD_BAG.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside an LZ4 chunk of image messages
+    path = tmp_path / "damaged.bag"
+    path.write_bytes(bytes(data))
+    assert chunk_problems(path, read_bag_index(path)) == []
+    (problem,) = full_read_problems(path)
+    assert problem.startswith("unreadable after ") and "LZ4" in problem, problem
+    truncated = tmp_path / "cut.bag"
+    truncated.write_bytes(bytes(data[:1000]))
+    (problem,) = full_read_problems(truncated)  # rosbags' own errors and asserts: one line
+    assert problem.startswith("unreadable after 0 messages (")

@@ -11,6 +11,7 @@ from pathlib import Path
 from raiden_platform.atomic_files import sha256_file
 from raiden_platform.conversion.readers.guard import as_data_error
 from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+from raiden_platform.conversion.readers.rosbag1_full import full_read_problems
 from raiden_platform.conversion.readers.rosbag1_index import chunk_problems, read_bag_index
 from raiden_platform.conversion.readers.svo2_inspector import inspect_svo2
 from raiden_platform.conversion.validation.checks import Finding
@@ -114,11 +115,12 @@ def _sqlite_problems(path: Path) -> list[str]:
 
 
 def _bag_problems(path: Path) -> list[str]:
-    """A ROS1 bag's index is readable and agrees with every chunk's own index records (the
-    compressed messages themselves are only checked by playing them: conversion does)."""
+    """A ROS1 bag's index is readable and agrees with every chunk's own index records, and
+    every chunk decompresses and every message in it parses (`rosbag1_full`)."""
     if path.stat().st_size == 0:
         return ["empty file"]
-    return chunk_problems(path, read_bag_index(path))
+    # The index first (cheap); then every chunk decompressed, where most damage shows.
+    return chunk_problems(path, read_bag_index(path)) or full_read_problems(path)
 
 
 def _container_problems(path: Path) -> tuple[list[str], str]:
