@@ -12,9 +12,13 @@ then, side by side in one run:
    with the same PNG parameters, on every core, in a tight loop;
 3. upstream: the upstream converter's strategy on the same frames: sequential, colour with
    `cv2.imwrite` defaults, depth with `np.savez_compressed` per frame;
-4. PNG parameters: time and size per frame for each compression level and strategy.
+4. PNG parameters: time and size per frame for each compression level and strategy;
+5. imported: the same recording in the upstream toolkit's layout (its metadata only, robot
+   data on host time), registered with `raiden register --import`, converted side by side
+   with the native episode (alternating, best of `--repeats`); the ratio of throughputs.
 
     python bench/conversion_bench.py --duration 60
+    python bench/conversion_bench.py --duration 20 --only-imported
 """
 
 from __future__ import annotations
@@ -290,6 +294,22 @@ def sync_figures(raw: Path, out: Path, every: int = 10) -> dict[str, float]:
     }
 
 
+def imported_row(raw: Path, work: Path, max_gap_ms: float, repeats: int) -> dict[str, float]:
+    """Native and imported conversion of one recording, alternating; best seconds of each."""
+    from tests.fixtures.upstream import make_upstream_episode
+
+    upstream_root = work / "upstream-layout"
+    make_upstream_episode(raw, upstream_root, "bench_imported", 0)
+    _raiden(bench_env(work), "register", "--import", str(upstream_root))
+    pointer = work / "data" / "raw" / "bench_imported" / "0000"
+    best = {"native": float("inf"), "imported": float("inf")}
+    for _ in range(repeats):
+        for name, source in (("native", raw), ("imported", pointer)):
+            run = end_to_end(source, work / f"processed-{name}" / "0000", max_gap_ms, "kept")
+            best[name] = min(best[name], run["seconds"])
+    return best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="episode length, s")
@@ -303,11 +323,20 @@ def main() -> None:
         default=200.0,
         help="robot gap the conversion accepts (the pipeline's default is 50)",
     )
+    parser.add_argument("--repeats", type=int, default=3, help="imported-row alternations")
+    parser.add_argument("--only-imported", action="store_true", help="only the imported row")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="raiden-conv-bench-") as tmp:
         work = args.work or Path(tmp)
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
+        best = imported_row(raw, work, args.max_gap_ms, args.repeats)
+        native, imported = frames / best["native"], frames / best["imported"]
+        print(f"imported upstream episode: {imported:.1f} pairs/s, the same recording native "
+              f"{native:.1f} pairs/s; imported / native {imported / native:.3f} (target >= 0.90;"
+              f" best of {args.repeats} each, alternating)")  # fmt: skip
+        if args.only_imported:
+            return
         runs = {
             mode: end_to_end(raw, work / f"processed-{mode}" / "0000", args.max_gap_ms, mode)
             for mode in VARIANTS

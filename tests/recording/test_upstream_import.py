@@ -202,7 +202,11 @@ def test_import_and_convert_through_the_cli(
     for i, native in enumerate(fixture_episodes.raw_dirs[:2]):
         make_upstream_episode(native, tmp_path / "up", "pour_tea", i)
     _tiny_upstream_episode(tmp_path / "up", "tidy_up", 0, step_clock=True)
+    db_dir = write_upstream_db(tmp_path / "db", [
+        {"task": "pour_tea", "index": i, "status": "success", "teacher": "Grace Hopper"}
+        for i in range(2)])  # fmt: skip
     result = runner.invoke(app, ["register", "--import", str(tmp_path / "up"),
+                                 "--upstream-db", str(db_dir), "--teacher", "Ada Lovelace",
                                  "--reference-camera", "scene"])  # fmt: skip
     assert result.exit_code == 0, result.output
     assert "pour_tea/0001" in result.stdout and "RealSense" in result.stdout
@@ -215,7 +219,12 @@ def test_import_and_convert_through_the_cli(
     assert every.exit_code == 1 and "2 of 3 episodes converted" in every.stdout
     assert "Traceback" not in every.output
     status = json.loads(runner.invoke(app, ["status", "--json", "--all"]).stdout)
-    assert {e["task"] for e in status["episodes"]} == {"pour_tea", "tidy_up"}
+    rows = {(e["task"], e["episode_index"]): e for e in status["episodes"]}
+    assert set(rows) == {("pour_tea", 0), ("pour_tea", 1), ("tidy_up", 0)}
+    assert rows[("pour_tea", 1)]["verdict"] == "success"
+    assert rows[("pour_tea", 1)]["teacher"] == "Grace Hopper"
+    assert rows[("tidy_up", 0)]["teacher"] == "Ada Lovelace"  # not in upstream's database
+    assert rows[("tidy_up", 0)]["processing_state"] == "failed"
     missing = runner.invoke(app, ["register", "--import", str(tmp_path / "nope")])
     assert missing.exit_code == 2 and "not a directory" in missing.stderr
     other = tmp_path / "other"
