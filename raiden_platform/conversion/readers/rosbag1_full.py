@@ -2,7 +2,7 @@
 content checksum checked) and every message record parsed. The index check
 (`rosbag1_index.chunk_problems`) reads only the index records; damage inside a compressed
 chunk shows only here (measured in docs/benchmarks.md: on 200 damaged copies of the two
-real D435 bags this finds 196, the index check 76, at about 9x its cost).
+real D435 bags this finds 198, the index check 76, at about 9x its cost).
 
 `rosbags` raises its own `ReaderError`, bare `assert`s, and whatever lz4, struct or a
 decoder raise: all of them become one problem line naming the file."""
