@@ -205,11 +205,33 @@ def variants(sizes: dict[str, int], per_bag: int, seed: int) -> list[Variant]:
 
 def run_variant(variant: Variant, bags_dir: str, times_ns: list[int],
                 offset_ns: int | None) -> Outcome:  # fmt: skip
-    """One damaged copy, wrapped, imported, converted and validated in a scratch dir."""
-    with tempfile.TemporaryDirectory(prefix="fuzz-") as scratch:
-        root = Path(scratch)
-        source = wrap_bag(Path(bags_dir) / variant.bag, root / "up", "fuzz", 0, times_ns,
-                          offset_ns)  # fmt: skip
-        camera = source / "cameras" / f"{CAMERA}.bag"
-        camera.write_bytes(variant.damage(camera.read_bytes()))
-        return run_episode(variant.name, str(root / "up"), str(root / "data"))
+    """One damaged copy, wrapped, imported, converted and validated in a scratch dir. The
+    reader's wait for frames still in flight after a playback stopped short (1 s, for a
+    loaded machine) is 0.25 s here: most damaged copies stop short, and that wait would be
+    most of the fuzz's time; what the fuzz checks (no crash, hang or output) does not
+    depend on it."""
+    import faulthandler
+
+    from raiden_platform.conversion.readers import realsense_reader
+
+    realsense_reader._END_GRACE_S = 0.25
+    # A variant that hangs leaves its threads' stacks here, then ends its worker.
+    with hang_log(os.getpid()).open("w") as log:
+        faulthandler.dump_traceback_later(HANG_DUMP_S, exit=True, file=log)
+        try:
+            with tempfile.TemporaryDirectory(prefix="fuzz-") as scratch:
+                root = Path(scratch)
+                source = wrap_bag(Path(bags_dir) / variant.bag, root / "up", "fuzz", 0,
+                                  times_ns, offset_ns)  # fmt: skip
+                camera = source / "cameras" / f"{CAMERA}.bag"
+                camera.write_bytes(variant.damage(camera.read_bytes()))
+                return run_episode(variant.name, str(root / "up"), str(root / "data"))
+        finally:
+            faulthandler.cancel_dump_traceback_later()
+
+
+HANG_DUMP_S = 90.0
+
+
+def hang_log(pid: int) -> Path:
+    return Path(tempfile.gettempdir()) / f"raiden-fuzz-hang-{pid}.txt"

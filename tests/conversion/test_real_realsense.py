@@ -5,6 +5,7 @@ refuses it in one line naming the file, leaving nothing behind."""
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -68,6 +69,7 @@ FUZZ_SEED = 20261217
 FUZZ_PER_BAG = 100
 VARIANT_TIMEOUT_S = 30.0
 HANG_S = 4 * VARIANT_TIMEOUT_S  # waiting on a result also waits for the one before it
+# (a worker whose variant hangs dumps its stacks after 90 s, then exits)
 
 
 @pytest.mark.slow
@@ -94,7 +96,10 @@ def test_damaged_real_bags_never_crash_hang_or_print(bags: Path) -> None:
             try:  # in order, two at a time: a hang shows here; slowness in `seconds` below
                 outcomes.append(result.get(timeout=HANG_S))
             except multiprocessing.TimeoutError:
-                pytest.fail(f"{variant.name} hung: no result within {HANG_S} s")
+                stacks = [log.read_text() for log in Path(tempfile.gettempdir()).glob(
+                    "raiden-fuzz-hang-*.txt") if log.stat().st_size]  # fmt: skip
+                pytest.fail(f"{variant.name} hung: no result within {HANG_S} s\n"
+                            + "\n".join(stacks)[-6000:])  # fmt: skip
     crashed = [o for o in outcomes if o.result == "crashed"]
     assert not crashed, crashed[0].message
     slow = [o for o in outcomes if o.seconds > VARIANT_TIMEOUT_S]
