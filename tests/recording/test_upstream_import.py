@@ -244,3 +244,28 @@ def test_registered_recording_states_of_imports(sessions: sessionmaker[Session],
     with session_scope(sessions) as session:
         row = session.get(Episode, result.episode_id)
         assert row is not None and row.recording_state is RecordingState.INCOMPLETE
+
+
+def test_upstream_episodes_copied_into_the_data_dir_are_imported_in_place(
+    fixture_episodes: RecordedEpisodes, sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    from raiden_platform.recording.recovery import find_incomplete
+
+    data = tmp_path / "data"
+    source = make_upstream_episode(fixture_episodes.raw_dirs[0], data / "raw", "pour_tea", 0)
+    # Before the import it has no manifest, yet recovery does not take it for a crash of ours.
+    assert find_incomplete(data) == []
+    before = _files(source)
+    (result,) = import_directory(sessions, data / "raw", data, "imported", "lab-rig")
+    assert result.outcome == "imported", result.reason
+    after = _files(source)
+    assert {p.name for p in set(after) - set(before)} == {"upstream.json", "manifest.json"}
+    assert all(after[p] == content for p, content in before.items())  # theirs: unchanged
+    assert json.loads((source / "upstream.json").read_text())["source_dir"] == "."
+    assert find_incomplete(data) == []
+    assert registration.unregistered_episodes(sessions, data) == []
+    convert_episode(source, tmp_path / "out")
+    report = validate_episode(source, tmp_path / "out", ValidationThresholds())
+    assert report.passed, report.summary()
+    again = import_directory(sessions, data / "raw", data, "imported", "lab-rig")
+    assert [i.outcome for i in again] == ["already"]
