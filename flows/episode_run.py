@@ -154,11 +154,11 @@ class EpisodeRun:
         expected = job.raw.metadata.camera_frames
         progress().episode_started(self.label, {c: int(expected.get(c, 0)) for c in job.cameras})
         gpu = gpu_limit_name(worker_host())
-        if any(job.own_process(c) for c in job.cameras):
+        if any(job.uses_gpu(c) for c in job.cameras):
             ensure_gpu_limit(gpu, self.ctx.settings.zed_gpu_slots)
         futures = {}
         for camera in job.cameras:
-            own = job.own_process(camera)
+            own = job.uses_gpu(camera)  # a ZED: a GPU slot (a .bag's own process takes none)
             runner = convert_camera.with_options(tags=[ZED_TAG] if own else [])
             futures[camera] = runner.submit(
                 job, camera, label=self.label, gpu_limit=gpu if own else None

@@ -9,6 +9,7 @@ are done, then `{"result": ExtractedCamera}` or `{"error": message, "path": file
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from collections.abc import Callable
@@ -65,8 +66,9 @@ def extract_in_child(
         return ExtractedCamera.from_json(answer["result"])
     if "error" in answer:
         raise EpisodeDataError(str(answer["error"]), path=str(answer.get("path") or path))
+    how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
     raise EpisodeDataError(
-        f"{path}: the reader process died (exit code {code}) while decoding it", path=str(path)
+        f"{path}: the reader process died ({how}) while decoding it", path=str(path)
     )
 
 

@@ -39,7 +39,7 @@ from raiden_platform.conversion.inputs import (
     load_raw_episode,
     load_robot_data,
 )
-from raiden_platform.conversion.readers import needs_own_process, open_reader
+from raiden_platform.conversion.readers import needs_gpu, needs_own_process, open_reader
 from raiden_platform.conversion.sync import CameraSync, MissingPolicy
 from raiden_platform.errors import EpisodeDataError
 from raiden_platform.upstream_episode import choose_reference
@@ -155,6 +155,9 @@ class ConversionJob:
 
     def own_process(self, camera: str) -> bool:
         return needs_own_process(self.raw.camera_files[camera])
+
+    def uses_gpu(self, camera: str) -> bool:
+        return needs_gpu(self.raw.camera_files[camera])
 
     def scratch_dir(self, camera: str) -> Path:
         return self.staging / SCRATCH_DIR / camera

@@ -126,18 +126,38 @@ def run_episode(name: str, source_root: str, data_dir: str) -> Outcome:
     return Outcome(name, result, message, output, time.perf_counter() - started, leftovers)
 
 
+_TEMPLATE: list[Path] = []
+
+
+def _migrated_template() -> Path:
+    """A database at the current schema, made once per process and copied per episode."""
+    if not _TEMPLATE:
+        import atexit
+
+        from raiden_platform.db import migrate
+        from raiden_platform.db.engine import make_engine
+
+        path = Path(tempfile.mkdtemp(prefix="fuzz-db-")) / "template.db"
+        atexit.register(shutil.rmtree, path.parent, True)
+        engine = make_engine(f"sqlite:///{path}")
+        migrate.upgrade(engine)
+        engine.dispose()
+        _TEMPLATE.append(path)
+    return _TEMPLATE[0]
+
+
 def _run(source_root: Path, data_dir: Path) -> tuple[str, str]:
     from raiden_platform.conversion.pipeline import convert_episode
     from raiden_platform.conversion.validation import ValidationThresholds, validate_episode
-    from raiden_platform.db import migrate
     from raiden_platform.db.engine import make_engine, make_session_factory
     from raiden_platform.errors import EpisodeDataError
     from raiden_platform.recording.upstream_import import import_directory
 
     _configure_logging()
+    data_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(_migrated_template(), data_dir / "raiden.db")
     engine = make_engine(f"sqlite:///{data_dir / 'raiden.db'}")
     try:
-        migrate.upgrade(engine)
         sessions = make_session_factory(engine)
         (imported,) = import_directory(sessions, source_root, data_dir, "imported", "lab")
         if imported.outcome != "imported":
@@ -205,16 +225,9 @@ def variants(sizes: dict[str, int], per_bag: int, seed: int) -> list[Variant]:
 
 def run_variant(variant: Variant, bags_dir: str, times_ns: list[int],
                 offset_ns: int | None) -> Outcome:  # fmt: skip
-    """One damaged copy, wrapped, imported, converted and validated in a scratch dir. The
-    reader's wait for frames still in flight after a playback stopped short (1 s, for a
-    loaded machine) is 0.25 s here: most damaged copies stop short, and that wait would be
-    most of the fuzz's time; what the fuzz checks (no crash, hang or output) does not
-    depend on it."""
+    """One damaged copy, wrapped, imported, converted and validated in a scratch dir."""
     import faulthandler
 
-    from raiden_platform.conversion.readers import realsense_reader
-
-    realsense_reader._END_GRACE_S = 0.25
     # A variant that hangs leaves its threads' stacks here, then ends its worker.
     with hang_log(os.getpid()).open("w") as log:
         faulthandler.dump_traceback_later(HANG_DUMP_S, exit=True, file=log)

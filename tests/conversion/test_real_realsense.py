@@ -67,6 +67,7 @@ def test_a_device_clock_without_an_offset_is_refused_naming_the_metadata(
 
 FUZZ_SEED = 20261217
 FUZZ_PER_BAG = 100
+FUZZ_WORKERS = 4
 VARIANT_TIMEOUT_S = 30.0
 HANG_S = 4 * VARIANT_TIMEOUT_S  # waiting on a result also waits for the one before it
 # (a worker whose variant hangs dumps its stacks after 90 s, then exits)
@@ -74,9 +75,10 @@ HANG_S = 4 * VARIANT_TIMEOUT_S  # waiting on a result also waits for the one bef
 
 @pytest.mark.slow
 def test_damaged_real_bags_never_crash_hang_or_print(bags: Path) -> None:
-    """Truncated, zero-filled and bit-flipped copies of both bags (200, seeded), in two worker
+    """Truncated, zero-filled and bit-flipped copies of both bags (200, seeded), in worker
     processes: each ends within 30 s as valid, converted, or refused with one line and no
-    output; none with a traceback."""
+    output; none with a traceback, and none kills its process (librealsense's bag reader
+    segfaulted on some: a .bag is now decoded in a child process, whose death is one line)."""
     import multiprocessing
 
     from tests.conversion.real_realsense import run_variant, variants
@@ -88,7 +90,9 @@ def test_damaged_real_bags_never_crash_hang_or_print(bags: Path) -> None:
     sizes = {name: (bags / name).stat().st_size for name in inputs}
     todo = variants(sizes, FUZZ_PER_BAG, FUZZ_SEED)
     context = multiprocessing.get_context("spawn")  # no fork of a process with SDK threads
-    with context.Pool(2, maxtasksperchild=50) as pool:
+    # Four workers on two cores: most of a damaged copy's time is the reader waiting for a
+    # playback that stopped short; each .bag is decoded in a child of its worker, as always.
+    with context.Pool(FUZZ_WORKERS, maxtasksperchild=50) as pool:
         pending = [(v, pool.apply_async(run_variant, (v, str(bags), *inputs[v.bag])))
                    for v in todo]  # fmt: skip
         outcomes = []
