@@ -10,6 +10,7 @@
     │   ├── DatabaseUnavailableError   the database URL cannot be reached
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
+    │   ├── StaleReviewError      a review form older than the episode's last review change
     │   └── DeviceNotFoundError   a configured camera or CAN channel is absent
     ├── StorageError              an object store failed: UploadError, ChecksumMismatchError
     ├── EpisodeDataError          a raw episode file cannot be read at all (missing, corrupt)
@@ -84,6 +85,11 @@ class StateTransitionError(UserError):
         self.episode = episode
         where = f"episode {episode}: " if episode else ""
         super().__init__(f"{where}{machine} state cannot go from {current!r} to {requested!r}")
+
+
+class StaleReviewError(UserError):
+    """A review change was made against an older review of the episode (a stale form): the
+    episode was reviewed again since, and nothing was changed."""
 
 
 class ConcurrentUpdateError(RaidenError):

@@ -6,6 +6,7 @@ there is no module-level instance. Priority, highest first: environment, TOML fi
 
 from __future__ import annotations
 
+import getpass
 import os
 import re
 import tomllib
@@ -64,6 +65,12 @@ class Settings(BaseSettings):
     upload_retry_delay_s: float = Field(default=5.0, ge=0, description="first retry delay")
     db_retries: int = Field(default=5, ge=0, description="retries of a transient DB error")
     db_retry_delay_s: float = Field(default=1.0, ge=0, description="first DB retry delay")
+    # Review (`raiden web`, `raiden label`): who reviews, and where the console is.
+    user: str | None = Field(default=None, description="reviewer name; unset = the OS user")
+    web_url: str | None = Field(default=None, description="the console's URL, for links to it")
+    web_token: SecretStr | None = Field(
+        default=None, description="token the console asks for; needed to bind off loopback"
+    )
 
     @classmethod
     def settings_customise_sources(
@@ -95,6 +102,16 @@ class Settings(BaseSettings):
         if self.database_url is not None:
             return self.database_url.get_secret_value()
         return f"sqlite:///{(self.data_dir / 'raiden.db').as_posix()}"
+
+    @property
+    def reviewer(self) -> str:
+        """Who a review change is recorded as: RAIDEN_USER, else the OS user."""
+        if self.user and self.user.strip():
+            return self.user.strip()
+        try:
+            return getpass.getuser()
+        except (OSError, KeyError):  # no login name and no passwd entry (some containers)
+            return f"uid-{os.getuid()}"
 
     @property
     def display_database_url(self) -> str:

@@ -8,7 +8,7 @@ import typer
 
 from raiden_platform.cli.output import info, print_json, stdout, table, when
 from raiden_platform.cli.state import CliState
-from raiden_platform.db import catalog, episodes, status
+from raiden_platform.db import catalog, episodes, reviews, status
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.errors import UserError
@@ -143,7 +143,9 @@ def label_command(
     with session_scope(cli.sessions()) as session:
         found = episodes.resolve_episode(session, episode)
         before = found.verdict
-        episodes.set_verdict(session, found.id, verdict)
+        # Through the review history, so a verdict changed here is audited like one in the web.
+        reviews.review(session, found.id, reviews.ReviewChange(verdict=verdict),
+                       reviewer=cli.settings.reviewer)  # fmt: skip
         info(
             f"episode {found.id} ({found.task.name}/{found.episode_index:04d}): "
             f"verdict {before.value} -> {verdict.value}"

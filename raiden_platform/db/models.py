@@ -12,6 +12,7 @@ from sqlalchemy import (
     JSON,
     BigInteger,
     Boolean,
+    CheckConstraint,
     Enum,
     Float,
     ForeignKey,
@@ -21,6 +22,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    false,
     text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
@@ -154,6 +156,12 @@ class Episode(Base):
     s3_uri: Mapped[str | None] = mapped_column(String(1024))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    # Review (raiden_platform.db.reviews): kept out of datasets without being deleted; the
+    # frame ranges [start, stop) to keep (None: every frame); bumped by every review change,
+    # so a review form compares-and-sets against the revision it was loaded at.
+    excluded: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    keep_ranges: Mapped[list[list[int]] | None] = mapped_column(JSON)
+    review_revision: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
     task: Mapped[Task] = relationship(lazy="joined", innerjoin=True)
     teacher: Mapped[Teacher] = relationship(lazy="joined", innerjoin=True)
@@ -224,3 +232,23 @@ class ValidationCheck(Base):
     measured_value: Mapped[float | None] = mapped_column(Float)
     threshold: Mapped[float | None] = mapped_column(Float)
     message: Mapped[str] = mapped_column(Text, default="")
+
+
+class EpisodeReview(Base):
+    """One change of one review field of an episode (verdict, note, excluded, keep_ranges):
+    who, when, the old and the new value as text. Written only by `db.reviews`."""
+
+    __tablename__ = "episode_reviews"
+    __table_args__ = (
+        Index("ix_episode_reviews_episode_id_id", "episode_id", "id"),
+        CheckConstraint("field IN ('verdict', 'note', 'excluded', 'keep_ranges')", name="field"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("episodes.id", ondelete="CASCADE"))
+    revision: Mapped[int] = mapped_column(Integer)  # the episode's review_revision it made
+    field: Mapped[str] = mapped_column(String(16))
+    old_value: Mapped[str | None] = mapped_column(Text)
+    new_value: Mapped[str | None] = mapped_column(Text)
+    reviewer: Mapped[str] = mapped_column(String(128))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -18,6 +18,7 @@ TABLES = {
     "episode_files",
     "validation_checks",
     "processing_runs",
+    "episode_reviews",
 }
 
 

@@ -1,0 +1,271 @@
+"""Reviewing episodes: verdict, notes, exclusion from datasets and keep-ranges, with a history.
+
+Every change is written in one transaction as (a) a conditional UPDATE of the episode on the
+review revision the reviewer saw, which it bumps, and (b) one `episode_reviews` row per field
+that changed, naming who, when, the old and the new value. A form loaded before someone else's
+change therefore changes nothing (StaleReviewError), as the flows' compare-and-set does for
+processing. Verdicts go through the state machine (`states.check_verdict`).
+
+Keep-ranges are frame ranges `[start, stop)` of the processed episode (Python slice
+semantics, frame numbers as in `rgb/<camera>/<frame>.png` and the rows of `lowdim.npz`),
+sorted and disjoint; None keeps every frame. Datasets read all of it through `curation_of`.
+"""
+
+from __future__ import annotations
+
+import re
+import uuid
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from raiden_platform.db import states
+from raiden_platform.db.models import Episode, EpisodeReview
+from raiden_platform.db.states import Verdict
+from raiden_platform.db.types import utcnow
+from raiden_platform.errors import NotFoundError, StaleReviewError, UserError
+
+MAX_NOTE_CHARS = 4000
+MAX_REVIEWER_CHARS = 128
+MAX_KEEP_RANGES = 64
+KEEP_ALL_TEXT = "all"
+
+KeepRanges = tuple[tuple[int, int], ...]
+_RANGE = re.compile(r"(\d{0,9}):(\d{0,9})")
+
+
+def parse_keep_ranges(text: str, frame_count: int | None = None) -> KeepRanges | None:
+    """`"12:480, 500:"` -> ((12, 480), (500, frame_count)); "" or "all" -> None (every frame).
+    An open start is 0, an open stop the frame count (which must then be known). Touching
+    ranges are merged; overlapping, empty, reversed or out-of-range ones are refused."""
+    text = text.strip()
+    if text in ("", KEEP_ALL_TEXT):
+        return None
+    parts = [p for p in re.split(r"[,\s]+", text) if p]
+    if len(parts) > MAX_KEEP_RANGES:
+        raise UserError(f"at most {MAX_KEEP_RANGES} keep-ranges, got {len(parts)}")
+    ranges: list[tuple[int, int]] = []
+    for part in parts:
+        match = _RANGE.fullmatch(part)
+        if match is None:
+            raise UserError(
+                f"keep-range {part[:40]!r} is not START:STOP (frames START..STOP-1, e.g. 12:480)"
+            )
+        start = int(match[1]) if match[1] else 0
+        if match[2]:
+            stop = int(match[2])
+        elif frame_count is not None:
+            stop = frame_count
+        else:
+            raise UserError(f"keep-range {part!r} has no stop and the frame count is unknown")
+        if stop <= start:
+            raise UserError(f"keep-range {part!r} is empty: STOP must be greater than START")
+        if frame_count is not None and stop > frame_count:
+            raise UserError(
+                f"keep-range {part!r} ends after the last frame (the episode has "
+                f"{frame_count} frames, 0..{frame_count - 1})"
+            )
+        ranges.append((start, stop))
+    ranges.sort()
+    merged: list[tuple[int, int]] = [ranges[0]]
+    for start, stop in ranges[1:]:
+        last_start, last_stop = merged[-1]
+        if start < last_stop:
+            raise UserError(f"keep-ranges {last_start}:{last_stop} and {start}:{stop} overlap")
+        if start == last_stop:
+            merged[-1] = (last_start, stop)
+        else:
+            merged.append((start, stop))
+    if frame_count is not None and merged == [(0, frame_count)]:
+        return None  # the whole episode
+    return tuple(merged)
+
+
+def format_keep_ranges(ranges: KeepRanges | None) -> str:
+    if not ranges:
+        return KEEP_ALL_TEXT
+    return ",".join(f"{start}:{stop}" for start, stop in ranges)
+
+
+def _stored_ranges(value: list[list[int]] | None) -> KeepRanges | None:
+    return tuple((int(a), int(b)) for a, b in value) if value else None
+
+
+@dataclass(frozen=True, slots=True)
+class ReviewChange:
+    """What a reviewer asks for; None leaves a field as it is. `keep_ranges=()` keeps every
+    frame again."""
+
+    verdict: Verdict | None = None
+    note: str | None = None
+    excluded: bool | None = None
+    keep_ranges: KeepRanges | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ReviewEntry:
+    """One row of an episode's review history."""
+
+    id: int
+    episode_id: uuid.UUID
+    revision: int
+    field: str
+    old_value: str | None
+    new_value: str | None
+    reviewer: str
+    created_at: datetime
+
+
+def _entry(row: EpisodeReview) -> ReviewEntry:
+    return ReviewEntry(row.id, row.episode_id, row.revision, row.field, row.old_value,
+                       row.new_value, row.reviewer, row.created_at)  # fmt: skip
+
+
+def _get(session: Session, episode_id: uuid.UUID) -> Episode:
+    episode = session.get(Episode, episode_id, populate_existing=True)
+    if episode is None:
+        raise NotFoundError("episode", str(episode_id), "see `raiden status`")
+    return episode
+
+
+def _check_reviewer(reviewer: str) -> str:
+    reviewer = reviewer.strip()
+    if not reviewer or len(reviewer) > MAX_REVIEWER_CHARS:
+        raise UserError(f"the reviewer's name must be 1-{MAX_REVIEWER_CHARS} characters")
+    return reviewer
+
+
+def review(
+    session: Session,
+    episode_id: uuid.UUID,
+    change: ReviewChange,
+    *,
+    reviewer: str,
+    expected_revision: int | None = None,
+) -> list[ReviewEntry]:
+    """Apply `change` and record it; returns the history rows written (none if nothing
+    differs from the episode as it is). With `expected_revision` (the revision the reviewer's
+    form was loaded at), a newer review makes it StaleReviewError and nothing changes; without
+    it, the change compares-and-sets against the revision read here."""
+    reviewer = _check_reviewer(reviewer)
+    episode = _get(session, episode_id)
+    revision = episode.review_revision
+    if expected_revision is not None and expected_revision != revision:
+        raise _stale(session, episode)
+    values: dict[str, object] = {}
+    fields: list[tuple[str, str | None, str | None]] = []
+    if change.verdict is not None and change.verdict is not episode.verdict:
+        states.check_verdict(episode.recording_state, str(episode_id))
+        values["verdict"] = change.verdict
+        fields.append(("verdict", episode.verdict.value, change.verdict.value))
+    if change.excluded is not None and change.excluded != episode.excluded:
+        values["excluded"] = change.excluded
+        fields.append(("excluded", _flag(episode.excluded), _flag(change.excluded)))
+    if change.keep_ranges is not None:
+        _check_ranges(change.keep_ranges, episode.processed_frame_count)
+        wanted = change.keep_ranges or None
+        current = _stored_ranges(episode.keep_ranges)
+        if wanted != current:
+            values["keep_ranges"] = [list(r) for r in wanted] if wanted else None
+            fields.append(("keep_ranges", format_keep_ranges(current), format_keep_ranges(wanted)))
+    if change.note is not None and change.note.strip():
+        note = change.note.strip()
+        if len(note) > MAX_NOTE_CHARS:
+            raise UserError(f"a note is at most {MAX_NOTE_CHARS} characters, got {len(note)}")
+        fields.append(("note", None, note))
+    if not fields:
+        return []
+    now = utcnow()
+    result = session.execute(
+        update(Episode)
+        .where(Episode.id == episode_id, Episode.review_revision == revision)
+        .values(**values, review_revision=revision + 1, updated_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    if result.rowcount != 1:  # type: ignore[attr-defined]
+        raise _stale(session, episode)
+    rows = [
+        EpisodeReview(episode_id=episode_id, revision=revision + 1, field=name, old_value=old,
+                      new_value=new, reviewer=reviewer, created_at=now)
+        for name, old, new in fields
+    ]  # fmt: skip
+    session.add_all(rows)
+    session.flush()
+    session.refresh(episode)
+    return [_entry(row) for row in rows]
+
+
+def _flag(value: bool) -> str:
+    return "true" if value else "false"
+
+
+def _check_ranges(ranges: KeepRanges, frame_count: int | None) -> None:
+    """Ranges built in code get the checks parsed ones get."""
+    if ranges:
+        parsed = parse_keep_ranges(format_keep_ranges(ranges), frame_count)
+        if parsed is not None and parsed != tuple(ranges):
+            raise UserError(f"keep-ranges {format_keep_ranges(ranges)} must be sorted and apart")
+
+
+def _stale(session: Session, episode: Episode) -> StaleReviewError:
+    latest = session.scalar(
+        select(EpisodeReview)
+        .where(EpisodeReview.episode_id == episode.id)
+        .order_by(EpisodeReview.id.desc())
+        .limit(1)
+    )
+    by = f" by {latest.reviewer} at {latest.created_at:%Y-%m-%d %H:%M:%S} UTC" if latest else ""
+    return StaleReviewError(
+        f"episode {episode.id} was reviewed again{by} since this form was loaded; nothing "
+        "was changed: reload it and try again"
+    )
+
+
+def history(session: Session, episode_id: uuid.UUID, limit: int | None = None) -> list[ReviewEntry]:
+    """The episode's review history, newest first."""
+    query = (
+        select(EpisodeReview)
+        .where(EpisodeReview.episode_id == episode_id)
+        .order_by(EpisodeReview.id.desc())
+    )
+    return [_entry(row) for row in session.scalars(query.limit(limit) if limit else query)]
+
+
+# --- what datasets read -------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Curation:
+    """What review decided about an episode for dataset building."""
+
+    episode_id: uuid.UUID
+    verdict: Verdict
+    excluded: bool
+    keep_ranges: KeepRanges | None  # None: every frame
+
+    def kept_frames(self, frame_count: int) -> list[int]:
+        """The frame numbers to keep of an episode with `frame_count` frames (none if the
+        episode is excluded)."""
+        if self.excluded:
+            return []
+        if self.keep_ranges is None:
+            return list(range(frame_count))
+        return [i for start, stop in self.keep_ranges for i in range(start, min(stop, frame_count))]
+
+
+def curation_of(session: Session, episode_ids: Iterable[uuid.UUID]) -> dict[uuid.UUID, Curation]:
+    """Is each episode excluded from datasets, and which frames does it keep: one query for
+    any number of episodes (in chunks, under every backend's parameter limit). Unknown ids
+    are absent from the result."""
+    ids: Sequence[uuid.UUID] = list(dict.fromkeys(episode_ids))
+    found: dict[uuid.UUID, Curation] = {}
+    for start in range(0, len(ids), 500):
+        query = select(Episode.id, Episode.verdict, Episode.excluded, Episode.keep_ranges).where(
+            Episode.id.in_(ids[start : start + 500])
+        )
+        for episode_id, verdict, excluded, keep in session.execute(query):
+            found[episode_id] = Curation(episode_id, verdict, bool(excluded), _stored_ranges(keep))
+    return found
