@@ -40,6 +40,14 @@ class EpisodeSummary:
     checks_failed: list[str] = field(default_factory=list)
     stage_seconds: dict[str, float] = field(default_factory=dict)
     uploaded: tuple[int, int, int] | None = None  # sent, skipped, bytes sent
+    web_url: str | None = None  # RAIDEN_WEB_URL: the summary links to the episode's page
+
+    @property
+    def review_link(self) -> str | None:
+        if not self.web_url:
+            return None
+        url = f"{self.web_url.rstrip('/')}/episodes/{self.episode_id}"
+        return f"[review {self.label} in the console]({url})"
 
     def markdown(self) -> str:
         lines = [f"# Episode {self.label}", "", f"`{self.episode_id}`: **{self.outcome}**"]
@@ -51,6 +59,7 @@ class EpisodeSummary:
             ("converter", self.converter_version),
             ("conversion key", self.conversion_key),
             ("stored at", self.uri),
+            ("review", self.review_link),
             (
                 "checks",
                 f"{self.checks_passed} passed, {len(self.checks_failed)} failed"

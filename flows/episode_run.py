@@ -89,8 +89,9 @@ class EpisodeRun:
         self.extracted: dict[str, ExtractedCamera] = {}
         self.job: ConversionJob | None = None
         self.summary = EpisodeSummary(
-            work.episode_id, self.label, "queued", converter_version=pipeline.CONVERTER_VERSION
-        )
+            work.episode_id, self.label, "queued", converter_version=pipeline.CONVERTER_VERSION,
+            web_url=settings.web_url,
+        )  # fmt: skip
 
     # --- bookkeeping -------------------------------------------------------------------------
 

@@ -20,6 +20,10 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.conversion": {"raiden_platform.episode"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
+    # The console sits on top like the CLI; of conversion it reads only the file layout.
+    "raiden_platform.web": {
+        "raiden_platform.db", "raiden_platform.storage", "raiden_platform.conversion.layout",
+    },
 }  # fmt: skip
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
@@ -27,7 +31,11 @@ SHARED = {
     "raiden_platform.zed_sdk",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
-FORBIDDEN_EXTERNAL = {"raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"}}
+FORBIDDEN_EXTERNAL = {
+    "raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
+    "raiden_platform.web": {"prefect"},
+}
 
 
 def _module_name(path: Path) -> str:

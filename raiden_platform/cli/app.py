@@ -21,6 +21,7 @@ from raiden_platform.cli import (
     record_commands,
     serve_command,
     status_commands,
+    web_command,
 )
 from raiden_platform.cli.output import error_line, stderr
 from raiden_platform.cli.state import CliState
@@ -67,6 +68,7 @@ record_commands.register(app)
 demo_command.register(app)
 process_command.register(app)
 serve_command.register(app)
+web_command.register(app)
 
 
 def _setup_logging(level: str) -> None:

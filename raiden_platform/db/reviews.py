@@ -90,7 +90,7 @@ def format_keep_ranges(ranges: KeepRanges | None) -> str:
     return ",".join(f"{start}:{stop}" for start, stop in ranges)
 
 
-def _stored_ranges(value: list[list[int]] | None) -> KeepRanges | None:
+def stored_ranges(value: list[list[int]] | None) -> KeepRanges | None:
     return tuple((int(a), int(b)) for a, b in value) if value else None
 
 
@@ -167,7 +167,7 @@ def review(
     if change.keep_ranges is not None:
         _check_ranges(change.keep_ranges, episode.processed_frame_count)
         wanted = change.keep_ranges or None
-        current = _stored_ranges(episode.keep_ranges)
+        current = stored_ranges(episode.keep_ranges)
         if wanted != current:
             values["keep_ranges"] = [list(r) for r in wanted] if wanted else None
             fields.append(("keep_ranges", format_keep_ranges(current), format_keep_ranges(wanted)))
@@ -267,5 +267,5 @@ def curation_of(session: Session, episode_ids: Iterable[uuid.UUID]) -> dict[uuid
             Episode.id.in_(ids[start : start + 500])
         )
         for episode_id, verdict, excluded, keep in session.execute(query):
-            found[episode_id] = Curation(episode_id, verdict, bool(excluded), _stored_ranges(keep))
+            found[episode_id] = Curation(episode_id, verdict, bool(excluded), stored_ranges(keep))
     return found

@@ -29,11 +29,17 @@ def test_a_review_writes_each_changed_field_with_who_and_old_and_new(
 ) -> None:  # type: ignore[no-untyped-def]
     with session_scope(sessions) as session:
         written = reviews.review(
-            session, episode_id,
-            ReviewChange(verdict=Verdict.SUCCESS, note="  grasp slips at 3 s  ", excluded=True,
-                         keep_ranges=((10, 90),)),
-            reviewer="ada", expected_revision=0,
-        )  # fmt: skip
+            session,
+            episode_id,
+            ReviewChange(
+                verdict=Verdict.SUCCESS,
+                note="  grasp slips at 3 s  ",
+                excluded=True,
+                keep_ranges=((10, 90),),
+            ),
+            reviewer="ada",
+            expected_revision=0,
+        )
     assert [(e.field, e.old_value, e.new_value) for e in written] == [
         ("verdict", "pending", "success"),
         ("excluded", "false", "true"),
@@ -45,31 +51,50 @@ def test_a_review_writes_each_changed_field_with_who_and_old_and_new(
         episode = session.get(Episode, episode_id)
         assert episode is not None
         assert (episode.verdict, episode.excluded, episode.keep_ranges) == (
-            Verdict.SUCCESS, True, [[10, 90]]
-        )  # fmt: skip
+            Verdict.SUCCESS,
+            True,
+            [[10, 90]],
+        )
         assert episode.review_revision == 1
         # The history as people query it by hand.
-        rows = session.execute(text(
-            "SELECT field, old_value, new_value, reviewer FROM episode_reviews "
-            "WHERE episode_id = :id ORDER BY id"), {"id": str(episode_id)}).all()  # fmt: skip
+        rows = session.execute(
+            text(
+                "SELECT field, old_value, new_value, reviewer FROM episode_reviews "
+                "WHERE episode_id = :id ORDER BY id"
+            ),
+            {"id": str(episode_id)},
+        ).all()
         assert [tuple(r) for r in rows] == [
             (e.field, e.old_value, e.new_value, "ada") for e in written
         ]
         assert [e.field for e in reviews.history(session, episode_id)] == [
-            "note", "keep_ranges", "excluded", "verdict"
-        ]  # fmt: skip
+            "note",
+            "keep_ranges",
+            "excluded",
+            "verdict",
+        ]
 
 
 def test_a_stale_form_changes_nothing(sessions: sessionmaker[Session], episode_id) -> None:  # type: ignore[no-untyped-def]
     with session_scope(sessions) as session:
-        reviews.review(session, episode_id, ReviewChange(verdict=Verdict.FAILURE),
-                       reviewer="bob", expected_revision=0)  # fmt: skip
+        reviews.review(
+            session,
+            episode_id,
+            ReviewChange(verdict=Verdict.FAILURE),
+            reviewer="bob",
+            expected_revision=0,
+        )
     with (
         pytest.raises(StaleReviewError, match="reviewed again by bob"),
         session_scope(sessions) as session,
     ):
-        reviews.review(session, episode_id, ReviewChange(verdict=Verdict.SUCCESS, note="x"),
-                       reviewer="ada", expected_revision=0)  # fmt: skip
+        reviews.review(
+            session,
+            episode_id,
+            ReviewChange(verdict=Verdict.SUCCESS, note="x"),
+            reviewer="ada",
+            expected_revision=0,
+        )
     with session_scope(sessions) as session:
         episode = session.get(Episode, episode_id)
         assert episode is not None and episode.verdict is Verdict.FAILURE
@@ -98,8 +123,9 @@ def test_the_compare_and_set_holds_against_a_writer_in_between(
     reviews._get = get_then_interfere  # type: ignore[assignment]
     try:
         with pytest.raises(StaleReviewError), session_scope(sessions) as session:
-            reviews.review(session, episode_id, ReviewChange(verdict=Verdict.SUCCESS),
-                           reviewer="ada")  # fmt: skip
+            reviews.review(
+                session, episode_id, ReviewChange(verdict=Verdict.SUCCESS), reviewer="ada"
+            )
     finally:
         reviews._get = real_get  # type: ignore[assignment]
     with session_scope(sessions) as session:
@@ -115,8 +141,9 @@ def test_the_state_machine_refuses_a_verdict_on_a_discarded_episode(
         seed_catalog(session)
         gone = add_episode(session, 0, recording_state=RecordingState.DISCARDED).id
     with pytest.raises(StateTransitionError), session_scope(sessions) as session:
-        reviews.review(session, gone, ReviewChange(verdict=Verdict.FAILURE, note="n"),
-                       reviewer="ada")  # fmt: skip
+        reviews.review(
+            session, gone, ReviewChange(verdict=Verdict.FAILURE, note="n"), reviewer="ada"
+        )
     with session_scope(sessions) as session:
         assert reviews.history(session, gone) == []
         assert session.scalar(select(Episode.review_revision).where(Episode.id == gone)) == 0
@@ -133,10 +160,10 @@ def test_keep_ranges_clear_again_and_bad_ones_are_refused(
     sessions: sessionmaker[Session], episode_id
 ) -> None:  # type: ignore[no-untyped-def]
     with session_scope(sessions) as session:
-        reviews.review(session, episode_id, ReviewChange(keep_ranges=((0, 10), (20, 30))),
-                       reviewer="ada")  # fmt: skip
-        cleared = reviews.review(session, episode_id, ReviewChange(keep_ranges=()),
-                                 reviewer="ada")  # fmt: skip
+        reviews.review(
+            session, episode_id, ReviewChange(keep_ranges=((0, 10), (20, 30))), reviewer="ada"
+        )
+        cleared = reviews.review(session, episode_id, ReviewChange(keep_ranges=()), reviewer="ada")
         assert [(e.old_value, e.new_value) for e in cleared] == [("0:10,20:30", "all")]
     for bad in (((10, 5),), ((0, 200),), ((5, 10), (0, 6))):
         with pytest.raises(UserError), session_scope(sessions) as session:
@@ -150,8 +177,9 @@ def test_curation_of_says_what_datasets_keep(sessions: sessionmaker[Session]) ->
         for episode_id in ids:
             session.get(Episode, episode_id).processed_frame_count = 50  # type: ignore[union-attr]
         reviews.review(session, ids[1], ReviewChange(excluded=True), reviewer="ada")
-        reviews.review(session, ids[2], ReviewChange(keep_ranges=((5, 8), (40, 50))),
-                       reviewer="ada")  # fmt: skip
+        reviews.review(
+            session, ids[2], ReviewChange(keep_ranges=((5, 8), (40, 50))), reviewer="ada"
+        )
     with session_scope(sessions) as session:
         found = reviews.curation_of(session, [*ids, ids[0]])
     assert set(found) == set(ids)

@@ -1,0 +1,78 @@
+// raiden review console: keyboard shortcuts and the frame scrubbers. No framework.
+"use strict";
+
+(function () {
+  function frameUrl(template, frame) {
+    return template.replace("FRAME", String(frame));
+  }
+
+  // Every camera's scrubber moves every camera (their frames share one grid) and the
+  // cursor on every plot.
+  function showFrame(frame) {
+    document.querySelectorAll("section.camera").forEach(function (section) {
+      var frames = Number(section.dataset.frames);
+      var f = Math.max(0, Math.min(frames - 1, frame));
+      var rgb = section.querySelector("img.rgb-main");
+      var depth = section.querySelector("img.depth-main");
+      if (rgb) { rgb.src = frameUrl(section.dataset.rgb, f); rgb.alt = rgb.alt.replace(/\d+$/, String(f)); }
+      if (depth && section.dataset.depth) { depth.src = frameUrl(section.dataset.depth, f); depth.alt = depth.alt.replace(/\d+$/, String(f)); }
+      var slider = section.querySelector("input.scrubber");
+      if (slider && Number(slider.value) !== f) { slider.value = String(f); }
+      var label = section.querySelector("output.frame-label");
+      if (label) { label.textContent = "frame " + f + " of " + frames; }
+      section.querySelectorAll(".thumb").forEach(function (thumb) {
+        thumb.classList.toggle("current", Number(thumb.dataset.frame) === f);
+      });
+    });
+    document.querySelectorAll("svg.plot").forEach(function (svg) {
+      var frames = Number(svg.dataset.frames);
+      var x = Number(svg.dataset.left) + (frames > 1 ? frame / (frames - 1) : 0) * Number(svg.dataset.width);
+      var cursor = svg.querySelector(".cursor");
+      if (cursor) { cursor.setAttribute("x1", x); cursor.setAttribute("x2", x); }
+    });
+  }
+
+  function currentFrame() {
+    var slider = document.querySelector("input.scrubber");
+    return slider ? Number(slider.value) : 0;
+  }
+
+  function follow(id) {
+    var link = document.getElementById(id);
+    if (link) { window.location.href = link.href; }
+  }
+
+  function press(id) {
+    var button = document.getElementById(id);
+    if (button && button.form) { button.form.requestSubmit(button); }
+  }
+
+  document.addEventListener("DOMContentLoaded", function () {
+    document.querySelectorAll("input.scrubber").forEach(function (slider) {
+      slider.addEventListener("input", function () { showFrame(Number(slider.value)); });
+    });
+    document.querySelectorAll(".strip .thumb").forEach(function (thumb) {
+      thumb.addEventListener("click", function () { showFrame(Number(thumb.dataset.frame)); });
+    });
+    if (document.querySelector("section.camera")) { showFrame(0); }
+  });
+
+  document.addEventListener("keydown", function (event) {
+    var target = event.target;
+    var typing = target && (target.tagName === "INPUT" || target.tagName === "TEXTAREA" ||
+                            target.tagName === "SELECT" || target.isContentEditable);
+    if (event.ctrlKey || event.metaKey || event.altKey) { return; }
+    if (typing && !(target.type === "range" && (event.key === "ArrowLeft" || event.key === "ArrowRight"))) { return; }
+    switch (event.key) {
+      case "j": follow("next-episode"); break;
+      case "k": follow("previous-episode"); break;
+      case "u": follow("next-unreviewed"); break;
+      case "s": press("mark-success"); break;
+      case "f": press("mark-failure"); break;
+      case "ArrowRight": if (target.type !== "range") { showFrame(currentFrame() + 1); } return;
+      case "ArrowLeft": if (target.type !== "range") { showFrame(currentFrame() - 1); } return;
+      default: return;
+    }
+    event.preventDefault();
+  });
+})();
