@@ -4,6 +4,7 @@ of 8x6 pixels), and the app behind a Starlette TestClient."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import uuid
 from collections.abc import Iterator
@@ -64,10 +65,13 @@ class Console:
 
 
 def make_console(tmp_path: Path, sqlite_template: Path, **config: object) -> Iterator[Console]:
+    """The console on a fresh database, which RAIDEN_DATABASE_URL names too (for `raiden`
+    commands a test runs against it)."""
     database = tmp_path / "raiden.db"
     shutil.copy(sqlite_template, database)
     engine = make_engine(f"sqlite:///{database}")
     sessions = make_session_factory(engine)
+    os.environ["RAIDEN_DATABASE_URL"] = f"sqlite:///{database}"  # undone by clean_environ
     data_dir = tmp_path / "data"
     paths = write_episode(data_dir)
     with session_scope(sessions) as session:
@@ -96,3 +100,12 @@ def make_console(tmp_path: Path, sqlite_template: Path, **config: object) -> Ite
 @pytest.fixture
 def console(tmp_path: Path, sqlite_template: Path) -> Iterator[Console]:
     yield from make_console(tmp_path, sqlite_template)
+
+
+@pytest.fixture(scope="session")
+def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
+    """One headless Chromium (a persistent context) for every browser test of the session."""
+    from tests.web.browser import chromium
+
+    with chromium(tmp_path_factory.mktemp("chromium-profile")) as context:
+        yield context

@@ -1,0 +1,135 @@
+"""The console in a real browser (Debian's chromium through Playwright): the list, a filter,
+an episode, the scrubber, a verdict with a note by keyboard, and the history, SQL and
+`raiden status` agreeing. Screenshots of both pages are kept in the test's directory."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from sqlalchemy import text
+from typer.testing import CliRunner
+
+from raiden_platform.cli.app import app as cli
+from raiden_platform.db.engine import session_scope
+from tests.web.browser import serve_app
+from tests.web.conftest import FRAMES, Console, make_console
+
+pytestmark = pytest.mark.slow
+
+
+def _bigger_frames(processed: Path) -> None:
+    """160x120 frames with a square moving across, so the screenshots show something."""
+    for camera in ("scene", "left_wrist"):
+        for frame in range(FRAMES):
+            colour = np.full((120, 160, 3), (60, 90, 40), np.uint8)
+            x = 10 + frame * 6
+            cv2.rectangle(colour, (x, 40), (x + 30, 70), (30, 30, 220), -1)
+            cv2.imwrite(str(processed / "rgb" / camera / f"{frame:06d}.png"), colour)
+            ramp = np.tile(np.linspace(600, 1400, 160), (120, 1)).astype(np.uint16)
+            ramp[40:70, x : x + 30] = 500
+            ramp[:8] = 0  # no depth at the top
+            cv2.imwrite(str(processed / "depth" / camera / f"{frame:06d}.png"), ramp)
+
+
+@pytest.fixture
+def served(tmp_path: Path, sqlite_template: Path) -> Iterator[tuple[Console, str]]:
+    for console in make_console(tmp_path, sqlite_template):
+        _bigger_frames(console.data_dir / "processed/pick_cube/0000")
+        with serve_app(console.client.app) as url:
+            yield console, url
+
+
+def test_review_an_episode_in_the_browser(
+    served: tuple[Console, str], browser: Any, tmp_path: Path
+) -> None:
+    from playwright.sync_api import expect
+
+    console, url = served
+    page = browser.new_page()
+    page.set_default_timeout(10_000)
+    try:
+        page.goto(f"{url}/episodes")
+        expect(page.get_by_role("heading", name="Episodes")).to_be_visible()
+        expect(page.get_by_text("4 episodes")).to_be_visible()
+        page.screenshot(path=str(tmp_path / "episodes.png"), full_page=True)
+
+        page.get_by_label("task", exact=True).select_option("pick_cube")
+        page.get_by_role("button", name="Filter").click()
+        expect(page).to_have_url(re.compile(r"/episodes\?task=pick_cube"))
+        expect(page.get_by_text("1 episode", exact=True)).to_be_visible()
+        page.get_by_role("link", name=str(console.episode_id)[:8]).click()
+        expect(page.get_by_role("heading", name="Episode pick_cube/0000")).to_be_visible()
+
+        scene = page.get_by_role("region", name="camera scene")
+        scene.get_by_role("slider", name="scene frame").fill("7")
+        expect(scene.locator("img.rgb-main")).to_have_attribute(
+            "src", re.compile(r"/rgb/scene/7\.png$")
+        )
+        expect(scene.get_by_text("frame 7 of 20")).to_be_visible()
+        wrist = page.get_by_role("region", name="camera left_wrist")
+        expect(wrist.locator("img.depth-main")).to_have_attribute(
+            "src", re.compile(r"/depth/left_wrist/7\.png\?lo=")
+        )
+        page.get_by_role("button", name="left_wrist frame 19").click()  # the strip's last frame
+        expect(scene.get_by_text("frame 19 of 20")).to_be_visible()
+        loaded = scene.locator("img.rgb-main").evaluate("img => img.complete && img.naturalWidth")
+        assert loaded == 160
+        page.screenshot(path=str(tmp_path / "episode.png"), full_page=True)
+
+        page.get_by_label("Note").fill("the cube slides <out> of the grip")
+        page.get_by_role("heading", name="Episode pick_cube/0000").click()  # leave the text box
+        page.keyboard.press("f")  # failure, with the note typed above
+        expect(page.get_by_role("status").filter(has_text="Saved")).to_have_text(
+            "Saved: verdict, note."
+        )
+        history = page.get_by_role("region", name="review history")
+        expect(
+            history.get_by_role("row", name=re.compile("verdict pending failure"))
+        ).to_be_visible()
+        expect(history.get_by_text("the cube slides <out> of the grip")).to_be_visible()
+        expect(page.locator("#verdict")).to_have_text("failure")
+        page.screenshot(path=str(tmp_path / "episode-reviewed.png"), full_page=True)
+    finally:
+        page.close()
+
+    with session_scope(console.sessions) as session:
+        rows = session.execute(
+            text(
+                "SELECT e.verdict, r.field, r.new_value, r.reviewer FROM "
+                "episode_reviews r JOIN episodes e ON e.id = r.episode_id "
+                "ORDER BY r.id"
+            )
+        ).all()
+    assert [tuple(r) for r in rows] == [
+        ("failure", "verdict", "failure", "tester"),
+        ("failure", "note", "the cube slides <out> of the grip", "tester"),
+    ]
+    status = CliRunner().invoke(cli, ["status", "--json", "--task", "pick_cube"])
+    assert json.loads(status.stdout)["episodes"][0]["verdict"] == "failure"
+
+
+def test_j_and_k_walk_the_list(served: tuple[Console, str], browser: Any) -> None:
+    from playwright.sync_api import expect
+
+    console, url = served
+    newest_first = list(reversed([console.episode_id, *console.others]))
+    page = browser.new_page()
+    try:
+        page.goto(f"{url}/episodes/{newest_first[0]}")
+        page.keyboard.press("j")
+        expect(page).to_have_url(re.compile(str(newest_first[1])))
+        page.keyboard.press("j")
+        expect(page).to_have_url(re.compile(str(newest_first[2])))
+        page.keyboard.press("k")
+        expect(page).to_have_url(re.compile(str(newest_first[1])))
+        page.keyboard.press("u")  # nobody has reviewed anything: the first after this one
+        expect(page).to_have_url(re.compile(str(newest_first[2])))
+    finally:
+        page.close()
