@@ -20,6 +20,8 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.conversion": {"raiden_platform.episode"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
+    # Rerun's view of a processed episode: pure, like conversion.
+    "raiden_platform.viewer": {"raiden_platform.conversion.layout"},
     # The console sits on top like the CLI; of conversion it reads only the file layout.
     "raiden_platform.web": {
         "raiden_platform.db", "raiden_platform.storage", "raiden_platform.conversion.layout",
@@ -35,6 +37,7 @@ FORBIDDEN_EXTERNAL = {
     "raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"},
     # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
     "raiden_platform.web": {"prefect"},
+    "raiden_platform.viewer": {"sqlalchemy", "prefect", "boto3", "alembic"},
 }
 
 

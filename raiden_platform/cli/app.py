@@ -21,6 +21,7 @@ from raiden_platform.cli import (
     record_commands,
     serve_command,
     status_commands,
+    view_command,
     web_command,
 )
 from raiden_platform.cli.output import error_line, stderr
@@ -69,6 +70,7 @@ demo_command.register(app)
 process_command.register(app)
 serve_command.register(app)
 web_command.register(app)
+view_command.register(app)
 
 
 def _setup_logging(level: str) -> None:

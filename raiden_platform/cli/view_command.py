@@ -1,0 +1,66 @@
+"""`raiden view`: one processed episode in Rerun."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from raiden_platform.cli.output import info
+from raiden_platform.cli.state import CliState
+from raiden_platform.db import episodes
+from raiden_platform.db.engine import session_scope
+from raiden_platform.errors import NotFoundError, UserError
+
+
+def view_command(
+    ctx: typer.Context,
+    episode: Annotated[
+        str, typer.Argument(help="Episode UUID, a unique UUID prefix, or TASK/INDEX.")
+    ],
+    save: Annotated[
+        Path | None, typer.Option("--save", help="Write a .rrd file instead of opening a viewer.")
+    ] = None,
+    web: Annotated[
+        bool, typer.Option("--web", help="Serve Rerun's web viewer (port 9090) until Ctrl-C.")
+    ] = False,
+    port: Annotated[int, typer.Option("--port", help="Port of the web viewer.")] = 9090,
+) -> None:
+    """Open a processed episode in Rerun: colour and metric depth per camera on two timelines
+    (grid frame, capture time), intrinsics as pinholes, joints as plots, and camera and
+    end-effector poses where the episode has them."""
+    if save is not None and save.suffix != ".rrd":
+        raise UserError(f"--save {save}: the file name must end in .rrd")
+    cli: CliState = ctx.obj
+    data_dir = cli.settings.data_dir
+    with session_scope(cli.sessions()) as session:
+        found = episodes.resolve_episode(session, episode)
+        label = f"{found.task.name}/{found.episode_index:04d}"
+        processed = found.processed_path
+        episode_id = str(found.id)
+    directory = (data_dir / processed).resolve() if processed else None
+    if directory is None or not directory.is_relative_to(data_dir.resolve()):
+        raise UserError(f"episode {label} has not been processed: run `raiden process {label}`")
+    if not (directory / "lowdim.npz").is_file():
+        raise NotFoundError("processed episode", str(directory),
+                            "its files are not in the data dir; convert it again")  # fmt: skip
+    from raiden_platform.viewer import record_episode
+
+    if web:
+        info(f"{label} in Rerun's web viewer at http://127.0.0.1:{port} (Ctrl-C stops it)")
+    rows = record_episode(directory, episode_id, save=save, web=web, web_port=port)
+    if save is not None:
+        info(f"saved {label} to {save} ({sum(rows.values())} rows, {len(rows)} entities)")
+    if web:
+        import time
+
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+
+
+def register(app: typer.Typer) -> None:
+    app.command("view")(view_command)
