@@ -1,5 +1,6 @@
-"""Review: the exclusion flag, keep-ranges and review revision on episodes, and the
-`episode_reviews` history (who changed which review field when, old and new value).
+"""Review: the exclusion flag, keep-ranges and review revision on episodes, the
+`episode_reviews` history (who changed which review field when, old and new value), and an
+index on failed validation checks for the console's filter.
 
 Revision ID: 0003
 Revises: 0001
@@ -55,9 +56,18 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id", name="pk_episode_reviews"),
     )
     op.create_index("ix_episode_reviews_episode_id_id", "episode_reviews", ["episode_id", "id"])
+    # The console's failed-check filter reads only failed checks.
+    op.create_index(
+        "ix_validation_checks_failed",
+        "validation_checks",
+        ["name", "episode_id", "processing_run_id"],
+        sqlite_where=sa.text("passed = 0"),  # how SQLAlchemy writes "not passed" there
+        postgresql_where=sa.text("NOT passed"),
+    )
 
 
 def downgrade() -> None:
+    op.drop_index("ix_validation_checks_failed", table_name="validation_checks")
     op.drop_index("ix_episode_reviews_episode_id_id", table_name="episode_reviews")
     op.drop_table("episode_reviews")
     # SQLite 3.35+ drops a column in place when nothing (index, view, constraint) names it.

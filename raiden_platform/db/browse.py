@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from datetime import UTC, date, datetime, time, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, false, func, literal, select, true, tuple_
+from sqlalchemy import ColumnElement, false, func, literal, not_, select, true, tuple_
 from sqlalchemy.orm import Session, aliased
 from sqlalchemy.sql import Select
 
@@ -93,7 +93,7 @@ def latest_run_failures(name: str | None = None) -> Select[Any]:
         .where(newer.episode_id == check.episode_id)
         .scalar_subquery()
     )
-    query = select(check.episode_id).where(check.passed == false(),
+    query = select(check.episode_id).where(not_(check.passed),
                                            check.processing_run_id == latest)  # fmt: skip
     return query.where(check.name == name) if name is not None else query
 
@@ -158,10 +158,21 @@ def _ordered(query: Select[Any], key: tuple[Any, ...], descending: bool) -> Sele
 def list_episodes(
     session: Session, q: EpisodeQuery, *, offset: int = 0, limit: int = 50
 ) -> list[EpisodeRow]:
-    """One page of the list, with each row's failed-check count (latest validation run)."""
-    query = _ordered(_joined(select(*_ROW_COLUMNS)).where(*_conditions(q)), _key(q), q.descending)
-    result = session.execute(query.offset(offset).limit(limit))
-    rows = [EpisodeRow(**row._asdict()) for row in result]
+    """One page of the list, with each row's failed-check count (latest validation run).
+
+    Two steps: the page's ids, sorted and cut on the episodes table alone (joining the
+    catalogue only when the sort or a filter names it), then their rows. A sort no index
+    serves then orders narrow rows instead of every episode's whole joined row."""
+    key = _key(q)
+    ids = select(Episode.id).where(*_conditions(q))
+    if q.sort in ("task", "teacher", "rig") or q.task or q.teacher or q.rig:
+        ids = _joined(ids)
+    page = list(session.scalars(_ordered(ids, key, q.descending).offset(offset).limit(limit)))
+    if not page:
+        return []
+    query = _joined(select(*_ROW_COLUMNS)).where(Episode.id.in_(page))
+    by_id = {row.episode_id: EpisodeRow(**row._asdict()) for row in session.execute(query)}
+    rows = [by_id[episode_id] for episode_id in page]
     failures = failed_counts(session, [r.episode_id for r in rows])
     return [replace(r, failed_checks=failures.get(r.episode_id, 0)) for r in rows]
 
@@ -178,7 +189,7 @@ def failed_counts(session: Session, episode_ids: Sequence[uuid.UUID]) -> dict[uu
     )
     query = (
         select(check.episode_id, func.count())
-        .where(check.episode_id.in_(list(episode_ids)), check.passed == false(),
+        .where(check.episode_id.in_(list(episode_ids)), not_(check.passed),
                check.processing_run_id == latest)
         .group_by(check.episode_id)
     )  # fmt: skip

@@ -252,3 +252,14 @@ class EpisodeReview(Base):
     new_value: Mapped[str | None] = mapped_column(Text)
     reviewer: Mapped[str] = mapped_column(String(128))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+# The console's failed-check filter reads only failed checks: a small partial index.
+Index(
+    "ix_validation_checks_failed",
+    ValidationCheck.name,
+    ValidationCheck.episode_id,
+    ValidationCheck.processing_run_id,
+    sqlite_where=text("passed = 0"),  # how SQLAlchemy writes "not passed" there
+    postgresql_where=text("NOT passed"),
+)

@@ -74,6 +74,7 @@ async def review(request: Request, config: WebConfig, renderer: Renderer) -> Res
         return await _refused(request, config, renderer, str(exc), 400, form)
     if saved is None:
         return pages.unknown_episode(request, renderer, ref)
+    pages.forget(config)  # the per-task counts changed
     list_string = form.get("list", "")
     extra = {"saved": ",".join(saved)} if saved else {"saved": "nothing"}
     return RedirectResponse(pages.episode_url(episode_id, list_string, **extra), 303)

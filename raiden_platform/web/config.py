@@ -31,7 +31,9 @@ class WebConfig:
     token: str | None = None
     prefect_ui_url: str | None = None  # e.g. http://127.0.0.1:4200, for flow-run links
     csrf: Csrf = field(default_factory=Csrf)
-    check_names_cache: dict[str, Any] = field(default_factory=dict)
+    # name -> (monotonic time, value): slow aggregates the list shows (see pages.cached).
+    cache: dict[str, tuple[float, Any]] = field(default_factory=dict)
+    depth_ranges: dict[tuple[str, ...], Any] = field(default_factory=dict)
 
 
 def _when(value: datetime | None) -> str:

@@ -26,6 +26,7 @@ from raiden_platform.web.processed import ProcessedFiles, ProcessedLocation
 logger = logging.getLogger(__name__)
 
 STRIP_FRAMES = 8
+MAX_DEPTH_RANGES = 4096
 _CAMERA_NAME = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 
 
@@ -88,7 +89,14 @@ def latest_checks(
     return (run_id, runs.checks_of_run(session, run_id)) if run_id is not None else (None, [])
 
 
-def load(session: Session, files: ProcessedFiles, episode: Episode) -> EpisodeView:
+def load(
+    session: Session,
+    files: ProcessedFiles,
+    episode: Episode,
+    depth_ranges: dict[tuple[str, ...], images.DepthRange] | None = None,
+) -> EpisodeView:
+    """The page's model. `depth_ranges` keeps each camera's colour scale between views (its
+    frame decode is the page's largest cost), keyed by the processed output it came from."""
     where = files.locate(session, episode.id, episode.processed_path)
     view = EpisodeView(episode, where)
     view.checks_run, view.checks = latest_checks(session, episode.id)
@@ -106,7 +114,7 @@ def load(session: Session, files: ProcessedFiles, episode: Episode) -> EpisodeVi
         )
         return view
     try:
-        _load_files(session, files, view)
+        _load_files(session, files, view, {} if depth_ranges is None else depth_ranges)
     except (NotFoundError, InvalidNameError, StorageError, ValueError, KeyError, OSError) as exc:
         logger.warning("episode %s: processed files unreadable: %s", episode.id, exc)
         view.problem = f"the processed files cannot be read ({where.source}): {exc}"
@@ -114,7 +122,12 @@ def load(session: Session, files: ProcessedFiles, episode: Episode) -> EpisodeVi
     return view
 
 
-def _load_files(session: Session, files: ProcessedFiles, view: EpisodeView) -> None:
+def _load_files(
+    session: Session,
+    files: ProcessedFiles,
+    view: EpisodeView,
+    depth_ranges: dict[tuple[str, ...], images.DepthRange],
+) -> None:
     where = view.location
     metadata = json.loads(files.read(session, where, layout.METADATA_FILE))
     if not isinstance(metadata, dict):
@@ -136,8 +149,10 @@ def _load_files(session: Session, files: ProcessedFiles, view: EpisodeView) -> N
         if name is None:
             continue
         error = arrays.get(layout.SYNC_ERROR_PREFIX + name)
-        view.cameras.append(_camera(session, files, view, name, grid, error,
-                                    sync_stats.get(name, {})))  # fmt: skip
+        view.cameras.append(
+            _camera(session, files, view, name, grid, error, sync_stats.get(name, {}),
+                    depth_ranges)
+        )  # fmt: skip  # fmt: skip
 
 
 def strip_frames(frames: int, count: int = STRIP_FRAMES) -> list[int]:
@@ -152,12 +167,20 @@ def _camera(
     grid: np.ndarray,
     error: np.ndarray | None,
     stats: dict[str, Any],
+    depth_ranges: dict[tuple[str, ...], images.DepthRange],
 ) -> CameraView:
     depth = legend = None
     middle = layout.frame_file(view.frames // 2)
+    episode = view.episode
+    key = (str(episode.id), name, str(episode.processed_path), str(episode.converter_version),
+           str(view.frames), view.location.source)  # fmt: skip
     try:
-        depth = images.depth_range(files.read(session, view.location,
-                                              f"{layout.DEPTH_DIR}/{name}/{middle}"))  # fmt: skip
+        depth = depth_ranges.get(key)
+        if depth is None:
+            png = files.read(session, view.location, f"{layout.DEPTH_DIR}/{name}/{middle}")
+            depth = depth_ranges[key] = images.depth_range(png)
+            while len(depth_ranges) > MAX_DEPTH_RANGES:
+                depth_ranges.pop(next(iter(depth_ranges)))  # the oldest
         legend = images.legend_svg(depth, name)
     except NotFoundError:
         pass  # a colour-only camera

@@ -40,7 +40,7 @@ def _decode(data: bytes, flags: int) -> np.ndarray:
 def depth_range(png: bytes) -> DepthRange:
     """A range that fits one depth frame: its valid pixels' 2nd to 98th percentile, widened to
     whole centimetres. Taken from one frame so every frame of a camera shares the scale."""
-    depth = _decode(png, cv2.IMREAD_UNCHANGED)
+    depth = _decode(png, cv2.IMREAD_UNCHANGED)[::2, ::2]  # a quarter of the pixels is plenty
     valid = depth[depth > 0]
     if valid.size == 0:
         return DepthRange(0, 1000)

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import time
 import uuid
+from collections.abc import Callable
+from typing import TypeVar
 from urllib.parse import urlencode
 
-from sqlalchemy.orm import Session
 from starlette.requests import Request
 from starlette.responses import RedirectResponse, Response
 
@@ -20,6 +21,8 @@ from raiden_platform.web.config import Renderer, WebConfig
 from raiden_platform.web.list_params import PAGE_SIZE, ListView
 
 CHECK_NAMES_TTL_S = 60.0
+SUMMARY_TTL_S = 10.0
+T = TypeVar("T")
 SAVED_FIELDS = ("verdict", "note", "excluded", "keep_ranges")
 LIST_COLUMNS = [
     ("task", "task/index"), ("teacher", "teacher"), ("rig", "rig"), ("verdict", "verdict"),
@@ -28,13 +31,23 @@ LIST_COLUMNS = [
 ]  # fmt: skip
 
 
-def _check_names(session: Session, config: WebConfig) -> list[str]:
-    # A DISTINCT over every stored check: cached for a minute.
-    cache = config.check_names_cache
-    if time.monotonic() - cache.get("at", -1e9) > CHECK_NAMES_TTL_S:
-        cache.update(names=browse.check_names(session), at=time.monotonic())
-    names: list[str] = cache["names"]
-    return names
+def cached(config: WebConfig, name: str, ttl_s: float, compute: Callable[[], T]) -> T:
+    """`compute()`, reused for `ttl_s`: the per-task counts (a GROUP BY over every episode)
+    and the check names (a DISTINCT over every check) cost more than the rest of the list
+    page together. A review made here clears them (`forget`), so its own counts are current;
+    other writers' changes show within `ttl_s`."""
+    now = time.monotonic()
+    hit = config.cache.get(name)
+    if hit is not None and now - hit[0] < ttl_s:
+        value: T = hit[1]
+        return value
+    fresh = compute()
+    config.cache[name] = (now, fresh)
+    return fresh
+
+
+def forget(config: WebConfig) -> None:
+    config.cache.clear()
 
 
 def state_label(row: browse.EpisodeRow | Episode) -> str:
@@ -64,8 +77,12 @@ def episode_list(request: Request, config: WebConfig, renderer: Renderer) -> Res
                                     episodes="/episodes")  # fmt: skip
         total = browse.count_episodes(session, q)
         rows = browse.list_episodes(session, q, offset=view.offset, limit=PAGE_SIZE)
-        summaries = status.task_summaries(session)
-        checks = _check_names(session, config)
+        summaries = cached(
+            config, "summaries", SUMMARY_TTL_S, lambda: status.task_summaries(session)
+        )
+        checks = cached(
+            config, "check_names", CHECK_NAMES_TTL_S, lambda: browse.check_names(session)
+        )
     pages = max(1, -(-total // PAGE_SIZE))
     return renderer.page(
         request, "episodes.html", view=view, q=q, rows=rows, total=total, pages=pages,
@@ -120,7 +137,7 @@ def episode_page(
         episode = session.get(Episode, episode_id)
         if episode is None:
             return unknown_episode(request, renderer, ref)
-        page = episode_view.load(session, config.files, episode)
+        page = episode_view.load(session, config.files, episode, config.depth_ranges)
         previous, following = browse.neighbours(session, view.query, episode_id)
         session.expunge_all()
     saved = [f for f in request.query_params.get("saved", "").split(",") if f in SAVED_FIELDS]

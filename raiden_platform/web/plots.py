@@ -38,10 +38,12 @@ class Panel:
 
 
 def _points(xs: npt.NDArray[np.float64], ys: npt.NDArray[np.float64]) -> str:
-    # One "x,y" per sample with one decimal: ~0.1 px is finer than the screen.
+    """`x y x y ...` in tenths of a pixel as integers (the polyline is drawn at scale 0.1):
+    finer than the screen, and joining integers is several times faster than formatting
+    floats, which is most of a plot's cost."""
     finite = np.isfinite(ys)
-    pairs = np.round(np.column_stack([xs[finite], ys[finite]]), 1)
-    return " ".join(f"{x:g},{y:g}" for x, y in pairs.tolist())
+    tenths = np.rint(np.column_stack([xs[finite], ys[finite]]) * 10).astype(np.int64)
+    return " ".join(map(str, tenths.ravel().tolist()))
 
 
 def _fmt(value: float) -> str:
@@ -63,7 +65,10 @@ def panel_svg(panel: Panel, frames: int) -> Markup:
     lines = []
     for series, style in zip(panel.series, panel.styles, strict=True):
         ys = TOP + (high - series) / (high - low) * plot_h
-        lines.append(f'<polyline class="{style}" points="{_points(xs, ys)}"/>')
+        lines.append(
+            f'<polyline class="{style}" transform="scale(0.1)" '
+            f'vector-effect="non-scaling-stroke" points="{_points(xs, ys)}"/>'
+        )
     title = escape(panel.title)
     unit = escape(panel.unit)
     return Markup(
