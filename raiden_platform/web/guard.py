@@ -2,6 +2,7 @@
 state changes, and the security headers of every response.
 
 - Oversized paths, query strings and parameters are refused before any handler runs.
+- Without a token, only requests addressed to a loopback name are answered.
 - With a token (RAIDEN_WEB_TOKEN), a request needs it: `Authorization: Bearer <token>`, or
   the cookie set when the console is first opened as `/?token=<token>`.
 - A state change is a POST whose form carries a token derived (HMAC) from a random cookie
@@ -94,6 +95,10 @@ class Guard:
             await send(message)
 
         problem = query_problem(scope)
+        if problem is None and self.token is None and not _loopback_host(scope):
+            # Without a token the console only answers to loopback names, so a page that
+            # rebinds its own name to 127.0.0.1 (DNS rebinding) cannot read it.
+            problem = (421, "this console answers only to 127.0.0.1, localhost or [::1]")
         if problem is not None:
             await _refuse(*problem)(scope, receive, send_with_headers)
             return
@@ -127,6 +132,12 @@ class Guard:
             "this console needs its token: open the address `raiden web` printed (it ends in "
             "?token=...), or send Authorization: Bearer",
         )
+
+
+def _loopback_host(scope: Scope) -> bool:
+    host = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"host"), "")
+    name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.split(":")[0]
+    return name in ("localhost", "::1") or name.startswith("127.")
 
 
 def _cookie(headers: dict[str, str], name: str) -> str:

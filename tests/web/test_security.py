@@ -127,3 +127,16 @@ def test_responses_carry_the_security_headers(console: Console) -> None:
         assert response.headers["x-content-type-options"] == "nosniff"
     page = console.client.get("/episodes").text
     assert "<script>" not in page.replace('<script src="/static/', "")  # no inline script
+
+
+def test_without_a_token_only_loopback_names_are_answered(console: Console) -> None:
+    """A page on another site that rebinds its name to 127.0.0.1 cannot read the console."""
+    for host in ("127.0.0.1:8765", "localhost:8765", "[::1]:8765"):
+        assert console.client.get("/episodes", headers={"Host": host}).status_code == 200, host
+    rebound = console.client.get("/episodes", headers={"Host": "evil.example:8765"})
+    assert rebound.status_code == 421 and "pick_cube" not in rebound.text
+
+
+def test_with_a_token_any_host_name_may_ask(guarded: Console) -> None:
+    headers = {"Host": "raiden-lab.local:8765", "Authorization": f"Bearer {TOKEN}"}
+    assert guarded.client.get("/episodes", headers=headers).status_code == 200
