@@ -3,19 +3,20 @@ the next unreviewed episode."""
 
 from __future__ import annotations
 
+import functools
 import uuid
 from datetime import date, timedelta
 
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
-from raiden_platform.db import browse, reviews, runs
+from raiden_platform.db import browse, reviews
 from raiden_platform.db.browse import ANY_CHECK, EpisodeQuery
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode
-from raiden_platform.db.runs import CheckRecord, Stage
+from raiden_platform.db.runs import CheckRecord
 from raiden_platform.db.states import ProcessingState, Verdict
-from tests.fixtures.rows import T0, add_episode, seed_catalog
+from tests.fixtures.rows import T0, add_episode, seed_catalog, validation_run
 
 
 @pytest.fixture
@@ -77,12 +78,7 @@ def test_failed_checks_count_only_the_latest_validation(
     sessions: sessionmaker[Session], ids: list[uuid.UUID]
 ) -> None:
     with session_scope(sessions) as session:
-
-        def validate(episode_id: uuid.UUID, *checks: CheckRecord) -> None:
-            run_id = runs.start_run(session, episode_id, Stage.VALIDATE, flow_run_id=None,
-                                    converter_version="1")  # fmt: skip
-            runs.store_checks(session, episode_id, run_id, checks)
-
+        validate = functools.partial(validation_run, session)
         bad, good = CheckRecord("dropped_frames", False, "error", 4.0, 3.0, ""), CheckRecord(
             "dropped_frames", True, "error", 0.0, 3.0, "")  # fmt: skip
         validate(ids[0], bad)

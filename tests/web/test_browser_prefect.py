@@ -25,24 +25,14 @@ from raiden_platform.db.engine import make_engine, make_session_factory, session
 from raiden_platform.db.models import ProcessingRun, ValidationCheck
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.processing_episodes import register_copies
+from tests.flows.test_work_pool import LAB_SETTINGS
 from tests.web.browser import free_port
 
 pytestmark = pytest.mark.slow
 
 PREFECT = str(Path(sys.executable).with_name("prefect"))
-#: The simulated rig's recorder can stall on a loaded machine; how such a recording is judged
-#: is tested elsewhere, so here those checks warn instead of failing the run.
-SETTINGS = """\
-[validation]
-max_robot_gap_ms = 1000.0
-
-[validation.severity]
-dropped_frames = "warning"
-sync_error_p99_ms = "warning"
-sync_error_max_ms = "warning"
-robot_rate_hz = "warning"
-joint_coverage = "warning"
-"""
+#: The lab test's settings: timing-sensitive checks of the simulated rig only warn.
+SETTINGS = LAB_SETTINGS
 
 
 @pytest.fixture

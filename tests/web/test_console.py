@@ -12,8 +12,9 @@ from sqlalchemy import select, text
 from raiden_platform.db import reviews, runs
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, Task
-from raiden_platform.db.runs import CheckRecord, RunOutcome, Stage
+from raiden_platform.db.runs import CheckRecord, RunOutcome
 from raiden_platform.db.states import RecordingState, Verdict
+from tests.fixtures.rows import validation_run
 from tests.web.conftest import FRAMES, Console
 
 
@@ -39,34 +40,11 @@ def test_the_list_filters_sorts_and_counts_by_task(console: Console) -> None:
 
 
 def test_filters_on_failed_checks_of_the_latest_run(console: Console) -> None:
+    first, second = console.others[0], console.others[1]
     with session_scope(console.sessions) as session:
-        old = runs.start_run(
-            session, console.others[0], Stage.VALIDATE, flow_run_id=None, converter_version="1"
-        )
-        runs.store_checks(
-            session,
-            console.others[0],
-            old,
-            [CheckRecord("dropped_frames", False, "error", 3.0, 0.0, "")],
-        )
-        new = runs.start_run(
-            session, console.others[1], Stage.VALIDATE, flow_run_id=None, converter_version="1"
-        )
-        runs.store_checks(
-            session,
-            console.others[1],
-            new,
-            [CheckRecord("sync_error_p99_ms", False, "error", 9.0, 5.0, "")],
-        )
-        rerun = runs.start_run(
-            session, console.others[0], Stage.VALIDATE, flow_run_id=None, converter_version="1"
-        )
-        runs.store_checks(
-            session,
-            console.others[0],
-            rerun,
-            [CheckRecord("dropped_frames", True, "error", 0.0, 0.0, "")],
-        )
+        validation_run(session, first, CheckRecord("dropped_frames", False, "error", 3, 0, ""))
+        validation_run(session, second, CheckRecord("sync_error_p99_ms", False, "error", 9, 5, ""))
+        validation_run(session, first, CheckRecord("dropped_frames", True, "error", 0, 0, ""))
     # others[0] passed on its re-run: only others[1] has a failed check now.
     assert "1 episode<" in console.client.get("/episodes?check=*").text
     assert "1 episode<" in console.client.get("/episodes?check=sync_error_p99_ms").text
@@ -103,21 +81,12 @@ def test_the_list_pages(console: Console) -> None:
 
 def test_the_episode_page_shows_frames_depth_plots_checks_runs_and_places(console: Console) -> None:
     with session_scope(console.sessions) as session:
-        run_id = runs.start_run(
+        run_id = validation_run(
             session,
             console.episode_id,
-            Stage.VALIDATE,
+            CheckRecord("sync_error_p99_ms", True, "error", 1.25, 5.0, "p99 1.25 ms"),
+            CheckRecord("depth_valid_ratio", False, "warning", 0.42, 0.5, "few depth pixels"),
             flow_run_id="5e1f7b2a-0000-4000-8000-00000000abcd",
-            converter_version="1",
-        )
-        runs.store_checks(
-            session,
-            console.episode_id,
-            run_id,
-            [
-                CheckRecord("sync_error_p99_ms", True, "error", 1.25, 5.0, "p99 1.25 ms"),
-                CheckRecord("depth_valid_ratio", False, "warning", 0.42, 0.5, "few depth pixels"),
-            ],
         )
         runs.finish_run(session, run_id, RunOutcome.COMPLETED)
     page = console.client.get(f"/episodes/{console.episode_id}")
