@@ -179,8 +179,7 @@ def _camera(
         if depth is None:
             png = files.read(session, view.location, f"{layout.DEPTH_DIR}/{name}/{middle}")
             depth = depth_ranges[key] = images.depth_range(png)
-            while len(depth_ranges) > MAX_DEPTH_RANGES:
-                depth_ranges.pop(next(iter(depth_ranges)))  # the oldest
+            _evict(depth_ranges)
         legend = images.legend_svg(depth, name)
     except NotFoundError:
         pass  # a colour-only camera
@@ -196,3 +195,13 @@ def _camera(
         )
         plot = plots.sync_panel(name, grid, error)
     return CameraView(name, strip_frames(view.frames), depth, legend, sync, plot)
+
+
+def _evict(depth_ranges: dict[tuple[str, ...], images.DepthRange]) -> None:
+    """Drop the oldest scales past MAX_DEPTH_RANGES. Pages are built on several threads: a
+    key another thread dropped first is simply gone."""
+    while len(depth_ranges) > MAX_DEPTH_RANGES:
+        try:
+            depth_ranges.pop(next(iter(depth_ranges)), None)
+        except (RuntimeError, StopIteration):  # changed under us; the next page trims it
+            return
