@@ -9,7 +9,9 @@ routing, queries, templates, no network):
 - list_filtered: one task's successful, unreviewed episodes;
 - list_failed_check: episodes whose latest validation failed `check_3`;
 - list_sorted_page: sorted by frames, page 20;
-- episode_page: one processed episode's page (plots, checks, runs, history, neighbours).
+- episode_page: one processed episode's page (plots, checks, runs, history, neighbours), a
+  different episode each time (its first view: the depth scales are computed);
+- episode_page_again: the same episode's page again (the depth scales kept).
 And, alone, the SVG of a 900-frame episode's 14 joint plots (target <= 200 ms).
 """
 
@@ -119,6 +121,7 @@ def cases(client: Any, episode_ids: list[str]) -> dict[str, Callable[[], None]]:
         "list_failed_check": get(client, "/episodes?check=check_3"),
         "list_sorted_page": get(client, "/episodes?sort=frames&page=20"),
         "episode_page": episode,
+        "episode_page_again": get(client, f"/episodes/{episode_ids[0]}"),
     }
 
 
@@ -173,7 +176,7 @@ def report(results: dict[str, Any], args: argparse.Namespace) -> None:
           + " | worst p95 / target |")  # fmt: skip
     print("|---|" + "---|" * len(backends) + "---|")
     for case in next(iter(results[b] for b in backends)):
-        target = TARGETS_MS["episode_page" if case == "episode_page" else "list"]
+        target = TARGETS_MS["episode_page" if case.startswith("episode") else "list"]
         cells = [
             f"{r['p50_ms']:.1f} / {r['p95_ms']:.1f} ({r['cpu_p50_ms']:.1f})"
             for r in (results[b][case] for b in backends)
