@@ -34,8 +34,11 @@ def chromium(profile: Path) -> Iterator[Any]:
         pytest.fail(
             "/usr/bin/chromium is missing: ./dev test installs it (apt-get install chromium)"
         )
-    from playwright.sync_api import sync_playwright
+    from playwright.sync_api import expect, sync_playwright
 
+    # Assertions wait up to 20 s (Playwright's default is 5): a single-page app such as
+    # Prefect's UI can take longer than that to render on a loaded 2-core machine.
+    expect.set_options(timeout=20_000)
     with sync_playwright() as playwright:
         browser = playwright.chromium.launch_persistent_context(
             str(profile), executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS,
