@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import uuid
 from collections import Counter
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import pytest
 
 # Not skipped when missing: ./dev installs the viewer extra, so a missing Rerun is a broken set-up.
 import rerun  # noqa: F401
+from sqlalchemy import text as text_sql
 from typer.testing import CliRunner
 
 from raiden_platform.cli.app import app as cli
@@ -126,3 +128,38 @@ def test_an_unprocessed_episode_says_what_to_do(viewed: Path, tmp_path: Path) ->
     assert "its files are not in the data dir" in result.stderr
     bad = CliRunner().invoke(cli, ["view", "pick_cube/0", "--save", str(tmp_path / "x.txt")])
     assert bad.exit_code == 2 and "must end in .rrd" in bad.stderr
+
+
+def test_files_gone_from_the_data_dir_come_from_the_object_store(
+    viewed: Path, tmp_path: Path
+) -> None:
+    import os
+
+    from raiden_platform.db import files
+    from raiden_platform.db.states import FileKind
+    from raiden_platform.storage import LocalObjectStore, sha256_file, upload_tree
+    from raiden_platform.storage.configured import LOCAL_STORE_DIR
+
+    data_dir = Path(os.environ["RAIDEN_DATA_DIR"])
+    entries = [(p.relative_to(viewed).as_posix(), sha256_file(p), p.stat().st_size)
+               for p in sorted(viewed.rglob("*")) if p.is_file()]  # fmt: skip
+    store = LocalObjectStore(data_dir / LOCAL_STORE_DIR)
+    prefix = "raiden/sim/pick_cube/episode/processed"
+    results = upload_tree(store, viewed, prefix, entries)
+    engine = make_engine(os.environ["RAIDEN_DATABASE_URL"])
+    with session_scope(make_session_factory(engine)) as session:
+        episode_id = session.execute(text_sql("SELECT id FROM episodes")).scalar_one()
+        records = [files.FileRecord(path, size, sha) for path, sha, size in entries]
+        files.record_files(session, uuid.UUID(episode_id), FileKind.PROCESSED, records)
+        keys = {r.key.removeprefix(prefix + "/"): r.key for r in results}
+        files.record_uploads(session, uuid.UUID(episode_id), FileKind.PROCESSED, keys)
+    engine.dispose()
+    shutil.rmtree(viewed)
+    out = tmp_path / "from-store.rrd"
+    result = CliRunner().invoke(cli, ["view", "pick_cube/0", "--save", str(out)])
+    assert result.exit_code == 0, result.output
+    rows, _ = _read_rows(out)
+    assert (
+        rows["/world/cameras/scene/rgb"] == FRAMES and rows["/world/cameras/scene/depth"] == FRAMES
+    )
+    assert len([e for e in rows if e.startswith("/robot/joints/")]) == 14
