@@ -15,17 +15,8 @@ from raiden_platform.db import files
 from raiden_platform.db.states import FileKind
 from raiden_platform.errors import NotFoundError
 from raiden_platform.settings import Settings
-from raiden_platform.storage import ObjectStore, check_key
-from raiden_platform.storage.configured import configured_store
-
-
-def _store(settings: Settings) -> ObjectStore:
-    if settings.s3_bucket is None:
-        return configured_store(None, None, settings.data_dir)
-    from raiden_platform.storage.s3 import S3ObjectStore, make_s3_client
-
-    client = make_s3_client(settings.s3_endpoint_url, total_attempts=settings.s3_max_attempts)
-    return S3ObjectStore(client, settings.s3_bucket)
+from raiden_platform.storage import check_key
+from raiden_platform.storage.configured import store_for
 
 
 def stored_keys(session: Session, episode_id: uuid.UUID) -> dict[str, str]:
@@ -40,7 +31,7 @@ def fetch_processed(settings: Settings, keys: dict[str, str], label: str, into: 
     if not keys:
         raise NotFoundError("processed episode", label, "its files are not in the data dir "
                             "nor in the object store; process it again")  # fmt: skip
-    store = _store(settings)
+    store = store_for(settings)
     columns = (TextColumn(f"fetching {label}"), BarColumn(), MofNCompleteColumn())
     with Progress(*columns, console=stderr, transient=True) as progress:
         bar = progress.add_task("fetch", total=len(keys))

@@ -12,8 +12,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from raiden_platform.errors import ConfigError
 from raiden_platform.settings import Settings
-from raiden_platform.storage import ObjectStore
-from raiden_platform.storage.configured import configured_store
+from raiden_platform.storage.configured import store_for
 from raiden_platform.web import DEFAULT_HOST
 from raiden_platform.web.app import create_app
 from raiden_platform.web.config import WebConfig
@@ -59,18 +58,10 @@ def prefect_ui_url() -> str | None:
 
 
 def build_app(settings: Settings, sessions: sessionmaker[Session], cache_dir: Path) -> Guard:
-    def store() -> ObjectStore:
-        if settings.s3_bucket is None:
-            return configured_store(None, None, settings.data_dir)
-        from raiden_platform.storage.s3 import S3ObjectStore, make_s3_client
-
-        client = make_s3_client(settings.s3_endpoint_url, total_attempts=settings.s3_max_attempts)
-        return S3ObjectStore(client, settings.s3_bucket)
-
     token = settings.web_token.get_secret_value() if settings.web_token else None
     config = WebConfig(
         sessions=sessions,
-        files=ProcessedFiles(settings.data_dir, store, cache_dir),
+        files=ProcessedFiles(settings.data_dir, lambda: store_for(settings), cache_dir),
         reviewer=settings.reviewer,
         token=token,
         prefect_ui_url=prefect_ui_url(),
