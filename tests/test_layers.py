@@ -21,6 +21,12 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.upstream_episode": {"raiden_platform.episode"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
+    # Rerun's view of a processed episode: pure, like conversion.
+    "raiden_platform.viewer": {"raiden_platform.conversion.layout"},
+    # The console sits on top like the CLI; of conversion it reads only the file layout.
+    "raiden_platform.web": {
+        "raiden_platform.db", "raiden_platform.storage", "raiden_platform.conversion.layout",
+    },
 }  # fmt: skip
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
@@ -29,8 +35,11 @@ SHARED = {
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
 FORBIDDEN_EXTERNAL = {
-    area: {"sqlalchemy", "prefect", "boto3", "alembic"}
-    for area in ("raiden_platform.conversion", "raiden_platform.upstream_episode")
+    "raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    "raiden_platform.upstream_episode": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
+    "raiden_platform.web": {"prefect"},
+    "raiden_platform.viewer": {"sqlalchemy", "prefect", "boto3", "alembic"},
 }
 
 
