@@ -224,3 +224,72 @@ class ValidationCheck(Base):
     measured_value: Mapped[float | None] = mapped_column(Float)
     threshold: Mapped[float | None] = mapped_column(Float)
     message: Mapped[str] = mapped_column(Text, default="")
+
+
+# --- dataset releases (raiden_platform.db.datasets; migration 0004) ---
+
+
+class Dataset(Base):
+    """A named selection of episodes (`selection`) and how to export it (`export_options`)."""
+
+    __tablename__ = "datasets"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    description: Mapped[str] = mapped_column(Text, default="")
+    selection: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    export_options: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+
+
+class DatasetRelease(Base):
+    """One version of a dataset: a frozen list of episodes (with the conversion of each) in one
+    format. `content_key` is a hash over those conversion keys and the export parameters."""
+
+    __tablename__ = "dataset_releases"
+    __table_args__ = (
+        UniqueConstraint("dataset_id", "version"),
+        Index("ix_dataset_releases_dataset_id_content_key", "dataset_id", "content_key"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))
+    version: Mapped[int] = mapped_column(Integer)
+    state: Mapped[str] = mapped_column(String(16), default="building")
+    format: Mapped[str] = mapped_column(String(16))
+    converter_version: Mapped[str] = mapped_column(String(32))
+    content_key: Mapped[str] = mapped_column(String(64))
+    parameters: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    uri: Mapped[str | None] = mapped_column(String(1024))
+    manifest_sha256: Mapped[str | None] = mapped_column(String(64))
+    episode_count: Mapped[int] = mapped_column(Integer, default=0)
+    frame_count: Mapped[int] = mapped_column(BigInteger, default=0)
+    size_bytes: Mapped[int | None] = mapped_column(BigInteger)
+    max_time_error_ns: Mapped[int | None] = mapped_column(BigInteger)
+    filled_rows: Mapped[int | None] = mapped_column(Integer)
+    error: Mapped[str | None] = mapped_column(Text)
+    flow_run_id: Mapped[str | None] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    published_at: Mapped[datetime | None]
+
+
+class DatasetReleaseEpisode(Base):
+    """An episode of a release: its place, the conversion used and its rows in the export."""
+
+    __tablename__ = "dataset_release_episodes"
+    __table_args__ = (
+        UniqueConstraint("release_id", "episode_id"),
+        Index("ix_dataset_release_episodes_episode_id", "episode_id"),
+    )
+
+    release_id: Mapped[int] = mapped_column(
+        ForeignKey("dataset_releases.id", ondelete="CASCADE"), primary_key=True
+    )
+    position: Mapped[int] = mapped_column(Integer, primary_key=True)
+    episode_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("episodes.id"))
+    conversion_key: Mapped[str] = mapped_column(String(64))
+    export_key: Mapped[str] = mapped_column(String(64))
+    row_from: Mapped[int | None] = mapped_column(BigInteger)
+    row_to: Mapped[int | None] = mapped_column(BigInteger)
+    source_frames: Mapped[int | None] = mapped_column(Integer)
