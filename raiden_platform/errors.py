@@ -183,3 +183,12 @@ class EpisodeDataError(RaidenError):
     def __init__(self, message: str, *, path: str) -> None:
         self.path = path
         super().__init__(message)
+
+
+# --- datasets (raiden_platform.datasets) ---
+
+
+class DatasetError(UserError):
+    """A dataset cannot be built or read as asked: a processed episode that fails its
+    manifest, a codec this PyAV lacks, a directory that is not a LeRobot dataset, a full disk.
+    The message names the file or value and what to do."""

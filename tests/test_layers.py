@@ -18,6 +18,7 @@ ALLOWED: dict[str, set[str]] = {
         "raiden_platform.db",
     },
     "raiden_platform.conversion": {"raiden_platform.episode"},
+    "raiden_platform.datasets": {"raiden_platform.episode", "raiden_platform.conversion.layout"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
 }  # fmt: skip
@@ -27,7 +28,19 @@ SHARED = {
     "raiden_platform.zed_sdk",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
-FORBIDDEN_EXTERNAL = {"raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"}}
+FORBIDDEN_EXTERNAL = {
+    "raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    # The dataset writer and verifier: no database, orchestrator or store, no lerobot or torch.
+    "raiden_platform.datasets": {
+        "sqlalchemy",
+        "prefect",
+        "boto3",
+        "alembic",
+        "lerobot",
+        "torch",
+        "datasets",
+    },
+}
 
 
 def _module_name(path: Path) -> str:

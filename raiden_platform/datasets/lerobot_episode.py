@@ -1,0 +1,212 @@
+"""Export one processed episode as a part (`parts`): rows on the LeRobot time axis (the gap
+rule of `timeline`), one video per camera (RGB) and per depth camera, and the episode's
+stats. The part appears whole (staged, then renamed) or not at all."""
+
+from __future__ import annotations
+
+import errno
+import json
+import shutil
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from raiden_platform.conversion import layout
+from raiden_platform.datasets import WRITER_VERSION, features, stats
+from raiden_platform.datasets.options import ExportOptions
+from raiden_platform.datasets.parts import (
+    DATA_FILE,
+    PART_FILE,
+    VIDEOS_DIR,
+    EpisodePart,
+    commit_dir,
+    load_part,
+    staging_dir,
+    write_manifest,
+)
+from raiden_platform.datasets.processed import ProcessedEpisode
+from raiden_platform.datasets.timeline import Timeline, build_timeline
+from raiden_platform.datasets.video import StreamSettings, StreamWriter, depth_codes, probe
+from raiden_platform.errors import DatasetError
+
+#: Called with (frames encoded so far, frames to encode) across the episode's videos.
+FrameProgress = Callable[[int, int], None]
+
+
+def episode_fps(episode: ProcessedEpisode) -> int:
+    period_ns = float(episode.metadata.get("period_ns") or 0)
+    if period_ns <= 0:
+        raise DatasetError(f"{episode.path}: metadata.json has no period_ns")
+    return max(1, round(1e9 / period_ns))
+
+
+def _camera_rows(capture_ns: npt.NDArray[np.int64], source: npt.NDArray[np.int64]) -> Any:
+    """Per export row, the slot whose frame the camera shows: the row's own slot, or the last
+    earlier one with a frame (a flagged slot has none), or the first one with a frame."""
+    slots = np.arange(len(capture_ns))
+    present = capture_ns >= 0
+    if not present.any():
+        raise DatasetError("a camera has no frame at all in the episode")
+    last = np.maximum.accumulate(np.where(present, slots, -1))
+    last = np.where(last < 0, int(np.argmax(present)), last)
+    return last[source]
+
+
+def _table(episode: ProcessedEpisode, timeline: Timeline, fps: int,
+           rows_of: dict[str, Any]) -> tuple[pa.Table, dict[str, Any]]:  # fmt: skip
+    """The episode's columns (arrow) and their values (numpy, for the stats)."""
+    source = timeline.source
+    values: dict[str, Any] = {}
+    for feature in features.lowdim_features(episode):
+        array = np.asarray(episode.lowdim[feature.array]).reshape(episode.frames, -1)
+        values[feature.key] = array[source].astype(np.float32)
+    filled = timeline.filled.copy()
+    for camera in episode.cameras:
+        shown = rows_of[camera.name]
+        filled |= shown != source
+        values[features.CAPTURE_PREFIX + camera.name] = episode.capture_ns[camera.name][shown]
+        sync = np.asarray(episode.lowdim[layout.SYNC_ERROR_PREFIX + camera.name], np.int64)
+        values[features.SYNC_PREFIX + camera.name] = sync[shown]
+    values[features.FILLED] = filled
+    frame_index = np.arange(timeline.length, dtype=np.int64)
+    values["timestamp"] = (frame_index / fps).astype(np.float32)
+    values["frame_index"] = frame_index
+    columns = {}
+    for key, array in values.items():
+        if array.ndim == 2:
+            flat = pa.array(array.reshape(-1))
+            columns[key] = pa.FixedSizeListArray.from_arrays(flat, array.shape[1])
+        else:
+            columns[key] = pa.array(array)
+    return pa.table(columns), values
+
+
+class _VideoJob:
+    """Encode one video feature of the episode, and sample its frames for the stats."""
+
+    def __init__(self, episode: ProcessedEpisode, key: str, camera: str, is_depth: bool,
+                 rows: Any, options: ExportOptions) -> None:  # fmt: skip
+        self.episode, self.key, self.camera, self.is_depth = episode, key, camera, is_depth
+        self.rows = rows
+        self.depth_max_m = options.depth_max_for(camera)
+        self.settings = (StreamSettings.depth(options, self.depth_max_m) if is_depth
+                         else StreamSettings.rgb(options))  # fmt: skip
+
+    def _read(self, slot: int) -> npt.NDArray[Any]:
+        path = (self.episode.depth_file if self.is_depth else self.episode.rgb_file)(
+            self.camera, slot)  # fmt: skip
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if self.is_depth else cv2.IMREAD_COLOR)
+        if image is None:
+            raise DatasetError(f"{path}: missing or not a readable PNG")
+        return np.asarray(image)
+
+    def run(self, target: Path, fps: int, tick: Callable[[], None]) -> dict[str, Any]:
+        info = next(c for c in self.episode.cameras if c.name == self.camera)
+        writer = StreamWriter(target, self.settings, fps, info.width, info.height)
+        wanted = set(stats.sample_indices(len(self.rows)))
+        samples = []
+        image: npt.NDArray[Any] | None = None
+        current = -1
+        try:
+            for row, slot in enumerate(self.rows.tolist()):
+                if slot != current:
+                    image, current = self._read(slot), slot
+                assert image is not None
+                if self.is_depth:
+                    writer.add_codes(depth_codes(image, self.depth_max_m))
+                else:
+                    writer.add_bgr(image)
+                if row in wanted:
+                    chw = image[None] if self.is_depth else image[..., ::-1].transpose(2, 0, 1)
+                    samples.append(stats.downsample(chw))
+                tick()
+            writer.close()
+        except BaseException:
+            writer.abort()
+            raise
+        scale = 1.0 if self.is_depth else 255.0
+        feature_stats = stats.image_stats(np.stack(samples), scale=scale)
+        stream = probe(target)
+        return {"info": {**stream.lerobot_info(), **self.settings.info, "video.pix_fmt":
+                         stream.pix_fmt}, "duration_s": stream.duration_s,
+                "frames": writer.frames, "stats": feature_stats}  # fmt: skip
+
+
+def export_episode(
+    episode: ProcessedEpisode,
+    part_dir: Path,
+    options: ExportOptions,
+    export_key: str,
+    *,
+    progress: FrameProgress | None = None,
+) -> EpisodePart:
+    """Write the episode's part at `part_dir` (a no-op when a complete one is there)."""
+    existing = load_part(part_dir)
+    if existing is not None and existing.export_key == export_key:
+        return existing
+    fps = episode_fps(episode)
+    timeline = build_timeline(np.asarray(episode.lowdim[layout.GRID_KEY], np.int64), fps)
+    rows_of = {c.name: _camera_rows(episode.capture_ns[c.name], timeline.source)
+               for c in episode.cameras}  # fmt: skip
+    table, values = _table(episode, timeline, fps, rows_of)
+    streams = features.video_streams(episode, options)
+    staging = staging_dir(part_dir)
+    total, done = timeline.length * len(streams), [0]
+
+    def tick() -> None:
+        done[0] += 1
+        if progress is not None and done[0] % 10 == 0:
+            progress(done[0], total)
+
+    try:
+        staging.mkdir(parents=True)
+        pq.write_table(table, staging / DATA_FILE, compression="snappy")
+        jobs = [_VideoJob(episode, key, camera, is_depth, rows_of[camera], options)
+                for key, camera, is_depth in streams]  # fmt: skip
+        with ThreadPoolExecutor(max(1, len(jobs))) as pool:
+            futures = {job.key: pool.submit(job.run, staging / VIDEOS_DIR / f"{job.key}.mp4",
+                                            fps, tick) for job in jobs}  # fmt: skip
+            videos = {key: future.result() for key, future in futures.items()}
+        feature_stats = {key: stats.column_stats(array) for key, array in values.items()}
+        feature_stats.update({key: video.pop("stats") for key, video in videos.items()})
+        declared = features.episode_features(episode, options)
+        for key, video in videos.items():
+            declared[key]["info"] = video["info"]
+        meta = {
+            "export_key": export_key, "writer_version": WRITER_VERSION,
+            "episode_id": episode.episode_id, "task": episode.instruction, "fps": fps,
+            "length": timeline.length, "source_frames": episode.frames,
+            "filled_rows": int(values[features.FILLED].sum()),
+            "max_time_error_ns": timeline.max_error_ns,
+            "conversion_key": episode.metadata.get("conversion_key"),
+            "cameras": [c.name for c in episode.cameras],
+            "depth_max_m": {c.name: options.depth_max_for(c.name) for c in episode.cameras
+                            if c.has_depth and options.depth},
+            "features": declared, "videos": videos, "stats": stats.to_json(feature_stats),
+        }  # fmt: skip
+        (staging / PART_FILE).write_text(json.dumps(meta, indent=1))
+        write_manifest(staging, export_key=export_key)
+        commit_dir(staging, part_dir)
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        if exc.errno == errno.ENOSPC:
+            raise DatasetError(
+                f"no space left on the device writing {part_dir}; free some and build again "
+                "(finished episodes are kept)"
+            ) from None
+        raise
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    if progress is not None:
+        progress(total, total)
+    part = load_part(part_dir)
+    assert part is not None
+    return part

@@ -1,0 +1,81 @@
+"""How a release is exported: codecs, depth ranges, file sizes, the gap rule. Everything here
+that changes the output goes into `parameters()`, which the content and export keys hash."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from raiden_platform.errors import DatasetError
+
+RgbCodec = Literal["libsvtav1", "h264"]
+DEPTH_CODES = 4095  # 12-bit codes, as LeRobot's depth videos
+#: A depth range whose quantum is exactly 1 mm: code = millimetres.
+DEFAULT_DEPTH_MAX_M = DEPTH_CODES / 1000.0
+
+
+class ExportOptions(BaseModel):
+    """The export parameters of a dataset (stored with it; `raiden dataset create` sets them)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    format: Literal["lerobot", "webdataset"] = "lerobot"
+    # LeRobot's RGB defaults (RGBEncoderConfig): AV1 via SVT-AV1, yuv420p, GOP 2, CRF 30,
+    # preset 12. H.264 (libx264) is the selectable alternative.
+    vcodec: RgbCodec = "libsvtav1"
+    pix_fmt: Literal["yuv420p"] = "yuv420p"
+    crf: int = Field(default=30, ge=0, le=63)
+    preset: int | None = None  # None: 12 for SVT-AV1 (LeRobot's), x264's default otherwise
+    gop: int = Field(default=2, ge=1)
+    encoder_threads: int | None = Field(default=None, ge=1)  # None: the codec decides
+    depth: bool = True
+    #: Per camera, the top of the declared depth range in metres (the bottom is 0, so "no
+    #: return" stays 0 after the round trip). Default 4.095 m: one code per millimetre.
+    depth_max_m: dict[str, float] = Field(default_factory=dict)
+    data_files_size_in_mb: int = Field(default=100, ge=1)
+    video_files_size_in_mb: int = Field(default=200, ge=1)
+    chunks_size: int = Field(default=1000, ge=1)
+    robot_type: str = "bimanual_yam"
+    # WebDataset (rd shardify's options, §8.1 of the upstream study)
+    past_steps: int = Field(default=1, ge=0)
+    future_steps: int = Field(default=19, ge=0)
+    stride: int = Field(default=3, ge=1)
+    samples_per_shard: int = Field(default=100, ge=1)
+    image_offsets: tuple[int, ...] = (-1, 0)
+    jpeg_quality: int = Field(default=95, ge=1, le=100)
+    seed: int = 0
+
+    @field_validator("depth_max_m")
+    @classmethod
+    def _positive(cls, value: dict[str, float]) -> dict[str, float]:
+        for camera, metres in value.items():
+            if not 0.0 < metres <= 65.535:
+                raise ValueError(f"depth_max_m[{camera}] = {metres}: use 0 < metres <= 65.535")
+        return value
+
+    @property
+    def rgb_preset(self) -> int | None:
+        if self.preset is not None:
+            return self.preset
+        return 12 if self.vcodec == "libsvtav1" else None
+
+    def depth_max_for(self, camera: str) -> float:
+        return self.depth_max_m.get(camera, DEFAULT_DEPTH_MAX_M)
+
+    def parameters(self) -> dict[str, Any]:
+        """What changes the output (the keys hash it); encoder threads do not."""
+        values = self.model_dump(mode="json", exclude={"encoder_threads"})
+        if self.format == "lerobot":
+            for name in ("past_steps", "future_steps", "stride", "samples_per_shard",
+                         "image_offsets", "jpeg_quality", "seed"):  # fmt: skip
+                values.pop(name)
+        return values
+
+
+def parse_options(values: dict[str, Any]) -> ExportOptions:
+    try:
+        return ExportOptions.model_validate(values)
+    except ValueError as exc:
+        first = str(exc).splitlines()
+        raise DatasetError(f"invalid export options: {' '.join(first[:3])}") from None
