@@ -83,7 +83,8 @@ def check_manifest(path: Path, *, threads: int = 4) -> Manifest:
         file = path / entry.path
         try:
             if file.stat().st_size != entry.bytes:
-                return f"{entry.path} has {file.stat().st_size} bytes, the manifest {entry.bytes}"
+                size = file.stat().st_size
+                return f"{entry.path} has {size} bytes, the manifest says {entry.bytes}"
             if sha256_file(file) != entry.sha256:
                 return f"{entry.path} does not match its SHA-256 in the manifest"
         except FileNotFoundError:
