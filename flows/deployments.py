@@ -5,7 +5,8 @@ registered with a process work pool for workers on several machines (`raiden ser
   emits it after each commit) with the episode's UUID, so an episode is processed seconds
   after it is recorded;
 - `sweep/sweep`: every `sweep_interval_s`, the safety net for anything the events missed;
-- `reprocess/reprocess`: on demand (UI, `prefect deployment run`), with task and since.
+- `reprocess/reprocess`: on demand (UI, `prefect deployment run`), with task and since;
+- `build-dataset/build-dataset`: on demand, with a dataset name (`raiden dataset build`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from prefect import Flow, serve
 from prefect.deployments.runner import RunnerDeployment
 from prefect.events import DeploymentEventTrigger, DeploymentTriggerTypes, TriggerTypes
 
+from flows.build_dataset import build_dataset
 from flows.context import worker_host
 from flows.conversion_tasks import gpu_limit_name
 from flows.limits import ensure_gpu_limit
@@ -33,6 +35,7 @@ ENTRYPOINTS = {
     "process-episode": "flows/process_episode.py:process_episode",
     "sweep": "flows/sweep.py:sweep",
     "reprocess": "flows/sweep.py:reprocess",
+    "build-dataset": "flows/build_dataset.py:build_dataset",
 }
 
 
@@ -62,6 +65,7 @@ def build_deployments(settings: Settings) -> list[RunnerDeployment]:
         sweep.to_deployment(name="sweep", interval=timedelta(seconds=settings.sweep_interval_s),
                             parameters={"limit": settings.sweep_limit}, tags=TAGS),
         reprocess.to_deployment(name="reprocess", tags=TAGS),
+        build_dataset.to_deployment(name="build-dataset", tags=TAGS),
     )]  # fmt: skip
 
 
@@ -83,7 +87,7 @@ def deploy_to_pool(settings: Settings, pool: str, source_dir: Path) -> list[str]
     }
     schedules = {"sweep": timedelta(seconds=settings.sweep_interval_s)}
     deployment_names = {"process-episode": "on-recorded", "sweep": "sweep",
-                        "reprocess": "reprocess"}  # fmt: skip
+                        "reprocess": "reprocess", "build-dataset": "build-dataset"}  # fmt: skip
     for flow_name, entrypoint in ENTRYPOINTS.items():
         flow = _synchronous(Flow.from_source(source=str(source_dir), entrypoint=entrypoint))
         flow.deploy(

@@ -14,6 +14,7 @@ from raiden_platform import __version__
 from raiden_platform.cli import (
     catalog_commands,
     convert_command,
+    dataset_commands,
     db_commands,
     demo_command,
     devices_commands,
@@ -67,6 +68,7 @@ record_commands.register(app)
 demo_command.register(app)
 process_command.register(app)
 serve_command.register(app)
+dataset_commands.register(app)
 
 
 def _setup_logging(level: str) -> None:

@@ -56,16 +56,21 @@ def depth_key(camera: str) -> str:
 
 def lowdim_features(episode: ProcessedEpisode) -> list[LowdimFeature]:
     names = tuple(episode.joint_names)
-    found = [LowdimFeature(STATE, layout.JOINTS_KEY, names),
-             LowdimFeature(ACTION, layout.JOINTS_CMD_KEY, names)]  # fmt: skip
+    found = [
+        LowdimFeature(STATE, layout.JOINTS_KEY, names),
+        LowdimFeature(ACTION, layout.JOINTS_CMD_KEY, names),
+    ]
     found += [f for f in LOWDIM_FEATURES if f.array in episode.lowdim]
     return found
 
 
 def _vector(feature: LowdimFeature, episode: ProcessedEpisode) -> dict[str, Any]:
     width = int(np.asarray(episode.lowdim[feature.array]).reshape(episode.frames, -1).shape[1])
-    names = list(feature.names) if len(feature.names) == width else [
-        f"{feature.array}_{i}" for i in range(width)]  # fmt: skip
+    names = (
+        list(feature.names)
+        if len(feature.names) == width
+        else [f"{feature.array}_{i}" for i in range(width)]
+    )
     return {"dtype": "float32", "shape": [width], "names": names}
 
 
@@ -86,8 +91,11 @@ def episode_features(episode: ProcessedEpisode, options: ExportOptions) -> dict[
     for key, camera, is_depth in video_streams(episode, options):
         info = sizes[camera]
         channels = 1 if is_depth else 3
-        features[key] = {"dtype": "video", "shape": [info.height, info.width, channels],
-                         "names": ["height", "width", "channels"]}  # fmt: skip
+        features[key] = {
+            "dtype": "video",
+            "shape": [info.height, info.width, channels],
+            "names": ["height", "width", "channels"],
+        }
     for each in episode.cameras:
         features[CAPTURE_PREFIX + each.name] = {"dtype": "int64", "shape": [1], "names": None}
         features[SYNC_PREFIX + each.name] = {"dtype": "int64", "shape": [1], "names": None}

@@ -59,8 +59,9 @@ def _camera_rows(capture_ns: npt.NDArray[np.int64], source: npt.NDArray[np.int64
     return last[source]
 
 
-def _table(episode: ProcessedEpisode, timeline: Timeline, fps: int,
-           rows_of: dict[str, Any]) -> tuple[pa.Table, dict[str, Any]]:  # fmt: skip
+def _table(
+    episode: ProcessedEpisode, timeline: Timeline, fps: int, rows_of: dict[str, Any]
+) -> tuple[pa.Table, dict[str, Any]]:
     """The episode's columns (arrow) and their values (numpy, for the stats)."""
     source = timeline.source
     values: dict[str, Any] = {}
@@ -91,17 +92,28 @@ def _table(episode: ProcessedEpisode, timeline: Timeline, fps: int,
 class _VideoJob:
     """Encode one video feature of the episode, and sample its frames for the stats."""
 
-    def __init__(self, episode: ProcessedEpisode, key: str, camera: str, is_depth: bool,
-                 rows: Any, options: ExportOptions) -> None:  # fmt: skip
+    def __init__(
+        self,
+        episode: ProcessedEpisode,
+        key: str,
+        camera: str,
+        is_depth: bool,
+        rows: Any,
+        options: ExportOptions,
+    ) -> None:
         self.episode, self.key, self.camera, self.is_depth = episode, key, camera, is_depth
         self.rows = rows
         self.depth_max_m = options.depth_max_for(camera)
-        self.settings = (StreamSettings.depth(options, self.depth_max_m) if is_depth
-                         else StreamSettings.rgb(options))  # fmt: skip
+        self.settings = (
+            StreamSettings.depth(options, self.depth_max_m)
+            if is_depth
+            else StreamSettings.rgb(options)
+        )
 
     def _read(self, slot: int) -> npt.NDArray[Any]:
         path = (self.episode.depth_file if self.is_depth else self.episode.rgb_file)(
-            self.camera, slot)  # fmt: skip
+            self.camera, slot
+        )
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED if self.is_depth else cv2.IMREAD_COLOR)
         if image is None:
             raise DatasetError(f"{path}: missing or not a readable PNG")
@@ -134,9 +146,16 @@ class _VideoJob:
         scale = 1.0 if self.is_depth else 255.0
         feature_stats = stats.image_stats(np.stack(samples), scale=scale)
         stream = probe(target)
-        return {"info": {**stream.lerobot_info(), **self.settings.info, "video.pix_fmt":
-                         stream.pix_fmt}, "duration_s": stream.duration_s,
-                "frames": writer.frames, "stats": feature_stats}  # fmt: skip
+        return {
+            "info": {
+                **stream.lerobot_info(),
+                **self.settings.info,
+                "video.pix_fmt": stream.pix_fmt,
+            },
+            "duration_s": stream.duration_s,
+            "frames": writer.frames,
+            "stats": feature_stats,
+        }
 
 
 def export_episode(
@@ -153,8 +172,9 @@ def export_episode(
         return existing
     fps = episode_fps(episode)
     timeline = build_timeline(np.asarray(episode.lowdim[layout.GRID_KEY], np.int64), fps)
-    rows_of = {c.name: _camera_rows(episode.capture_ns[c.name], timeline.source)
-               for c in episode.cameras}  # fmt: skip
+    rows_of = {
+        c.name: _camera_rows(episode.capture_ns[c.name], timeline.source) for c in episode.cameras
+    }
     table, values = _table(episode, timeline, fps, rows_of)
     streams = features.video_streams(episode, options)
     staging = staging_dir(part_dir)
@@ -168,11 +188,15 @@ def export_episode(
     try:
         staging.mkdir(parents=True)
         pq.write_table(table, staging / DATA_FILE, compression="snappy")
-        jobs = [_VideoJob(episode, key, camera, is_depth, rows_of[camera], options)
-                for key, camera, is_depth in streams]  # fmt: skip
+        jobs = [
+            _VideoJob(episode, key, camera, is_depth, rows_of[camera], options)
+            for key, camera, is_depth in streams
+        ]
         with ThreadPoolExecutor(max(1, len(jobs))) as pool:
-            futures = {job.key: pool.submit(job.run, staging / VIDEOS_DIR / f"{job.key}.mp4",
-                                            fps, tick) for job in jobs}  # fmt: skip
+            futures = {
+                job.key: pool.submit(job.run, staging / VIDEOS_DIR / f"{job.key}.mp4", fps, tick)
+                for job in jobs
+            }
             videos = {key: future.result() for key, future in futures.items()}
         feature_stats = {key: stats.column_stats(array) for key, array in values.items()}
         feature_stats.update({key: video.pop("stats") for key, video in videos.items()})
@@ -180,17 +204,26 @@ def export_episode(
         for key, video in videos.items():
             declared[key]["info"] = video["info"]
         meta = {
-            "export_key": export_key, "writer_version": WRITER_VERSION,
-            "episode_id": episode.episode_id, "task": episode.instruction, "fps": fps,
-            "length": timeline.length, "source_frames": episode.frames,
+            "export_key": export_key,
+            "writer_version": WRITER_VERSION,
+            "episode_id": episode.episode_id,
+            "task": episode.instruction,
+            "fps": fps,
+            "length": timeline.length,
+            "source_frames": episode.frames,
             "filled_rows": int(values[features.FILLED].sum()),
             "max_time_error_ns": timeline.max_error_ns,
             "conversion_key": episode.metadata.get("conversion_key"),
             "cameras": [c.name for c in episode.cameras],
-            "depth_max_m": {c.name: options.depth_max_for(c.name) for c in episode.cameras
-                            if c.has_depth and options.depth},
-            "features": declared, "videos": videos, "stats": stats.to_json(feature_stats),
-        }  # fmt: skip
+            "depth_max_m": {
+                c.name: options.depth_max_for(c.name)
+                for c in episode.cameras
+                if c.has_depth and options.depth
+            },
+            "features": declared,
+            "videos": videos,
+            "stats": stats.to_json(feature_stats),
+        }
         (staging / PART_FILE).write_text(json.dumps(meta, indent=1))
         write_manifest(staging, export_key=export_key)
         commit_dir(staging, part_dir)

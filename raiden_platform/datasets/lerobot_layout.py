@@ -34,21 +34,42 @@ def next_file(chunk_index: int, file_index: int, chunks_size: int) -> tuple[int,
 def write_tasks(path: Path, tasks: list[str]) -> None:
     """meta/tasks.parquet as pandas writes a frame indexed by "task" with a `task_index`
     column (LeRobot reads it with pandas and looks tasks up by that index)."""
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
-                      "task": pa.array(tasks, pa.string())})  # fmt: skip
+    table = pa.table(
+        {
+            "task_index": pa.array(range(len(tasks)), pa.int64()),
+            "task": pa.array(tasks, pa.string()),
+        }
+    )
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode",
-                            "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
-             "numpy_type": "int64", "metadata": None},
-            {"name": "task", "field_name": "task", "pandas_type": "unicode",
-             "numpy_type": "object", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": "task",
+                "field_name": "task",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.3",
-    }  # fmt: skip
+    }
     table = table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table, path)
@@ -71,13 +92,32 @@ def read_tasks(path: Path) -> dict[int, str]:
     return dict(zip(indices, table.column(index_name).to_pylist(), strict=True))
 
 
-def info_json(*, fps: int, features: dict[str, Any], total_episodes: int, total_frames: int,
-              total_tasks: int, chunks_size: int, data_mb: int, video_mb: int,
-              robot_type: str | None, has_video: bool) -> dict[str, Any]:  # fmt: skip
+def info_json(
+    *,
+    fps: int,
+    features: dict[str, Any],
+    total_episodes: int,
+    total_frames: int,
+    total_tasks: int,
+    chunks_size: int,
+    data_mb: int,
+    video_mb: int,
+    robot_type: str | None,
+    has_video: bool,
+) -> dict[str, Any]:
     """meta/info.json, in the order of LeRobot's `DatasetInfo` fields."""
-    return {"codebase_version": CODEBASE_VERSION, "fps": fps, "features": features,
-            "total_episodes": total_episodes, "total_frames": total_frames,
-            "total_tasks": total_tasks, "chunks_size": chunks_size,
-            "data_files_size_in_mb": data_mb, "video_files_size_in_mb": video_mb,
-            "data_path": DATA_PATH, "video_path": VIDEO_PATH if has_video else None,
-            "robot_type": robot_type, "splits": {"train": f"0:{total_episodes}"}}  # fmt: skip
+    return {
+        "codebase_version": CODEBASE_VERSION,
+        "fps": fps,
+        "features": features,
+        "total_episodes": total_episodes,
+        "total_frames": total_frames,
+        "total_tasks": total_tasks,
+        "chunks_size": chunks_size,
+        "data_files_size_in_mb": data_mb,
+        "video_files_size_in_mb": video_mb,
+        "data_path": DATA_PATH,
+        "video_path": VIDEO_PATH if has_video else None,
+        "robot_type": robot_type,
+        "splits": {"train": f"0:{total_episodes}"},
+    }

@@ -32,8 +32,14 @@ from raiden_platform.datasets.video import concatenate
 from raiden_platform.errors import DatasetError
 
 MB = 1024 * 1024
-_ENCODER_INFO = {"video.g", "video.crf", "video.preset", "video.fast_decode",
-                 "video.video_backend", "video.extra_options"}  # fmt: skip
+_ENCODER_INFO = {
+    "video.g",
+    "video.crf",
+    "video.preset",
+    "video.fast_decode",
+    "video.video_backend",
+    "video.extra_options",
+}
 
 
 @dataclass(frozen=True)
@@ -64,9 +70,11 @@ class WrittenRelease:
 
 def _same_features(parts: list[EpisodePart]) -> dict[str, Any]:
     def shape(features: dict[str, Any]) -> dict[str, Any]:
-        return {key: {k: v for k, v in value.items() if k != "info"} | {
-            "info": {k: v for k, v in value.get("info", {}).items() if k not in _ENCODER_INFO}}
-            for key, value in features.items()}  # fmt: skip
+        return {
+            key: {k: v for k, v in value.items() if k != "info"}
+            | {"info": {k: v for k, v in value.get("info", {}).items() if k not in _ENCODER_INFO}}
+            for key, value in features.items()
+        }
 
     first = parts[0].features
     for part in parts[1:]:
@@ -101,9 +109,14 @@ class _Rolling:
         return self.chunk, self.file
 
 
-def _write_data(parts: list[EpisodePart], root: Path, info: ReleaseInfo,
-                task_index: dict[str, int], episode_rows: list[dict[str, Any]],
-                feature_order: list[str]) -> list[dict[str, Any]]:  # fmt: skip
+def _write_data(
+    parts: list[EpisodePart],
+    root: Path,
+    info: ReleaseInfo,
+    task_index: dict[str, int],
+    episode_rows: list[dict[str, Any]],
+    feature_order: list[str],
+) -> list[dict[str, Any]]:
     rolling = _Rolling(info.data_files_size_in_mb, info.chunks_size)
     writer: pq.ParquetWriter | None = None
     where: tuple[int, int] | None = None
@@ -113,9 +126,11 @@ def _write_data(parts: list[EpisodePart], root: Path, info: ReleaseInfo,
         for position, part in enumerate(parts):
             table = pq.read_table(part.path / DATA_FILE)
             n = table.num_rows
-            columns = {"episode_index": np.full(n, position, np.int64),
-                       "index": np.arange(start, start + n, dtype=np.int64),
-                       "task_index": np.full(n, task_index[part.task], np.int64)}  # fmt: skip
+            columns = {
+                "episode_index": np.full(n, position, np.int64),
+                "index": np.arange(start, start + n, dtype=np.int64),
+                "task_index": np.full(n, task_index[part.task], np.int64),
+            }
             for name in RELEASE_COLUMNS:
                 table = table.append_column(name, pa.array(columns[name]))
             table = table.select([c for c in feature_order if c in table.column_names])
@@ -129,9 +144,14 @@ def _write_data(parts: list[EpisodePart], root: Path, info: ReleaseInfo,
                 where = placed
             assert writer is not None
             writer.write_table(table)  # one row group per episode
-            episode_rows[position].update({
-                "data/chunk_index": placed[0], "data/file_index": placed[1],
-                "dataset_from_index": start, "dataset_to_index": start + n})  # fmt: skip
+            episode_rows[position].update(
+                {
+                    "data/chunk_index": placed[0],
+                    "data/file_index": placed[1],
+                    "dataset_from_index": start,
+                    "dataset_to_index": start + n,
+                }
+            )
             extra_stats.append({name: stats.column_stats(columns[name]) for name in columns})
             start += n
     finally:
@@ -140,8 +160,13 @@ def _write_data(parts: list[EpisodePart], root: Path, info: ReleaseInfo,
     return extra_stats
 
 
-def _write_videos(parts: list[EpisodePart], root: Path, info: ReleaseInfo, key: str,
-                  episode_rows: list[dict[str, Any]]) -> None:  # fmt: skip
+def _write_videos(
+    parts: list[EpisodePart],
+    root: Path,
+    info: ReleaseInfo,
+    key: str,
+    episode_rows: list[dict[str, Any]],
+) -> None:
     rolling = _Rolling(info.video_files_size_in_mb, info.chunks_size)
     groups: dict[tuple[int, int], list[int]] = {}
     for position, part in enumerate(parts):
@@ -151,10 +176,14 @@ def _write_videos(parts: list[EpisodePart], root: Path, info: ReleaseInfo, key: 
         starts = concatenate([parts[p].video(key) for p in positions], target)
         for position, begin in zip(positions, starts, strict=True):
             duration = float(parts[position].meta["videos"][key]["duration_s"])
-            episode_rows[position].update({
-                f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
-                f"videos/{key}/from_timestamp": begin,
-                f"videos/{key}/to_timestamp": begin + duration})  # fmt: skip
+            episode_rows[position].update(
+                {
+                    f"videos/{key}/chunk_index": chunk,
+                    f"videos/{key}/file_index": file,
+                    f"videos/{key}/from_timestamp": begin,
+                    f"videos/{key}/to_timestamp": begin + duration,
+                }
+            )
 
 
 def _write_episodes(root: Path, info: ReleaseInfo, episode_rows: list[dict[str, Any]]) -> None:
@@ -190,7 +219,8 @@ def write_release(
         staging.mkdir(parents=True)
         episode_rows: list[dict[str, Any]] = [
             {"episode_index": p, "tasks": [part.task], "length": part.length}
-            for p, part in enumerate(parts)]  # fmt: skip
+            for p, part in enumerate(parts)
+        ]
         extra = _write_data(parts, staging, info, task_index, episode_rows, feature_order)
         for key in video_keys:
             if progress is not None:
@@ -206,39 +236,56 @@ def write_release(
         _write_episodes(staging, info, episode_rows)
         lay.write_tasks(staging / lay.TASKS_PATH, tasks)
         frames = sum(part.length for part in parts)
-        meta = lay.info_json(fps=int(parts[0].meta["fps"]), features=features,
-                             total_episodes=len(parts), total_frames=frames,
-                             total_tasks=len(tasks), chunks_size=info.chunks_size,
-                             data_mb=info.data_files_size_in_mb,
-                             video_mb=info.video_files_size_in_mb, robot_type=info.robot_type,
-                             has_video=bool(video_keys))  # fmt: skip
+        meta = lay.info_json(
+            fps=int(parts[0].meta["fps"]),
+            features=features,
+            total_episodes=len(parts),
+            total_frames=frames,
+            total_tasks=len(tasks),
+            chunks_size=info.chunks_size,
+            data_mb=info.data_files_size_in_mb,
+            video_mb=info.video_files_size_in_mb,
+            robot_type=info.robot_type,
+            has_video=bool(video_keys),
+        )
         (staging / lay.INFO_PATH).write_text(json.dumps(meta, indent=4))
         aggregated = stats.to_json(stats.aggregate_all(per_episode))
         (staging / lay.STATS_PATH).write_text(json.dumps(aggregated, indent=1))
         max_error = max(int(p.meta["max_time_error_ns"]) for p in parts)
         filled = sum(int(p.meta["filled_rows"]) for p in parts)
         provenance = {
-            "dataset": info.dataset, "version": info.version, "content_key": info.content_key,
-            "writer_version": WRITER_VERSION, "max_time_error_ns": max_error,
+            "dataset": info.dataset,
+            "version": info.version,
+            "content_key": info.content_key,
+            "writer_version": WRITER_VERSION,
+            "max_time_error_ns": max_error,
             "filled_rows": filled,
-            "episodes": [{"episode_index": i, "episode_id": p.meta["episode_id"],
-                          "conversion_key": p.meta["conversion_key"],
-                          "export_key": p.export_key, "source_frames": p.meta["source_frames"],
-                          "filled_rows": p.meta["filled_rows"],
-                          "max_time_error_ns": p.meta["max_time_error_ns"],
-                          "depth_max_m": p.meta["depth_max_m"]}
-                         for i, p in enumerate(parts)],
+            "episodes": [
+                {
+                    "episode_index": i,
+                    "episode_id": p.meta["episode_id"],
+                    "conversion_key": p.meta["conversion_key"],
+                    "export_key": p.export_key,
+                    "source_frames": p.meta["source_frames"],
+                    "filled_rows": p.meta["filled_rows"],
+                    "max_time_error_ns": p.meta["max_time_error_ns"],
+                    "depth_max_m": p.meta["depth_max_m"],
+                }
+                for i, p in enumerate(parts)
+            ],
             **info.extra,
-        }  # fmt: skip
+        }
         (staging / lay.RAIDEN_PATH).write_text(json.dumps(provenance, indent=1))
-        manifest = write_manifest(staging, dataset=info.dataset, version=info.version,
-                                  content_key=info.content_key)  # fmt: skip
+        manifest = write_manifest(
+            staging, dataset=info.dataset, version=info.version, content_key=info.content_key
+        )
         commit_dir(staging, target)
     except OSError as exc:
         shutil.rmtree(staging, ignore_errors=True)
         if exc.errno == errno.ENOSPC:
-            raise DatasetError(f"no space left on the device writing {target}; free some and "
-                               "build again") from None  # fmt: skip
+            raise DatasetError(
+                f"no space left on the device writing {target}; free some and build again"
+            ) from None
         raise
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)

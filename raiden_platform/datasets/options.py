@@ -41,6 +41,8 @@ class ExportOptions(BaseModel):
     past_steps: int = Field(default=1, ge=0)
     future_steps: int = Field(default=19, ge=0)
     stride: int = Field(default=3, ge=1)
+    max_padding_left: int = Field(default=3, ge=0)
+    max_padding_right: int = Field(default=15, ge=0)
     samples_per_shard: int = Field(default=100, ge=1)
     image_offsets: tuple[int, ...] = (-1, 0)
     jpeg_quality: int = Field(default=95, ge=1, le=100)
@@ -67,8 +69,17 @@ class ExportOptions(BaseModel):
         """What changes the output (the keys hash it); encoder threads do not."""
         values = self.model_dump(mode="json", exclude={"encoder_threads"})
         if self.format == "lerobot":
-            for name in ("past_steps", "future_steps", "stride", "samples_per_shard",
-                         "image_offsets", "jpeg_quality", "seed"):  # fmt: skip
+            for name in (
+                "past_steps",
+                "future_steps",
+                "stride",
+                "samples_per_shard",
+                "image_offsets",
+                "jpeg_quality",
+                "seed",
+                "max_padding_left",
+                "max_padding_right",
+            ):
                 values.pop(name)
         return values
 

@@ -64,15 +64,15 @@ def file_entries(root: Path, exclude: tuple[str, ...] = (MANIFEST_FILE,)) -> lis
         relative = file.relative_to(root).as_posix()
         if relative in exclude:
             continue
-        entries.append({"path": relative, "bytes": file.stat().st_size,
-                        "sha256": sha256_file(file)})  # fmt: skip
+        entries.append(
+            {"path": relative, "bytes": file.stat().st_size, "sha256": sha256_file(file)}
+        )
     return entries
 
 
 def write_manifest(root: Path, **fields: Any) -> dict[str, Any]:
     """Write `root/manifest.json` over the files now under `root`, as the last file."""
-    manifest = {**fields, "created_at": datetime.now(UTC).isoformat(),
-                "files": file_entries(root)}  # fmt: skip
+    manifest = {**fields, "created_at": datetime.now(UTC).isoformat(), "files": file_entries(root)}
     data = json.dumps(manifest, indent=1).encode()
     (root / MANIFEST_FILE).write_bytes(data)
     return manifest

@@ -73,8 +73,10 @@ def check_manifest(path: Path, *, threads: int = 4) -> Manifest:
     try:
         manifest = Manifest.model_validate_json(manifest_path.read_text())
     except FileNotFoundError:
-        raise DatasetError(f"{path}: no {layout.MANIFEST_FILE}: not a complete processed "
-                           "episode (convert it again)") from None  # fmt: skip
+        raise DatasetError(
+            f"{path}: no {layout.MANIFEST_FILE}: not a complete processed "
+            "episode (convert it again)"
+        ) from None
     except ValueError as exc:
         what = exc.__class__.__name__
         raise DatasetError(f"{manifest_path}: unreadable manifest ({what})") from None
@@ -111,10 +113,14 @@ def load_processed(path: Path, *, check: bool = True) -> ProcessedEpisode:
         cameras_json = json.loads((path / layout.CAMERAS_FILE).read_text())["cameras"]
         with np.load(path / layout.LOWDIM_FILE, allow_pickle=False) as npz:
             lowdim = {key: npz[key] for key in npz.files}
-        cameras = [CameraInfo(c["name"], int(c["width"]), int(c["height"]), bool(c["depth"]))
-                   for c in cameras_json]  # fmt: skip
-        capture = {c.name: np.load(path / layout.TIMESTAMPS_DIR / f"{c.name}.npy").astype(np.int64)
-                   for c in cameras}  # fmt: skip
+        cameras = [
+            CameraInfo(c["name"], int(c["width"]), int(c["height"]), bool(c["depth"]))
+            for c in cameras_json
+        ]
+        capture = {
+            c.name: np.load(path / layout.TIMESTAMPS_DIR / f"{c.name}.npy").astype(np.int64)
+            for c in cameras
+        }
     except (OSError, KeyError, ValueError) as exc:
         raise DatasetError(f"{path}: not a readable processed episode ({exc})") from None
     for key in (layout.GRID_KEY, layout.JOINTS_KEY, layout.JOINTS_CMD_KEY):

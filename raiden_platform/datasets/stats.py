@@ -41,14 +41,24 @@ def vector_stats(samples: npt.NDArray[Any]) -> Stats:
     n = len(data)
     if n < 2:
         mean = np.mean(data, axis=0)
-        stats = {"min": np.min(data, axis=0), "max": np.max(data, axis=0), "mean": mean,
-                 "std": np.std(data, axis=0), "count": np.array([n])}  # fmt: skip
+        stats = {
+            "min": np.min(data, axis=0),
+            "max": np.max(data, axis=0),
+            "mean": mean,
+            "std": np.std(data, axis=0),
+            "count": np.array([n]),
+        }
         return {**stats, **{key: mean.copy() for key in QUANTILE_KEYS}}
     low, high = np.min(data, axis=0), np.max(data, axis=0)
     mean = np.mean(data, axis=0)
     variance = np.mean(data**2, axis=0) - mean**2
-    stats = {"min": low, "max": high, "mean": mean, "std": np.sqrt(np.maximum(0, variance)),
-             "count": np.array([n])}  # fmt: skip
+    stats = {
+        "min": low,
+        "max": high,
+        "mean": mean,
+        "std": np.sqrt(np.maximum(0, variance)),
+        "count": np.array([n]),
+    }
     columns = []
     for column in range(data.shape[1]):
         edges = np.linspace(low[column] - 1e-10, high[column] + 1e-10, BINS + 1)
@@ -85,8 +95,11 @@ def image_stats(images: npt.NDArray[Any], *, scale: float) -> Stats:
     n, channels = images.shape[:2]
     pixels = images.transpose(0, 2, 3, 1).reshape(-1, channels)
     stats = vector_stats(pixels)
-    out = {key: (value / scale).reshape(channels, 1, 1) for key, value in stats.items()
-           if key != "count"}  # fmt: skip
+    out = {
+        key: (value / scale).reshape(channels, 1, 1)
+        for key, value in stats.items()
+        if key != "count"
+    }
     out["count"] = np.array([n])
     return out
 
@@ -99,9 +112,13 @@ def aggregate(per_episode: list[Stats]) -> Stats:
     weights = counts.reshape(counts.shape + (1,) * (means.ndim - counts.ndim))
     mean = (means * weights).sum(axis=0) / total
     variance = ((variances + (means - mean) ** 2) * weights).sum(axis=0) / total
-    out: Stats = {"min": np.min(np.stack([s["min"] for s in per_episode]), axis=0),
-                  "max": np.max(np.stack([s["max"] for s in per_episode]), axis=0),
-                  "mean": mean, "std": np.sqrt(variance), "count": total}  # fmt: skip
+    out: Stats = {
+        "min": np.min(np.stack([s["min"] for s in per_episode]), axis=0),
+        "max": np.max(np.stack([s["max"] for s in per_episode]), axis=0),
+        "mean": mean,
+        "std": np.sqrt(variance),
+        "count": total,
+    }
     for key in QUANTILE_KEYS:
         stacked = np.stack([s[key] for s in per_episode])
         out[key] = stacked.min(axis=0) if int(key[1:]) <= 50 else stacked.max(axis=0)
@@ -114,10 +131,14 @@ def aggregate_all(per_episode: list[dict[str, Stats]]) -> dict[str, Stats]:
 
 
 def to_json(stats: dict[str, Stats]) -> dict[str, dict[str, Any]]:
-    return {feature: {key: np.asarray(value).tolist() for key, value in values.items()}
-            for feature, values in stats.items()}  # fmt: skip
+    return {
+        feature: {key: np.asarray(value).tolist() for key, value in values.items()}
+        for feature, values in stats.items()
+    }
 
 
 def from_json(data: dict[str, dict[str, Any]]) -> dict[str, Stats]:
-    return {feature: {key: np.atleast_1d(np.array(value)) for key, value in values.items()}
-            for feature, values in data.items()}  # fmt: skip
+    return {
+        feature: {key: np.atleast_1d(np.array(value)) for key, value in values.items()}
+        for feature, values in data.items()
+    }

@@ -97,8 +97,10 @@ def _check_info(report: Report, info: dict[str, Any], episodes: list[dict[str, A
         if name not in info:
             problems.append(f"no {name!r}")
     if info.get("total_episodes") != len(episodes):
-        problems.append(f"total_episodes {info.get('total_episodes')} but the episodes "
-                        f"table has {len(episodes)} rows")  # fmt: skip
+        problems.append(
+            f"total_episodes {info.get('total_episodes')} but the episodes "
+            f"table has {len(episodes)} rows"
+        )
     frames = sum(int(e["length"]) for e in episodes)
     if info.get("total_frames") != frames:
         problems.append(f"total_frames {info.get('total_frames')} but the episodes sum to {frames}")
@@ -115,8 +117,9 @@ def _check_ranges(report: Report, episodes: list[dict[str, Any]]) -> None:
         if start != expected_from:
             problems.append(f"episode {position} starts at {start}, not {expected_from}")
         if stop - start != int(episode["length"]):
-            problems.append(f"episode {position}: to - from = {stop - start}, length "
-                            f"{episode['length']}")  # fmt: skip
+            problems.append(
+                f"episode {position}: to - from = {stop - start}, length {episode['length']}"
+            )
         expected_from = stop
     report.add("episode_ranges", problems, "episode_index contiguous, ranges contiguous")
 
@@ -125,8 +128,13 @@ def _data_columns(info: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in info["features"].items() if v.get("dtype") != "video"}
 
 
-def _check_rows(report: Report, root: Path, info: dict[str, Any],
-                episodes: list[dict[str, Any]], task_indices: set[int]) -> None:  # fmt: skip
+def _check_rows(
+    report: Report,
+    root: Path,
+    info: dict[str, Any],
+    episodes: list[dict[str, Any]],
+    task_indices: set[int],
+) -> None:
     fps = int(info["fps"])
     template = str(info.get("data_path") or lay.DATA_PATH)
     columns = _data_columns(info)
@@ -134,8 +142,9 @@ def _check_rows(report: Report, root: Path, info: dict[str, Any],
     tables: dict[str, pa.Table] = {}
     claimed: dict[str, int] = {}
     for position, episode in enumerate(episodes):
-        relative = template.format(chunk_index=int(episode["data/chunk_index"]),
-                                   file_index=int(episode["data/file_index"]))  # fmt: skip
+        relative = template.format(
+            chunk_index=int(episode["data/chunk_index"]), file_index=int(episode["data/file_index"])
+        )
         if relative not in tables:
             if not (root / relative).is_file():
                 problems.append(f"episode {position}: {relative} is missing")
@@ -169,8 +178,9 @@ def _check_rows(report: Report, root: Path, info: dict[str, Any],
             problems.append(f"episode {position}: task_index {sorted(unknown)} not in tasks")
     for relative, table in tables.items():
         if claimed.get(relative, 0) != table.num_rows:
-            problems.append(f"{relative} has {table.num_rows} rows, episodes claim "
-                            f"{claimed.get(relative, 0)}")  # fmt: skip
+            problems.append(
+                f"{relative} has {table.num_rows} rows, episodes claim {claimed.get(relative, 0)}"
+            )
     report.add(
         "episode_rows",
         problems,
@@ -178,8 +188,9 @@ def _check_rows(report: Report, root: Path, info: dict[str, Any],
     )
 
 
-def _check_videos(report: Report, root: Path, info: dict[str, Any],
-                  episodes: list[dict[str, Any]]) -> None:  # fmt: skip
+def _check_videos(
+    report: Report, root: Path, info: dict[str, Any], episodes: list[dict[str, Any]]
+) -> None:
     video_keys = [k for k, v in info["features"].items() if v.get("dtype") == "video"]
     if not video_keys:
         return
@@ -204,11 +215,14 @@ def _check_videos(report: Report, root: Path, info: dict[str, Any],
                     cache[relative] = []
                     continue
                 stream = probe(path)
-                for name, actual in (("video.codec", stream.codec),
-                                     ("video.pix_fmt", stream.pix_fmt)):  # fmt: skip
+                for name, actual in (
+                    ("video.codec", stream.codec),
+                    ("video.pix_fmt", stream.pix_fmt),
+                ):
                     if name in declared and declared[name] != actual:
-                        formats.append(f"{relative}: {name} is {actual}, info says "
-                                       f"{declared[name]}")  # fmt: skip
+                        formats.append(
+                            f"{relative}: {name} is {actual}, info says {declared[name]}"
+                        )
                 cache[relative] = decoded_pts(path)[0]
             times = np.array(cache[relative])
             begin = float(episode[f"videos/{key}/from_timestamp"])
@@ -217,15 +231,19 @@ def _check_videos(report: Report, root: Path, info: dict[str, Any],
             decoded += len(inside)
             length = int(episode["length"])
             if len(inside) != length:
-                problems.append(f"{key} episode {position}: {len(inside)} frames in "
-                                f"[{begin:.4f}, {end:.4f}), length {length}")  # fmt: skip
+                problems.append(
+                    f"{key} episode {position}: {len(inside)} frames in "
+                    f"[{begin:.4f}, {end:.4f}), length {length}"
+                )
                 continue
             steps = np.diff(inside)
             if len(steps) and float(np.max(np.abs(steps - 1.0 / fps))) > TOLERANCE_S:
                 problems.append(f"{key} episode {position}: frames not 1/{fps} s apart")
             if length and abs(inside[0] - begin) > TOLERANCE_S:
-                problems.append(f"{key} episode {position}: first frame at {inside[0]:.4f}, "
-                                f"from_timestamp {begin:.4f}")  # fmt: skip
+                problems.append(
+                    f"{key} episode {position}: first frame at {inside[0]:.4f}, "
+                    f"from_timestamp {begin:.4f}"
+                )
     report.add("video_frames", problems, f"{decoded} frames decoded in {len(video_keys)} keys")
     report.add("video_format", formats, "codec and pixel format as declared")
 
@@ -278,9 +296,11 @@ def verify_dataset(root: Path, *, decode: bool = True) -> Report:
         report.add("tasks", [f"{lay.TASKS_PATH}: {exc}"], "")
     else:
         count = info.get("total_tasks")
-        report.add("tasks", [] if count == len(tasks) else
-                   [f"total_tasks {count}, tasks.parquet has {len(tasks)}"],
-                   f"{len(tasks)} task(s)")  # fmt: skip
+        report.add(
+            "tasks",
+            [] if count == len(tasks) else [f"total_tasks {count}, tasks.parquet has {len(tasks)}"],
+            f"{len(tasks)} task(s)",
+        )
     if "features" in info and isinstance(info.get("fps"), int):
         _check_rows(report, root, info, episodes, set(tasks))
         if decode:

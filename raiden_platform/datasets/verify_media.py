@@ -86,10 +86,13 @@ def check_against_processed(
             times = np.load(source / layout.TIMESTAMPS_DIR / f"{camera}.npy")
             captured = data.column(CAPTURE_PREFIX + camera).to_numpy()
             video = root / str(info["video_path"]).format(
-                video_key=key, chunk_index=episode[f"videos/{key}/chunk_index"],
-                file_index=episode[f"videos/{key}/file_index"])  # fmt: skip
-            decoded = _frames(video, float(episode[f"videos/{key}/from_timestamp"]), rows, fps,
-                              is_depth)  # fmt: skip
+                video_key=key,
+                chunk_index=episode[f"videos/{key}/chunk_index"],
+                file_index=episode[f"videos/{key}/file_index"],
+            )
+            decoded = _frames(
+                video, float(episode[f"videos/{key}/from_timestamp"]), rows, fps, is_depth
+            )
             for row in sorted(rows):
                 slot = int(np.searchsorted(times, captured[np.searchsorted(index, start + row)]))
                 frame = decoded.get(row)
@@ -108,14 +111,19 @@ def check_against_processed(
                     got = codes_to_mm(frame, limit_m)
                     clipped += int((png > limit_m * 1000).sum())
                     pixels += png.size
-                    bad = (np.abs(got.astype(np.int64) - expected) > depth_quantum_mm(limit_m) / 2
-                           + 0.5) | ((got == 0) != (png == 0))  # fmt: skip
+                    bad = (
+                        np.abs(got.astype(np.int64) - expected)
+                        > depth_quantum_mm(limit_m) / 2 + 0.5
+                    ) | ((got == 0) != (png == 0))
                     if bad.any():
-                        depth_problems.append(f"{key} episode {episode['episode_index']} row "
-                                              f"{row}: {int(bad.sum())} pixels off")  # fmt: skip
+                        depth_problems.append(
+                            f"{key} episode {episode['episode_index']} row "
+                            f"{row}: {int(bad.sum())} pixels off"
+                        )
                 else:
-                    bgr: Any = cv2.imread(str(source / layout.RGB_DIR / camera /
-                                              layout.frame_file(slot)))  # fmt: skip
+                    bgr: Any = cv2.imread(
+                        str(source / layout.RGB_DIR / camera / layout.frame_file(slot))
+                    )
                     rgb = bgr[..., ::-1]
                     value = psnr(np.ascontiguousarray(rgb), frame)
                     worst_psnr = min(worst_psnr, value)
@@ -124,8 +132,14 @@ def check_against_processed(
                             f"{key} episode {episode['episode_index']} row "
                             f"{row}: PSNR {value:.1f} dB < {min_psnr_db} dB"
                         )
-    report.add("depth_round_trip", depth_problems,
-               f"{pixels} depth pixels exact within the quantum, 0 kept as 0, "
-               f"{clipped} beyond the declared range clipped")  # fmt: skip
-    report.add("rgb_psnr", rgb_problems, f"every compared frame >= {min_psnr_db} dB "
-               f"(lowest {worst_psnr:.1f} dB)")  # fmt: skip
+    report.add(
+        "depth_round_trip",
+        depth_problems,
+        f"{pixels} depth pixels exact within the quantum, 0 kept as 0, "
+        f"{clipped} beyond the declared range clipped",
+    )
+    report.add(
+        "rgb_psnr",
+        rgb_problems,
+        f"every compared frame >= {min_psnr_db} dB (lowest {worst_psnr:.1f} dB)",
+    )

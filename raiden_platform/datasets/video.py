@@ -62,9 +62,13 @@ class StreamSettings:
             else:
                 codec_options["threads"] = str(options.encoder_threads)
         info: dict[str, Any] = {
-            "video.g": options.gop, "video.crf": options.crf, "video.preset": preset,
-            "video.fast_decode": 0, "video.video_backend": "pyav", "video.extra_options": {},
-        }  # fmt: skip
+            "video.g": options.gop,
+            "video.crf": options.crf,
+            "video.preset": preset,
+            "video.fast_decode": 0,
+            "video.video_backend": "pyav",
+            "video.extra_options": {},
+        }
         return cls(options.vcodec, options.pix_fmt, codec_options, info)
 
     @classmethod
@@ -72,13 +76,21 @@ class StreamSettings:
         params = "lossless=1:log-level=error"
         if options.encoder_threads is not None:
             params += f":pools={options.encoder_threads}"
-        info = {"video.g": options.gop, "video.crf": None, "video.preset": None,
-                "video.fast_decode": 0, "video.video_backend": "pyav",
-                "video.extra_options": {"x265-params": "lossless=1"},
-                "video.depth_min": 0.0, "video.depth_max": depth_max_m, "video.shift": 0.0,
-                "video.use_log": False, "is_depth_map": True, "depth_unit": "mm"}  # fmt: skip
-        return cls(DEPTH_CODEC, DEPTH_PIX_FMT, {"g": str(options.gop), "x265-params": params},
-                   info)  # fmt: skip
+        info = {
+            "video.g": options.gop,
+            "video.crf": None,
+            "video.preset": None,
+            "video.fast_decode": 0,
+            "video.video_backend": "pyav",
+            "video.extra_options": {"x265-params": "lossless=1"},
+            "video.depth_min": 0.0,
+            "video.depth_max": depth_max_m,
+            "video.shift": 0.0,
+            "video.use_log": False,
+            "is_depth_map": True,
+            "depth_unit": "mm",
+        }
+        return cls(DEPTH_CODEC, DEPTH_PIX_FMT, {"g": str(options.gop), "x265-params": params}, info)
 
 
 def depth_quantum_mm(depth_max_m: float) -> float:
@@ -103,8 +115,9 @@ def codes_to_mm(codes: npt.NDArray[np.uint16], depth_max_m: float) -> npt.NDArra
 class StreamWriter:
     """One MP4 with one video stream, frames added one at a time at `fps`."""
 
-    def __init__(self, path: Path, settings: StreamSettings, fps: int, width: int,
-                 height: int) -> None:  # fmt: skip
+    def __init__(
+        self, path: Path, settings: StreamSettings, fps: int, width: int, height: int
+    ) -> None:
         encoder = require_encoder(settings.codec)
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
@@ -154,21 +167,35 @@ class StreamInfo:
     def lerobot_info(self) -> dict[str, Any]:
         """The stream-derived part of a video feature's `info` (as LeRobot probes it)."""
         channels = 1 if self.pix_fmt.startswith("gray") else 3
-        return {"video.height": self.height, "video.width": self.width,
-                "video.codec": self.codec, "video.pix_fmt": self.pix_fmt,
-                "video.fps": self.fps, "video.channels": channels, "has_audio": False}  # fmt: skip
+        return {
+            "video.height": self.height,
+            "video.width": self.width,
+            "video.codec": self.codec,
+            "video.pix_fmt": self.pix_fmt,
+            "video.fps": self.fps,
+            "video.channels": channels,
+            "has_audio": False,
+        }
 
 
 def probe(path: Path) -> StreamInfo:
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
         base = stream.time_base or Fraction(1, 1)
-        duration = float(stream.duration * base) if stream.duration is not None else float(
-            (container.duration or 0) / av.time_base)  # fmt: skip
-        return StreamInfo(stream.codec_context.codec.canonical_name or stream.codec_context.name,
-                          str(stream.pix_fmt), int(stream.width), int(stream.height),
-                          int(stream.base_rate or stream.average_rate or 0), duration,
-                          Fraction(base))  # fmt: skip
+        duration = (
+            float(stream.duration * base)
+            if stream.duration is not None
+            else float((container.duration or 0) / av.time_base)
+        )
+        return StreamInfo(
+            stream.codec_context.codec.canonical_name or stream.codec_context.name,
+            str(stream.pix_fmt),
+            int(stream.width),
+            int(stream.height),
+            int(stream.base_rate or stream.average_rate or 0),
+            duration,
+            Fraction(base),
+        )
 
 
 def concatenate(inputs: list[Path], output: Path) -> list[float]:

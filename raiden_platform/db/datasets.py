@@ -207,14 +207,21 @@ def select_episodes(session: Session, selection: Selection) -> list[SelectedEpis
     if selection.include:
         matched = or_(Episode.id.in_(selection.include), matched)
     query = (
-        select(Episode.id, Task.name, Task.instruction, Episode.episode_index, Rig.name,
-               Episode.processed_path, Episode.started_at)
+        select(
+            Episode.id,
+            Task.name,
+            Task.instruction,
+            Episode.episode_index,
+            Rig.name,
+            Episode.processed_path,
+            Episode.started_at,
+        )
         .join(Task, Task.id == Episode.task_id)
         .join(Teacher, Teacher.id == Episode.teacher_id)
         .join(Rig, Rig.id == Episode.rig_id)
         .where(*ready, matched)
         .order_by(Episode.started_at, Episode.id)
-    )  # fmt: skip
+    )
     if selection.exclude:
         query = query.where(Episode.id.not_in(selection.exclude))
     rows = session.execute(query).all()
@@ -224,8 +231,9 @@ def select_episodes(session: Session, selection: Selection) -> list[SelectedEpis
         key = keys.get(episode_id)
         if key is None or path is None:  # no conversion key recorded: not exportable
             continue
-        selected.append(SelectedEpisode(episode_id, task, instruction, index, rig, path, key,
-                                        started))  # fmt: skip
+        selected.append(
+            SelectedEpisode(episode_id, task, instruction, index, rig, path, key, started)
+        )
     return selected
 
 

@@ -53,8 +53,9 @@ def _digest(value: Any) -> str:
 
 def export_key(conversion_key: str, fmt: str, parameters: dict[str, Any], writer: str) -> str:
     """The address of one episode's export: same conversion, format, parameters, writer."""
-    return _digest({"conversion": conversion_key, "format": fmt, "parameters": parameters,
-                    "writer": writer})  # fmt: skip
+    return _digest(
+        {"conversion": conversion_key, "format": fmt, "parameters": parameters, "writer": writer}
+    )
 
 
 def content_key(
@@ -84,6 +85,24 @@ class ReleasePlan:
     uri: str | None
 
 
+def published_for(
+    session: Session, name: str, fmt: str, parameters: dict[str, Any], writer: str
+) -> DatasetRelease | None:
+    """The published release with the content the dataset's selection makes now, if any
+    (read only: what `raiden dataset build` checks before it starts anything)."""
+    dataset = get_dataset(session, name)
+    selected = select_episodes(session, Selection.from_json(dataset.selection))
+    require_selection(dataset, selected)
+    key = content_key(fmt, parameters, writer, selected)
+    return session.scalar(
+        select(DatasetRelease).where(
+            DatasetRelease.dataset_id == dataset.id,
+            DatasetRelease.content_key == key,
+            DatasetRelease.state == PUBLISHED,
+        )
+    )
+
+
 def plan_release(
     session: Session, name: str, fmt: str, parameters: dict[str, Any], writer: str
 ) -> ReleasePlan:
@@ -101,17 +120,18 @@ def plan_release(
     ).all()
     published = next((r for r in existing if r.state == PUBLISHED), None)
     if published is not None:
-        return ReleasePlan(name, published.id, published.version, key, True, False, selected,
-                           keys, published.uri)  # fmt: skip
+        return ReleasePlan(
+            name, published.id, published.version, key, True, False, selected, keys, published.uri
+        )
     if existing:
         release = existing[0]
         release.state, release.error, release.created_at = BUILDING, None, utcnow()
         session.flush()
-        return ReleasePlan(name, release.id, release.version, key, False, True, selected, keys,
-                           release.uri)  # fmt: skip
+        return ReleasePlan(
+            name, release.id, release.version, key, False, True, selected, keys, release.uri
+        )
     release = _new_release(session, dataset, key, fmt, parameters, writer, selected, keys)
-    return ReleasePlan(name, release.id, release.version, key, False, False, selected, keys,
-                       None)  # fmt: skip
+    return ReleasePlan(name, release.id, release.version, key, False, False, selected, keys, None)
 
 
 def _new_release(
@@ -179,20 +199,36 @@ def publish_release(
     max_time_error_ns: int | None,
     filled_rows: int | None,
     flow_run_id: str | None = None,
+    frame_count: int | None = None,
 ) -> None:
     """building -> published, with where it is and the rows of each episode. Call only once
-    every object is stored and verified."""
-    _move(session, release_id, BUILDING, PUBLISHED, uri=uri, manifest_sha256=manifest_sha256,
-          frame_count=max((r.row_to for r in rows), default=0), size_bytes=size_bytes,
-          max_time_error_ns=max_time_error_ns, filled_rows=filled_rows,
-          flow_run_id=flow_run_id, published_at=utcnow(), error=None)  # fmt: skip
+    every object is stored and verified. `frame_count` defaults to the rows' end (a
+    WebDataset release counts samples instead)."""
+    frames = frame_count if frame_count is not None else max((r.row_to for r in rows), default=0)
+    _move(
+        session,
+        release_id,
+        BUILDING,
+        PUBLISHED,
+        uri=uri,
+        manifest_sha256=manifest_sha256,
+        frame_count=frames,
+        size_bytes=size_bytes,
+        max_time_error_ns=max_time_error_ns,
+        filled_rows=filled_rows,
+        flow_run_id=flow_run_id,
+        published_at=utcnow(),
+        error=None,
+    )
     for row in rows:
         session.execute(
             update(DatasetReleaseEpisode)
-            .where(DatasetReleaseEpisode.release_id == release_id,
-                   DatasetReleaseEpisode.position == row.position)
+            .where(
+                DatasetReleaseEpisode.release_id == release_id,
+                DatasetReleaseEpisode.position == row.position,
+            )
             .values(row_from=row.row_from, row_to=row.row_to, source_frames=row.source_frames)
-        )  # fmt: skip
+        )
 
 
 def fail_release(session: Session, release_id: int, error: str) -> None:
@@ -243,8 +279,13 @@ def get_release(session: Session, name: str, version: int | None = None) -> Data
 
 def releases_of(session: Session, name: str) -> list[DatasetRelease]:
     dataset = get_dataset(session, name)
-    return list(session.scalars(select(DatasetRelease).where(
-        DatasetRelease.dataset_id == dataset.id).order_by(DatasetRelease.version)))  # fmt: skip
+    return list(
+        session.scalars(
+            select(DatasetRelease)
+            .where(DatasetRelease.dataset_id == dataset.id)
+            .order_by(DatasetRelease.version)
+        )
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,9 +307,18 @@ def release_episodes(session: Session, release_id: int) -> list[ReleaseEpisode]:
         .where(DatasetReleaseEpisode.release_id == release_id)
         .order_by(DatasetReleaseEpisode.position)
     ).all()
-    return [ReleaseEpisode(r.position, r.episode_id, f"{task}/{index:04d}", r.conversion_key,
-                           r.export_key, r.row_from, r.row_to)
-            for r, task, index in rows]  # fmt: skip
+    return [
+        ReleaseEpisode(
+            r.position,
+            r.episode_id,
+            f"{task}/{index:04d}",
+            r.conversion_key,
+            r.export_key,
+            r.row_from,
+            r.row_to,
+        )
+        for r, task, index in rows
+    ]
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,8 +335,11 @@ def diff_releases(session: Session, name: str, a: int, b: int) -> list[ReleaseCh
     after = {e.episode_id: e for e in release_episodes(session, get_release(session, name, b).id)}
     changes = [ReleaseChange("added", i, e.label) for i, e in after.items() if i not in before]
     changes += [ReleaseChange("removed", i, e.label) for i, e in before.items() if i not in after]
-    changes += [ReleaseChange("reconverted", i, e.label) for i, e in after.items()
-                if i in before and before[i].conversion_key != e.conversion_key]  # fmt: skip
+    changes += [
+        ReleaseChange("reconverted", i, e.label)
+        for i, e in after.items()
+        if i in before and before[i].conversion_key != e.conversion_key
+    ]
     return sorted(changes, key=lambda c: (c.change, c.label))
 
 

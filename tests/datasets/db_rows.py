@@ -13,8 +13,9 @@ from raiden_platform.db.states import ProcessingState
 from tests.fixtures.rows import add_episode
 
 
-def add_uploaded(session: Session, index: int, conversion_key: str | None = None,
-                 **overrides: Any) -> Episode:  # fmt: skip
+def add_uploaded(
+    session: Session, index: int, conversion_key: str | None = None, **overrides: Any
+) -> Episode:
     """An episode that went through process-episode: uploaded, with an align run that recorded
     its conversion key."""
     episode = add_episode(session, index, **overrides)
@@ -28,7 +29,7 @@ def add_uploaded(session: Session, index: int, conversion_key: str | None = None
         converter_version="1.2",
         parameters={"conversion_key": conversion_key or uuid.uuid4().hex * 2},
     )
-    runs.finish_run(session, run_id, runs.RunOutcome.COMPLETED)  # fmt: skip
+    runs.finish_run(session, run_id, runs.RunOutcome.COMPLETED)
     session.flush()
     return episode
 
@@ -42,4 +43,4 @@ def reconvert(session: Session, episode: Episode, conversion_key: str) -> None:
         converter_version="1.2",
         parameters={"conversion_key": conversion_key},
     )
-    runs.finish_run(session, run_id, runs.RunOutcome.COMPLETED)  # fmt: skip
+    runs.finish_run(session, run_id, runs.RunOutcome.COMPLETED)

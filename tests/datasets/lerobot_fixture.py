@@ -43,14 +43,20 @@ class FixtureOptions:
 
 def _image(episode: int, frame: int) -> np.ndarray:
     y, x = np.mgrid[0:H, 0:W]
-    return np.stack([(x * 10 + frame * 7) % 256, (y * 14 + episode * 60) % 256,
-                     np.full_like(x, 128)], axis=-1).astype(np.uint8)  # fmt: skip
+    return np.stack(
+        [(x * 10 + frame * 7) % 256, (y * 14 + episode * 60) % 256, np.full_like(x, 128)], axis=-1
+    ).astype(np.uint8)
 
 
 def _stats(values: np.ndarray) -> dict[str, Any]:
     values = values.reshape(len(values), -1).astype(np.float64)
-    out = {"min": values.min(0), "max": values.max(0), "mean": values.mean(0),
-           "std": values.std(0), "count": np.array([len(values)])}  # fmt: skip
+    out = {
+        "min": values.min(0),
+        "max": values.max(0),
+        "mean": values.mean(0),
+        "std": values.std(0),
+        "count": np.array([len(values)]),
+    }
     for q in (1, 10, 50, 90, 99):
         out[f"q{q:02d}"] = np.quantile(values, q / 100, axis=0)
     return {k: v.tolist() for k, v in out.items()}
@@ -102,9 +108,13 @@ def write_fixture(root: Path, options: FixtureOptions | None = None) -> Path:
             stream.width, stream.height, stream.pix_fmt = W, H, "yuv420p"
             written = 0
             for e in members:
-                episodes[e].update({f"videos/{CAMERA}/chunk_index": 0,
-                                    f"videos/{CAMERA}/file_index": number,
-                                    f"videos/{CAMERA}/from_timestamp": written / FPS})  # fmt: skip
+                episodes[e].update(
+                    {
+                        f"videos/{CAMERA}/chunk_index": 0,
+                        f"videos/{CAMERA}/file_index": number,
+                        f"videos/{CAMERA}/from_timestamp": written / FPS,
+                    }
+                )
                 count = o.lengths[e] - (1 if o.drop_video_frame and e == members[-1] else 0)
                 for f in range(count):
                     for packet in stream.encode(av.VideoFrame.from_ndarray(_image(e, f), "rgb24")):
@@ -129,29 +139,56 @@ def write_fixture(root: Path, options: FixtureOptions | None = None) -> Path:
     ).to_parquet(root / "meta/tasks.parquet")
     features = {
         STATE: {"dtype": "float32", "shape": [3], "names": ["a", "b", "c"]},
-        CAMERA: {"dtype": "video", "shape": [H, W, 3], "names": ["height", "width", "channels"],
-                 "info": {"video.codec": "h264",
-                          "video.pix_fmt": "yuv444p" if o.wrong_pix_fmt_info else "yuv420p",
-                          "video.fps": FPS, "is_depth_map": False}},
-        **{name: {"dtype": dtype, "shape": [1], "names": None} for name, dtype in (
-            ("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
-            ("index", "int64"), ("task_index", "int64"))},
-    }  # fmt: skip
+        CAMERA: {
+            "dtype": "video",
+            "shape": [H, W, 3],
+            "names": ["height", "width", "channels"],
+            "info": {
+                "video.codec": "h264",
+                "video.pix_fmt": "yuv444p" if o.wrong_pix_fmt_info else "yuv420p",
+                "video.fps": FPS,
+                "is_depth_map": False,
+            },
+        },
+        **{
+            name: {"dtype": dtype, "shape": [1], "names": None}
+            for name, dtype in (
+                ("timestamp", "float32"),
+                ("frame_index", "int64"),
+                ("episode_index", "int64"),
+                ("index", "int64"),
+                ("task_index", "int64"),
+            )
+        },
+    }
     images = np.stack([_image(r["episode_index"], r["frame_index"]) for r in rows])
-    stats = {name: _stats(frame[name].to_numpy()) for name in
-             ("timestamp", "frame_index", "episode_index", "index", "task_index")}  # fmt: skip
+    stats = {
+        name: _stats(frame[name].to_numpy())
+        for name in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+    }
     stats[STATE] = _stats(np.array([r[STATE] for r in rows]))
-    channel = {k: np.asarray(v).reshape(3, 1, 1).tolist() for k, v in
-               _stats(images.reshape(-1, 3) / 255.0).items() if k != "count"}  # fmt: skip
+    channel = {
+        k: np.asarray(v).reshape(3, 1, 1).tolist()
+        for k, v in _stats(images.reshape(-1, 3) / 255.0).items()
+        if k != "count"
+    }
     stats[CAMERA] = {**channel, "count": [len(rows)]}
     (root / "meta/stats.json").write_text(json.dumps(stats))
-    info = {"codebase_version": "v3.0", "robot_type": "fixture", "total_episodes": len(o.lengths),
-            "total_frames": total + (1 if o.wrong_total_frames else 0),
-            "total_tasks": len(o.tasks), "chunks_size": 1000, "data_files_size_in_mb": 100,
-            "video_files_size_in_mb": 200, "fps": FPS, "splits": {"train": f"0:{len(o.lengths)}"},
-            "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-            "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
-            "features": features}  # fmt: skip
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": "fixture",
+        "total_episodes": len(o.lengths),
+        "total_frames": total + (1 if o.wrong_total_frames else 0),
+        "total_tasks": len(o.tasks),
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": FPS,
+        "splits": {"train": f"0:{len(o.lengths)}"},
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        "features": features,
+    }
     (root / "meta/info.json").write_text(json.dumps(info, indent=2))
     return root
 
@@ -169,17 +206,23 @@ def read_episode(root: Path, episode_index: int) -> dict[str, Any]:
             chunk_index=episode["data/chunk_index"], file_index=episode["data/file_index"]
         )
     )
-    rows = data[(data["index"] >= episode.dataset_from_index)
-                & (data["index"] < episode.dataset_to_index)].sort_values("index")  # fmt: skip
+    rows = data[
+        (data["index"] >= episode.dataset_from_index) & (data["index"] < episode.dataset_to_index)
+    ].sort_values("index")
     tasks = pd.read_parquet(root / "meta/tasks.parquet")
-    out: dict[str, Any] = {"rows": rows, "task": tasks.iloc[int(rows.task_index.iloc[0])].name,
-                           "videos": {}}  # fmt: skip
+    out: dict[str, Any] = {
+        "rows": rows,
+        "task": tasks.iloc[int(rows.task_index.iloc[0])].name,
+        "videos": {},
+    }
     for key, feature in info["features"].items():
         if feature["dtype"] != "video":
             continue
         path = root / info["video_path"].format(
-            video_key=key, chunk_index=episode[f"videos/{key}/chunk_index"],
-            file_index=episode[f"videos/{key}/file_index"])  # fmt: skip
+            video_key=key,
+            chunk_index=episode[f"videos/{key}/chunk_index"],
+            file_index=episode[f"videos/{key}/file_index"],
+        )
         wanted = [episode[f"videos/{key}/from_timestamp"] + t for t in rows.timestamp]
         depth = bool((feature.get("info") or {}).get("is_depth_map"))
         with av.open(str(path)) as container:

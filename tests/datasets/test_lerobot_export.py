@@ -34,8 +34,10 @@ def _by_id(paths: list[Path]) -> dict[str, Path]:
 
 
 def _release(sources: list[Path], tmp: Path, options: ExportOptions, **info: int) -> Path:
-    built = [export_episode(load_processed(p), tmp / "parts" / str(i), options, f"key{i}")
-             for i, p in enumerate(sources)]  # fmt: skip
+    built = [
+        export_episode(load_processed(p), tmp / "parts" / str(i), options, f"key{i}")
+        for i, p in enumerate(sources)
+    ]
     target = tmp / "release"
     write_release(built, target, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam", **info))
     return target
@@ -52,7 +54,10 @@ def test_release_verifies_and_reads_back(processed_set: ProcessedSet, tmp_path: 
     assert (scene["video.codec"], scene["video.pix_fmt"]) == ("av1", "yuv420p")
     depth = info["features"]["observation.images.scene_depth"]["info"]
     assert (depth["video.codec"], depth["video.pix_fmt"], depth["is_depth_map"]) == (
-        "hevc", "gray12le", True)  # fmt: skip
+        "hevc",
+        "gray12le",
+        True,
+    )
     assert depth["video.depth_min"] == 0.0 and depth["video.depth_max"] == 4.095
     # The independent reader finds each episode through the offsets alone.
     for position, source in enumerate(processed_set.processed):
@@ -78,10 +83,13 @@ def test_release_verifies_and_reads_back(processed_set: ProcessedSet, tmp_path: 
 def test_verifier_on_an_independent_dataset(tmp_path: Path) -> None:
     assert verify_dataset(write_fixture(tmp_path / "good")).passed
     faults = {
-        "wrong_total_frames": "info_totals", "skip_episode_index": "episode_ranges",
-        "bad_timestamp": "episode_rows", "drop_video_frame": "video_frames",
-        "undeclared_task": "episode_rows", "wrong_pix_fmt_info": "video_format",
-    }  # fmt: skip
+        "wrong_total_frames": "info_totals",
+        "skip_episode_index": "episode_ranges",
+        "bad_timestamp": "episode_rows",
+        "drop_video_frame": "video_frames",
+        "undeclared_task": "episode_rows",
+        "wrong_pix_fmt_info": "video_format",
+    }
     for fault, check in faults.items():
         report = verify_dataset(write_fixture(tmp_path / fault, FixtureOptions(**{fault: True})))
         assert [c.name for c in report.failed()] == [check], fault
@@ -93,8 +101,9 @@ def test_files_roll_over_by_size(
     monkeypatch.setattr(lerobot_release, "MB", 10_000)  # "1 MB" is 10 kB: every file rolls
     sources = processed_set.processed * 2
     options = ExportOptions(vcodec="h264", crf=23)
-    root = _release(sources, tmp_path, options, data_files_size_in_mb=1,
-                    video_files_size_in_mb=1, chunks_size=2)  # fmt: skip
+    root = _release(
+        sources, tmp_path, options, data_files_size_in_mb=1, video_files_size_in_mb=1, chunks_size=2
+    )
     assert len(list((root / "data").glob("*/*.parquet"))) > 2
     assert len(list((root / "data").glob("chunk-*"))) > 1
     assert len(list((root / "videos/observation.images.scene").glob("*/*.mp4"))) > 2
@@ -114,8 +123,9 @@ def test_depth_zero_survives(processed_set: ProcessedSet, tmp_path: Path) -> Non
         depth[:10] = 0  # no return
         depth[10:12] = 9000  # beyond the declared range
         cv2.imwrite(str(png), depth)
-    manifest = build_manifest(source, json.loads((source / "metadata.json").read_text())[
-        "episode_id"], complete=True)  # fmt: skip
+    manifest = build_manifest(
+        source, json.loads((source / "metadata.json").read_text())["episode_id"], complete=True
+    )
     (source / layout.MANIFEST_FILE).write_text(manifest.model_dump_json())
     root = _release([source], tmp_path, ExportOptions(vcodec="h264", crf=23))
     report = verify_dataset(root)

@@ -36,9 +36,16 @@ def _plan(session: Session, name: str = "picks") -> releases.ReleasePlan:
 
 def _publish(session: Session, plan: releases.ReleasePlan) -> None:
     rows = [releases.EpisodeRows(p, p * 10, p * 10 + 10, 10) for p in range(len(plan.episodes))]
-    releases.publish_release(session, plan.release_id, uri=f"file:///x/{plan.version}",
-                             manifest_sha256="0" * 64, rows=rows, size_bytes=1,
-                             max_time_error_ns=5, filled_rows=0)  # fmt: skip
+    releases.publish_release(
+        session,
+        plan.release_id,
+        uri=f"file:///x/{plan.version}",
+        manifest_sha256="0" * 64,
+        rows=rows,
+        size_bytes=1,
+        max_time_error_ns=5,
+        filled_rows=0,
+    )
 
 
 def test_selection_filters(sessions: sessionmaker[Session]) -> None:
@@ -50,11 +57,13 @@ def test_selection_filters(sessions: sessionmaker[Session]) -> None:
         assert [e.index for e in datasets.select_episodes(session, by_ada)] == [0, 1, 2]
         any_verdict = datasets.Selection(tasks=("pick_cube",), verdict=None, teachers=("ada",))
         assert [e.index for e in datasets.select_episodes(session, any_verdict)] == [0, 1, 2, 3]
-        window = datasets.Selection(tasks=("pick_cube",), since=T0 + timedelta(minutes=1),
-                                    until=T0 + timedelta(minutes=2))  # fmt: skip
+        window = datasets.Selection(
+            tasks=("pick_cube",), since=T0 + timedelta(minutes=1), until=T0 + timedelta(minutes=2)
+        )
         assert [e.index for e in datasets.select_episodes(session, window)] == [1]
-        edited = datasets.Selection(tasks=("stack",), exclude=(eps[1].id,),
-                                    include=(eps[1].id, eps[2].id))  # fmt: skip
+        edited = datasets.Selection(
+            tasks=("stack",), exclude=(eps[1].id,), include=(eps[1].id, eps[2].id)
+        )
         picked = datasets.select_episodes(session, edited)
         assert [(e.task, e.index) for e in picked] == [("stack", 0), ("pick_cube", 2)]  # by start
         assert picked[1].conversion_key == f"{2:064x}"
@@ -97,9 +106,12 @@ def test_same_selection_same_key_and_new_episode_new_version(
         # Old releases keep what they held.
         old = releases.release_episodes(session, first.release_id)
         assert (old[0].label, old[0].conversion_key) == ("pick_cube/0000", f"{0:064x}")
-        view = session.execute(text(
-            "SELECT version, change, episode_id FROM release_changes WHERE dataset = 'picks' "
-            "ORDER BY version, change")).all()  # fmt: skip
+        view = session.execute(
+            text(
+                "SELECT version, change, episode_id FROM release_changes WHERE dataset = 'picks' "
+                "ORDER BY version, change"
+            )
+        ).all()
         # v2 (other parameters, failed) holds v1's episodes; v3 adds one; v4 as above.
         assert [(v, c) for v, c, _ in view] == [(3, "added"), (4, "reconverted"), (4, "removed")]
         holders = releases.releases_with_episode(session, eps[0].id)

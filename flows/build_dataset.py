@@ -1,0 +1,373 @@
+"""`build-dataset`: plan the release in SQL, export each episode (a task per episode, tagged
+`dataset-export` for concurrency limits), write the release from the parts, verify it,
+upload it with its manifest last, check every stored object, and only then mark it
+published. A release is visible complete or not at all; a build that crashed is taken up
+again by the next one (same version), reusing every part already exported.
+
+An unchanged selection over unchanged conversions has a published release already: the run
+does nothing. A new episode makes a new version that encodes only that episode.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, get_run_logger, task
+from prefect.client.orchestration import get_client
+from prefect.client.schemas.actions import ArtifactCreate
+from prefect.runtime import flow_run, task_run
+from prefect.task_runners import ThreadPoolTaskRunner
+from sqlalchemy.orm import Session, sessionmaker
+
+from flows import dataset_store as keys
+from flows.context import FlowContext, flow_context
+from flows.progress import progress
+from raiden_platform.datasets import WRITER_VERSION
+from raiden_platform.datasets.lerobot_episode import export_episode
+from raiden_platform.datasets.lerobot_release import ReleaseInfo, WrittenRelease, write_release
+from raiden_platform.datasets.options import ExportOptions, parse_options
+from raiden_platform.datasets.parts import EpisodePart, load_part, manifest_sha256
+from raiden_platform.datasets.processed import load_processed
+from raiden_platform.datasets.verify import Report, verify_dataset
+from raiden_platform.datasets.verify_media import check_against_processed
+from raiden_platform.datasets.webdataset import ShardSet, verify_shards, write_shards
+from raiden_platform.db import releases
+from raiden_platform.db.datasets import SelectedEpisode, get_dataset
+from raiden_platform.db.engine import session_scope
+from raiden_platform.errors import DatasetError
+from raiden_platform.settings import load_settings
+
+EXPORT_TAG = "dataset-export"
+BUILD_DIR = "datasets"  # under the data dir: parts/ (a cache) and the releases built here
+
+
+def artifact_key(*parts: str) -> str:
+    return re.sub(r"[^a-z0-9-]+", "-", "-".join(parts).lower()).strip("-")
+
+
+def _artifact(kind: str, key: str, data: str, description: str) -> None:
+    run_id, task_id = flow_run.get_id(), task_run.get_id()
+    artifact = ArtifactCreate(
+        type=kind,
+        key=key,
+        data=data,
+        description=description,
+        flow_run_id=uuid.UUID(run_id) if run_id else None,
+        task_run_id=uuid.UUID(task_id) if task_id else None,
+    )
+    with get_client(sync_client=True) as client:
+        client.create_artifact(artifact=artifact)
+
+
+def options_of(sessions: sessionmaker[Session], name: str, fmt: str | None = None) -> ExportOptions:
+    with session_scope(sessions) as session:
+        values = dict(get_dataset(session, name).export_options)
+    return parse_options({**values, "format": fmt} if fmt else values)
+
+
+@task(name="plan-release", task_run_name="plan-{name}", persist_result=False)
+def plan(
+    sessions: sessionmaker[Session], name: str, options: ExportOptions
+) -> releases.ReleasePlan:
+    with session_scope(sessions) as session:
+        return releases.plan_release(
+            session, name, options.format, options.parameters(), WRITER_VERSION
+        )
+
+
+def processed_dir(ctx: FlowContext, episode: SelectedEpisode) -> Path:
+    """The episode's processed files here, fetched from the store when this worker does not
+    have them (no shared filesystem)."""
+    local = ctx.data_dir / episode.processed_path
+    if (local / "manifest.json").is_file():
+        return local
+    scratch = ctx.data_dir / BUILD_DIR / "processed" / str(episode.episode_id)
+    if (scratch / "manifest.json").is_file():
+        return scratch
+    prefix = (
+        f"{ctx.settings.s3_prefix.strip('/')}/{episode.rig}/{episode.task}/"
+        f"{episode.episode_id}/processed".lstrip("/")
+    )
+    if not keys.is_stored(ctx.store, prefix):
+        raise DatasetError(
+            f"{episode.label}: its processed files are neither at {local} nor "
+            f"in the store under {prefix}; reprocess it"
+        )
+    return keys.fetch(ctx.store, prefix, scratch)
+
+
+def part_dir(ctx: FlowContext, export_key: str) -> Path:
+    return ctx.data_dir / BUILD_DIR / "parts" / export_key
+
+
+@task(
+    name="export-episode", task_run_name="export-{label}", tags=[EXPORT_TAG], persist_result=False
+)
+def export_task(
+    ctx: FlowContext,
+    episode: SelectedEpisode,
+    export_key: str,
+    options: ExportOptions,
+    *,
+    label: str,
+) -> dict[str, Any]:
+    """Export one episode unless its part is stored already; the part goes to the store."""
+    prefix = keys.part_prefix(ctx.settings.s3_prefix, export_key)
+    target = part_dir(ctx, export_key)
+    sink = progress()
+    if keys.is_stored(ctx.store, prefix):
+        sink.episode_finished(label, "reused", "exported before")
+        return {"label": label, "encoded": False}
+    part = load_part(target)
+    encoded = part is None
+    if part is None:
+        source = load_processed(processed_dir(ctx, episode))
+        sink.episode_started(label, {"frames": 0})
+        part = export_episode(
+            source,
+            target,
+            options,
+            export_key,
+            progress=lambda done, total: sink.bytes_sent(label, done, total),
+        )
+    keys.upload(ctx.store, part.path, prefix)
+    sink.episode_finished(label, "encoded" if encoded else "uploaded", "")
+    return {"label": label, "encoded": encoded}
+
+
+def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
+    part = load_part(part_dir(ctx, export_key))
+    if part is None or part.export_key != export_key:
+        keys.fetch(
+            ctx.store,
+            keys.part_prefix(ctx.settings.s3_prefix, export_key),
+            part_dir(ctx, export_key),
+        )
+        part = load_part(part_dir(ctx, export_key))
+    assert part is not None
+    return part
+
+
+@task(name="write-release", task_run_name="write-{name}-v{version}", persist_result=False)
+def aggregate(
+    ctx: FlowContext,
+    built: releases.ReleasePlan,
+    options: ExportOptions,
+    target: Path,
+    *,
+    name: str,
+    version: int,
+) -> WrittenRelease:
+    parts = [_part(ctx, key) for key in built.export_keys]
+    info = ReleaseInfo(
+        name,
+        version,
+        built.content_key,
+        options.robot_type,
+        options.chunks_size,
+        options.data_files_size_in_mb,
+        options.video_files_size_in_mb,
+        [str(e.episode_id) for e in built.episodes],
+    )
+    return write_release(parts, target, info)
+
+
+@task(name="verify-release", task_run_name="verify-{name}-v{version}", persist_result=False)
+def verify(
+    ctx: FlowContext, built: releases.ReleasePlan, target: Path, *, name: str, version: int
+) -> Report:
+    sources = {str(e.episode_id): e for e in built.episodes}
+    report = verify_dataset(target)
+    check_against_processed(report, target, lambda i: processed_dir(ctx, sources[i]))
+    rows = [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks]
+    _artifact(
+        "table",
+        artifact_key("dataset-verify", name, f"v{version}"),
+        json.dumps(rows),
+        f"verifier of {name}@{version}",
+    )
+    return report
+
+
+@task(name="upload-release", task_run_name="upload-{name}-v{version}", persist_result=False)
+def upload(ctx: FlowContext, target: Path, *, name: str, version: int) -> str:
+    prefix = keys.release_prefix(ctx.settings.s3_prefix, name, version)
+    keys.upload(ctx.store, target, prefix)
+    problems = keys.stored_completely(ctx.store, target, prefix)
+    if problems:
+        raise DatasetError(f"{name}@{version}: stored copy incomplete: {problems[0]}")
+    return ctx.store.uri(prefix)
+
+
+@task(name="write-shards", task_run_name="shards-{name}-v{version}", persist_result=False)
+def shards(
+    ctx: FlowContext,
+    built: releases.ReleasePlan,
+    options: ExportOptions,
+    target: Path,
+    *,
+    name: str,
+    version: int,
+) -> ShardSet:
+    episodes = [load_processed(processed_dir(ctx, e)) for e in built.episodes]
+    written = write_shards(
+        episodes,
+        target,
+        options,
+        {"dataset": name, "version": version, "content_key": built.content_key},
+    )
+    problems = verify_shards(target)
+    rows = [
+        {
+            "check": "shards",
+            "passed": not problems,
+            "detail": "; ".join(problems[:3]) or f"{written.samples} samples",
+        }
+    ]
+    _artifact(
+        "table",
+        artifact_key("dataset-verify", name, f"v{version}"),
+        json.dumps(rows),
+        f"verifier of {name}@{version}",
+    )
+    if problems:
+        raise DatasetError(f"{name}@{version} failed verification: {problems[0]}")
+    return written
+
+
+def _build_shards(
+    ctx: FlowContext, built: releases.ReleasePlan, options: ExportOptions, target: Path, name: str
+) -> dict[str, Any]:
+    written = shards(ctx, built, options, target, name=name, version=built.version)
+    uri = upload(ctx, target, name=name, version=built.version)
+    with session_scope(ctx.sessions) as session:
+        releases.publish_release(
+            session,
+            built.release_id,
+            uri=uri,
+            manifest_sha256=manifest_sha256(target),
+            rows=[],
+            size_bytes=written.size_bytes,
+            max_time_error_ns=None,
+            filled_rows=None,
+            flow_run_id=str(flow_run.id) if flow_run.id else None,
+            frame_count=written.samples,
+        )
+    return {
+        "outcome": "published",
+        "release": f"{name}@{built.version}",
+        "uri": uri,
+        "encoded": len(built.episodes),
+        "episodes": len(built.episodes),
+        "frames": written.samples,
+    }
+
+
+def _episode_table(
+    built: releases.ReleasePlan, written: WrittenRelease, parts: list[EpisodePart]
+) -> list[dict[str, Any]]:
+    return [
+        {
+            "episode": e.label,
+            "uuid": str(e.episode_id),
+            "rows": f"{a}-{b}",
+            "frames": p.length,
+            "filled": p.meta["filled_rows"],
+            "max_time_error_ms": round(p.meta["max_time_error_ns"] / 1e6, 3),
+            "bytes": sum(f.stat().st_size for f in p.path.rglob("*") if f.is_file()),
+        }
+        for e, (a, b), p in zip(built.episodes, written.rows, parts, strict=True)
+    ]
+
+
+@flow(
+    name="build-dataset",
+    flow_run_name="build-{name}",
+    persist_result=False,
+    task_runner=ThreadPoolTaskRunner(max_workers=2),
+)
+def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
+    """Build the next release of dataset `name` (a no-op when it is up to date); `fmt`
+    (lerobot, webdataset) overrides the dataset's format."""
+    logger = get_run_logger()
+    settings = load_settings()
+    with flow_context(settings) as ctx:
+        options = options_of(ctx.sessions, name, fmt)
+        built = plan(ctx.sessions, name, options)
+        ref = f"{name}@{built.version}"
+        if built.up_to_date:
+            logger.info("%s is up to date (content key %s)", ref, built.content_key[:12])
+            return {"outcome": "up-to-date", "release": ref, "uri": built.uri}
+        logger.info(
+            "building %s: %d episodes%s",
+            ref,
+            len(built.episodes),
+            " (resuming)" if built.resumed else "",
+        )
+        target = ctx.data_dir / BUILD_DIR / name / f"v{built.version}"
+        try:
+            if options.format == "webdataset":
+                return _build_shards(ctx, built, options, target, name)
+            futures = [
+                export_task.submit(ctx, e, k, options, label=e.label)
+                for e, k in zip(built.episodes, built.export_keys, strict=True)
+            ]
+            exported = [f.result() for f in futures]
+            written = aggregate(ctx, built, options, target, name=name, version=built.version)
+            report = verify(ctx, built, target, name=name, version=built.version)
+            if not report.passed:
+                failed = report.failed()[0]
+                raise DatasetError(f"{ref} failed verification: {failed.name}: {failed.detail}")
+            uri = upload(ctx, target, name=name, version=built.version)
+            parts = [_part(ctx, key) for key in built.export_keys]
+            rows = [
+                releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
+                for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))
+            ]
+            with session_scope(ctx.sessions) as session:
+                releases.publish_release(
+                    session,
+                    built.release_id,
+                    uri=uri,
+                    manifest_sha256=manifest_sha256(target),
+                    rows=rows,
+                    size_bytes=written.size_bytes,
+                    max_time_error_ns=written.max_time_error_ns,
+                    filled_rows=written.filled_rows,
+                    flow_run_id=str(flow_run.id) if flow_run.id else None,
+                )
+        except BaseException as exc:
+            shutil.rmtree(target, ignore_errors=True)
+            try:
+                with session_scope(ctx.sessions) as session:
+                    releases.fail_release(session, built.release_id, str(exc) or repr(exc))
+            except Exception as inner:  # the original error is the one to report
+                logger.warning("%s: could not mark the release failed: %s", ref, inner)
+            raise
+        _artifact(
+            "table",
+            artifact_key("dataset", name, f"v{built.version}"),
+            json.dumps(_episode_table(built, written, parts)),
+            f"episodes of {ref}",
+        )
+        encoded = sum(bool(e["encoded"]) for e in exported)
+        logger.info(
+            "published %s at %s (%d episodes encoded, %d reused)",
+            ref,
+            uri,
+            encoded,
+            len(exported) - encoded,
+        )
+        return {
+            "outcome": "published",
+            "release": ref,
+            "uri": uri,
+            "encoded": encoded,
+            "episodes": len(exported),
+            "frames": written.frames,
+        }

@@ -1,0 +1,259 @@
+"""WebDataset shards in the shape of upstream's `rd shardify` (upstream study §8.1), seeded and
+reproducible: the same episodes and options give byte-identical tars.
+
+A sample is one anchor frame of one episode with a window of T = past + 1 + future lowdim
+steps, `stride` frames apart, indices clamped to the episode (copy padding); a sample is
+dropped when it would need more padding than `max_padding_left`/`max_padding_right` steps.
+Samples are shuffled with `seed` (no uuid4, no unseeded shuffle) and written
+`samples_per_shard` to a plain tar (`shard-000000.tar`, ...), as the `webdataset` package
+reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
+
+    <key>.<camera>_t<k>.jpg        RGB of the frame at anchor + k, k in `image_offsets`
+    <key>.lowdim.npz               robot__actual__joint_position (T,14),
+                                   robot__desired__joint_position (T,14), past_mask,
+                                   future_mask (T,), capture_time_ns.<camera> (T,)
+    <key>.metadata.json            episode, anchor, window, padding, cameras, length
+    <key>.language_instructions.json   {"original": [instruction]}
+
+Beside the shards: manifest.jsonl ({"shard", "num_sequences"} per line, as upstream),
+stats.json (per lowdim key: mean, std, min, max over every sample and step), and
+processing_metadata.json (the options and counts); manifest.json is written last.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import random
+import shutil
+import tarfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from raiden_platform.conversion import layout
+from raiden_platform.datasets import WRITER_VERSION
+from raiden_platform.datasets.options import ExportOptions
+from raiden_platform.datasets.parts import commit_dir, staging_dir, write_manifest
+from raiden_platform.datasets.processed import ProcessedEpisode
+from raiden_platform.errors import DatasetError
+
+SHARD = "shard-{index:06d}.tar"
+
+
+@dataclass(frozen=True)
+class Sample:
+    episode: int  # position in the episode list
+    anchor: int
+
+
+@dataclass(frozen=True)
+class ShardSet:
+    path: Path
+    shards: int
+    samples: int
+    size_bytes: int
+
+
+def window(
+    anchor: int, length: int, options: ExportOptions
+) -> tuple[npt.NDArray[np.int64], int, int]:
+    """(clamped frame indices, left padding, right padding) of the window around `anchor`."""
+    steps = np.arange(-options.past_steps, options.future_steps + 1) * options.stride + anchor
+    left = int(np.sum(steps < 0))
+    right = int(np.sum(steps >= length))
+    return np.clip(steps, 0, length - 1), left, right
+
+
+def plan_samples(lengths: list[int], options: ExportOptions) -> list[Sample]:
+    samples = [
+        Sample(e, a)
+        for e, n in enumerate(lengths)
+        for a in range(n)
+        if (lambda w: w[1] <= options.max_padding_left and w[2] <= options.max_padding_right)(
+            window(a, n, options)
+        )
+    ]
+    random.Random(options.seed).shuffle(samples)
+    return samples
+
+
+def _member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
+    info = tarfile.TarInfo(name)
+    info.size, info.mtime, info.mode, info.uid, info.gid = len(data), 0, 0o644, 0, 0
+    tar.addfile(info, io.BytesIO(data))
+
+
+def _jpeg(path: Path, quality: int) -> bytes:
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DatasetError(f"{path}: missing or not a readable PNG")
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return bytes(data.tobytes())
+
+
+def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -> dict[str, bytes]:
+    n = episode.frames
+    steps, left, right = window(sample.anchor, n, options)
+    key = f"{episode.episode_id[:8]}_{sample.anchor:06d}"
+    past = np.arange(-options.past_steps, options.future_steps + 1) < 0
+    valid = steps == (
+        np.arange(-options.past_steps, options.future_steps + 1) * options.stride + sample.anchor
+    )
+    arrays: dict[str, Any] = {
+        "robot__actual__joint_position": np.asarray(episode.lowdim[layout.JOINTS_KEY])[
+            steps
+        ].astype(np.float32),
+        "robot__desired__joint_position": np.asarray(episode.lowdim[layout.JOINTS_CMD_KEY])[
+            steps
+        ].astype(np.float32),
+        "past_mask": past & valid,
+        "future_mask": ~past & valid,
+    }
+    for camera in episode.cameras:
+        arrays[f"capture_time_ns.{camera.name}"] = episode.capture_ns[camera.name][steps]
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    out = {f"{key}.lowdim.npz": buffer.getvalue()}
+    for camera in episode.cameras:
+        for offset in options.image_offsets:
+            frame = min(max(sample.anchor + offset, 0), n - 1)
+            out[f"{key}.{camera.name}_t{offset}.jpg"] = _jpeg(
+                episode.rgb_file(camera.name, frame), options.jpeg_quality
+            )
+    metadata = {
+        "episode_id": episode.episode_id,
+        "sample_id": key,
+        "anchor_timestep": sample.anchor,
+        "lowdim_start_timestep": int(steps[0]),
+        "lowdim_end_timestep": int(steps[-1]),
+        "past_padding": left,
+        "future_padding": right,
+        "camera_names": [c.name for c in episode.cameras],
+        "original_episode_length": n,
+        "is_padded": bool(left or right),
+        "stride": options.stride,
+    }
+    out[f"{key}.metadata.json"] = json.dumps(metadata, sort_keys=True).encode()
+    out[f"{key}.language_instructions.json"] = json.dumps(
+        {"original": [episode.instruction]}
+    ).encode()
+    return out
+
+
+def _stats(
+    episodes: list[ProcessedEpisode], samples: list[Sample], options: ExportOptions
+) -> dict[str, Any]:
+    keys = {
+        "robot__actual__joint_position": layout.JOINTS_KEY,
+        "robot__desired__joint_position": layout.JOINTS_CMD_KEY,
+    }
+    out = {}
+    for name, array in keys.items():
+        values = np.concatenate(
+            [
+                np.asarray(episodes[s.episode].lowdim[array])[
+                    window(s.anchor, episodes[s.episode].frames, options)[0]
+                ]
+                for s in samples
+            ]
+        )
+        out[name] = {
+            "mean": values.mean(0).tolist(),
+            "std": values.std(0).tolist(),
+            "min": values.min(0).tolist(),
+            "max": values.max(0).tolist(),
+            "count": len(values),
+        }
+    return out
+
+
+def write_shards(
+    episodes: list[ProcessedEpisode], target: Path, options: ExportOptions, info: dict[str, Any]
+) -> ShardSet:
+    samples = plan_samples([e.frames for e in episodes], options)
+    if not samples:
+        raise DatasetError(
+            "no sample fits the window and padding limits; lower "
+            "future_steps/stride or raise max_padding_right"
+        )
+    staging = staging_dir(target)
+    try:
+        staging.mkdir(parents=True)
+        lines = []
+        for index, start in enumerate(range(0, len(samples), options.samples_per_shard)):
+            chunk = samples[start : start + options.samples_per_shard]
+            name = SHARD.format(index=index)
+            with tarfile.open(staging / name, "w", format=tarfile.USTAR_FORMAT) as tar:
+                for sample in chunk:
+                    for member, data in _sample(episodes[sample.episode], sample, options).items():
+                        _member(tar, member, data)
+            lines.append(
+                json.dumps({"shard": name.removesuffix(".tar"), "num_sequences": len(chunk)})
+            )
+        (staging / "manifest.jsonl").write_text("\n".join(lines) + "\n")
+        (staging / "stats.json").write_text(json.dumps(_stats(episodes, samples, options)))
+        meta = {
+            **info,
+            "writer_version": WRITER_VERSION,
+            "options": options.parameters(),
+            "samples": len(samples),
+            "shards": len(lines),
+            "episodes": [e.episode_id for e in episodes],
+        }
+        (staging / "processing_metadata.json").write_text(json.dumps(meta, indent=1))
+        manifest = write_manifest(
+            staging, **{k: info[k] for k in ("dataset", "version") if k in info}
+        )
+        commit_dir(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    size = sum(int(f["bytes"]) for f in manifest["files"])
+    return ShardSet(target, len(lines), len(samples), size)
+
+
+def read_shard_samples(path: Path) -> dict[str, dict[str, bytes]]:
+    """The samples of one shard by key, as the webdataset package groups members."""
+    samples: dict[str, dict[str, bytes]] = {}
+    with tarfile.open(path) as tar:
+        for member in tar.getmembers():
+            key, _, field = member.name.partition(".")
+            handle = tar.extractfile(member)
+            assert handle is not None
+            samples.setdefault(key, {})[field] = handle.read()
+    return samples
+
+
+def verify_shards(root: Path) -> list[str]:
+    """Problems with a shard set: every shard listed in manifest.jsonl is a readable tar with
+    that many samples, each with its lowdim, metadata and images."""
+    problems = []
+    listed = [
+        json.loads(line)
+        for line in (root / "manifest.jsonl").read_text().splitlines()
+        if line.strip()
+    ]
+    for entry in listed:
+        path = root / f"{entry['shard']}.tar"
+        try:
+            samples = read_shard_samples(path)
+        except (OSError, tarfile.TarError) as exc:
+            problems.append(f"{path.name}: unreadable ({exc})")
+            continue
+        if len(samples) != entry["num_sequences"]:
+            problems.append(
+                f"{path.name}: {len(samples)} samples, manifest.jsonl says {entry['num_sequences']}"
+            )
+        for key, fields in samples.items():
+            if not {"lowdim.npz", "metadata.json"} <= set(fields) or not any(
+                f.endswith(".jpg") for f in fields
+            ):
+                problems.append(f"{path.name}: sample {key} lacks fields ({sorted(fields)})")
+                break
+    return problems
