@@ -95,7 +95,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         return
     sources = {str(e.episode_id): data_dir / e.processed_path for e in plan.episodes}
     try:
-        with Progress(console=stderr) as bars:
+        with Progress(console=stderr, transient=True) as bars:
             overall = bars.add_task(f"{name}@{plan.version}", total=len(plan.episodes))
 
             def one(index: int) -> object:

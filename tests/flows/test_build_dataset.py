@@ -1,0 +1,144 @@
+"""`build-dataset` and `raiden dataset` end to end on fixture episodes processed by the real
+flow: publish, no-op rebuild, append re-encoding only the new episode, verification of the
+stored copy, bad input leaving nothing visible, and a crashed build resumed."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner, Result
+
+from flows import build_dataset as build_module
+from flows import dataset_store
+from flows.build_dataset import build_dataset
+from flows.process_episode import process_episode
+from raiden_platform.cli.app import app
+from raiden_platform.datasets.verify import verify_dataset
+from raiden_platform.db import releases
+from raiden_platform.db.engine import session_scope
+from raiden_platform.errors import DatasetError, StorageError, UserError
+from raiden_platform.storage import LocalObjectStore
+from raiden_platform.storage.configured import LOCAL_STORE_DIR
+from tests.flows.conftest import Processing, latest_artifact
+
+runner = CliRunner()
+pytestmark = pytest.mark.slow
+
+
+def run(*args: str) -> Result:
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def _store(processing: Processing) -> LocalObjectStore:
+    return LocalObjectStore(processing.data_dir / LOCAL_STORE_DIR)
+
+
+def _release(processing: Processing, name: str, version: int) -> releases.DatasetRelease:
+    with session_scope(processing.sessions) as session:
+        release = releases.get_release(session, name, version)
+        session.expunge(release)
+        return release
+
+
+# One backend: the SQL is tested on both in tests/datasets; these runs cost ~10-30 s each.
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
+def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
+    first_two, last = processing.episodes[:2], processing.episodes[2]
+    for episode_id in first_two:
+        assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    created = run("dataset", "create", "picks", "--task", "pick_cube", "--vcodec", "h264",
+                  "--crf", "23")  # fmt: skip
+    assert created.exit_code == 0 and "2 uploaded episode(s) match now" in created.stdout
+    result = build_dataset("picks")
+    assert result["outcome"] == "published" and result["encoded"] == 2, result
+    v1 = _release(processing, "picks", 1)
+    assert v1.state == "published" and v1.episode_count == 2 and v1.frame_count > 40
+    store = _store(processing)
+    prefix = dataset_store.release_prefix("raiden", "picks", 1)
+    assert store.exists(f"{prefix}/manifest.json") and v1.uri == store.uri(prefix)
+    stored = dataset_store.fetch(store, prefix, processing.data_dir / "fetched")
+    assert verify_dataset(stored).passed
+    verdict = latest_artifact("dataset-verify-picks-v1")
+    assert verdict is not None and all(row["passed"] for row in json.loads(str(verdict.data)))
+    table = latest_artifact("dataset-picks-v1")
+    assert table is not None and len(json.loads(str(table.data))) == 2
+    # Unchanged: nothing to do, in well under 2 s, before Prefect is even started.
+    started = time.perf_counter()
+    again = run("dataset", "build", "picks")
+    assert again.exit_code == 0 and "picks@1 is up to date" in again.stdout, again.output
+    assert time.perf_counter() - started < 2.0
+    # A new uploaded episode: version 2, and only that episode is encoded.
+    assert process_episode(str(last))["outcome"] == "uploaded"
+    grown = build_dataset("picks")
+    assert (grown["release"], grown["encoded"], grown["episodes"]) == ("picks@2", 1, 3)
+    diff = run("dataset", "diff", "picks@1", "picks@2")
+    assert diff.exit_code == 0 and "added" in diff.stdout and "pick_cube/0002" in diff.stdout
+    shown = run("dataset", "show", "picks@2")
+    assert shown.exit_code == 0 and "published" in shown.stdout and "pick_cube/0000" in shown.stdout
+    listed = run("dataset", "list")
+    assert listed.exit_code == 0 and "picks" in listed.stdout
+    checked = run("dataset", "verify", str(_release(processing, "picks", 2).uri))
+    assert checked.exit_code == 0, checked.output
+    assert "depth_round_trip" in checked.stdout and "passes" in checked.stdout
+    # WebDataset from the same selection, built here without Prefect.
+    shards = run("dataset", "build", "picks", "--format", "webdataset", "--local",
+                 str(processing.data_dir / "out"))  # fmt: skip
+    assert shards.exit_code == 0, shards.output
+    assert list((processing.data_dir / "out/picks/v3").glob("shard-*.tar"))
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
+def test_bad_input_and_a_crash_leave_nothing_visible(
+    processing: Processing, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for episode_id in processing.episodes[:2]:
+        assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    assert (
+        run("dataset", "create", "none", "--task", "pick_cube", "--rig", "elsewhere").exit_code == 0
+    )
+    nothing = run("dataset", "build", "none")
+    assert nothing.exit_code == 2
+    assert "no uploaded episode matches its selection" in nothing.stderr
+    with pytest.raises(UserError):
+        build_dataset("none")
+    assert (
+        run("dataset", "create", "picks", "--task", "pick_cube", "--vcodec", "h264").exit_code == 0
+    )
+    # The store refuses the release upload once: the build fails, the release is failed and
+    # unpublished, and nothing of it is listed in the store.
+    real_upload = dataset_store.upload
+
+    def flaky(store: LocalObjectStore, root: Path, key_prefix: str) -> object:
+        if "/_parts/" not in key_prefix:
+            raise StorageError("the store is away", key=key_prefix)
+        return real_upload(store, root, key_prefix)
+
+    monkeypatch.setattr(build_module.keys, "upload", flaky)
+    with pytest.raises(StorageError):
+        build_dataset("picks")
+    failed = _release(processing, "picks", 1)
+    assert failed.state == "failed" and "store is away" in (failed.error or "")
+    prefix = dataset_store.release_prefix("raiden", "picks", 1)
+    assert not _store(processing).exists(f"{prefix}/manifest.json")
+    monkeypatch.setattr(build_module.keys, "upload", real_upload)
+    resumed = build_dataset("picks")  # same content: the same version, parts reused
+    assert (resumed["release"], resumed["encoded"]) == ("picks@1", 0), resumed
+    assert _release(processing, "picks", 1).state == "published"
+    # A processed file that no longer matches its manifest: a one-line error, no release.
+    episode = processing.episode(processing.episodes[0])
+    assert episode.processed_path is not None
+    png = processing.data_dir / episode.processed_path / "rgb/scene/000001.png"
+    png.write_bytes(png.read_bytes()[:-1] + b"x")
+    assert run("dataset", "create", "other", "--task", "pick_cube", "--crf", "20").exit_code == 0
+    broken = run("dataset", "build", "other", "--local", str(processing.data_dir / "out"))
+    assert broken.exit_code == 2 and "fails its manifest" in broken.stderr, broken.output
+    errors = [line for line in broken.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in broken.stderr
+    assert not (processing.data_dir / "out/other/v1").exists()
+    with session_scope(processing.sessions) as session:
+        assert releases.get_release(session, "other", 1).state == "failed"
+    with pytest.raises(DatasetError, match="fails its manifest"):
+        build_dataset("other")
