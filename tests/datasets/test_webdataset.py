@@ -1,0 +1,75 @@
+"""WebDataset shards: rd shardify's window, stride and shard size; seeded and byte-identical
+on a rerun; read back by the `webdataset` package itself."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import webdataset as wds
+
+from raiden_platform.datasets.options import ExportOptions
+from raiden_platform.datasets.processed import load_processed
+from raiden_platform.datasets.webdataset import plan_samples, verify_shards, window, write_shards
+from raiden_platform.errors import DatasetError
+from tests.datasets.conftest import ProcessedSet
+
+
+def test_window_clamps_and_pads() -> None:
+    options = ExportOptions(format="webdataset", past_steps=1, future_steps=3, stride=3)
+    steps, left, right = window(1, 10, options)
+    assert steps.tolist() == [0, 1, 4, 7, 9] and (left, right) == (1, 1)
+    assert window(5, 10, options)[0].tolist() == [2, 5, 8, 9, 9]
+    tight = options.model_copy(
+        update={"future_steps": 2, "max_padding_left": 0, "max_padding_right": 0}
+    )
+    kept = {s.anchor for s in plan_samples([10], tight)}
+    assert kept == {3}  # the only anchor whose whole window is inside 0..9
+    assert plan_samples([10, 7], options) == plan_samples([10, 7], options)  # seeded
+    other = options.model_copy(update={"seed": 1})
+    assert plan_samples([10, 7], options) != plan_samples([10, 7], other)
+
+
+# The webdataset package leaves its shard files for the garbage collector to close.
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_shards_are_reproducible_and_readable(processed_set: ProcessedSet, tmp_path: Path) -> None:
+    episodes = [load_processed(p) for p in processed_set.processed]
+    options = ExportOptions(format="webdataset", samples_per_shard=16, future_steps=5)
+    digests = []
+    for run in ("a", "b"):
+        written = write_shards(episodes, tmp_path / run, options, {"dataset": "x", "version": 1})
+        digests.append({p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+                        for p in sorted((tmp_path / run).glob("shard-*.tar"))})  # fmt: skip
+    assert digests[0] == digests[1] and len(digests[0]) == written.shards > 1
+    assert verify_shards(tmp_path / "a") == []
+    lines = (tmp_path / "a/manifest.jsonl").read_text().splitlines()
+    counts = [json.loads(line)["num_sequences"] for line in lines]
+    assert counts[:-1] == [16] * (len(counts) - 1) and sum(counts) == written.samples
+    urls = [str(p) for p in sorted((tmp_path / "a").glob("shard-*.tar"))]
+    seen = 0
+    for sample in wds.WebDataset(urls, shardshuffle=False).decode():
+        seen += 1
+        lowdim, meta = sample["lowdim.npz"], sample["metadata.json"]
+        assert lowdim["robot__actual__joint_position"].shape == (1 + 1 + 5, 14)
+        image = cv2.imdecode(np.frombuffer(sample["scene_t0.jpg"], np.uint8), cv2.IMREAD_COLOR)
+        assert image.shape == (120, 160, 3)
+        source = next(e for e in episodes if e.episode_id == meta["episode_id"])
+        expected = source.lowdim["joints"][window(meta["anchor_timestep"], source.frames,
+                                                  options)[0]]  # fmt: skip
+        assert np.allclose(lowdim["robot__actual__joint_position"], expected.astype(np.float32))
+    assert seen == written.samples
+    (tmp_path / "a" / lines[0].split('"')[3]).with_suffix(".tar").write_bytes(b"broken")
+    assert verify_shards(tmp_path / "a")
+
+
+def test_no_sample_fits(processed_set: ProcessedSet, tmp_path: Path) -> None:
+    episode = load_processed(processed_set.processed[0])
+    options = ExportOptions(format="webdataset", future_steps=100, max_padding_right=0)
+    with pytest.raises(DatasetError, match="no sample fits"):
+        write_shards([episode], tmp_path / "x", options, {})
+    assert not (tmp_path / "x").exists()
