@@ -4,7 +4,9 @@ the independent writer made."""
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import io
 import json
 import shutil
 from pathlib import Path
@@ -25,6 +27,7 @@ from raiden_platform.datasets.verify_media import check_against_processed
 from raiden_platform.datasets.video import codes_to_mm, depth_codes
 from raiden_platform.errors import DatasetError
 from raiden_platform.recording.episode_writer import build_manifest
+from tests.conversion.test_readme_example import _example
 from tests.datasets.conftest import ProcessedSet
 from tests.datasets.lerobot_fixture import FixtureOptions, read_episode, write_fixture
 
@@ -170,3 +173,16 @@ def test_bad_input_leaves_nothing(
     with pytest.raises(DatasetError, match="no space left"):
         export_episode(episode, tmp_path / "parts/p", ExportOptions(vcodec="h264", crf=23), "k")
     assert not (tmp_path / "parts").exists() or not any((tmp_path / "parts").iterdir())
+
+
+def test_the_docs_example_reads_a_release(
+    processed_set: ProcessedSet, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root = _release(processed_set.processed[:1], tmp_path, ExportOptions(vcodec="h264"))
+    (tmp_path / "out/picks").mkdir(parents=True)
+    root.rename(tmp_path / "out/picks/v1")
+    monkeypatch.chdir(tmp_path)
+    output = io.StringIO()
+    with contextlib.redirect_stdout(output):
+        exec(compile(_example("load-release"), "docs/datasets.md", "exec"), {})
+    assert output.getvalue().split() == ["30", "1", "True", "True"]
