@@ -227,7 +227,10 @@ def _processed_dirs(cli: CliState, root: Path) -> dict[str, Path] | None:
             }
     except UserError:
         return None
-    return {i: cli.settings.data_dir / p for i, p in rows.items() if p}
+    found = {i: cli.settings.data_dir / p for i, p in rows.items() if p}
+    if set(found) != set(ids) or not all((p / "manifest.json").is_file() for p in found.values()):
+        return None  # not every episode's processed files are here
+    return found
 
 
 def verify(cli: CliState, where: str, min_psnr: float) -> bool:

@@ -235,5 +235,6 @@ def decoded_pts(path: Path) -> tuple[list[float], Fraction]:
     """The presentation time (seconds) of every frame the file decodes to, in order."""
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
+        stream.thread_type = "AUTO"  # frame and slice threads: decoding is most of the check
         base = Fraction(stream.time_base or 1)
         return [float(f.pts * base) for f in container.decode(stream) if f.pts is not None], base

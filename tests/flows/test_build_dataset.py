@@ -72,8 +72,9 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     assert time.perf_counter() - started < 2.0
     # A new uploaded episode: version 2, and only that episode is encoded.
     assert process_episode(str(last))["outcome"] == "uploaded"
-    grown = build_dataset("picks")
-    assert (grown["release"], grown["encoded"], grown["episodes"]) == ("picks@2", 1, 3)
+    grown = run("dataset", "build", "picks")  # the flow, run by the command
+    assert grown.exit_code == 0, grown.output
+    assert "picks@2 published" in grown.stdout and "1 of 3 episodes encoded" in grown.stdout
     diff = run("dataset", "diff", "picks@1", "picks@2")
     assert diff.exit_code == 0 and "added" in diff.stdout and "pick_cube/0002" in diff.stdout
     shown = run("dataset", "show", "picks@2")

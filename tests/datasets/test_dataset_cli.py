@@ -1,0 +1,88 @@
+"""`raiden dataset` on a database alone: creating, listing, showing, comparing, and its
+mistakes as one line and exit 2 (the builds run in tests/flows/test_build_dataset.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from sqlalchemy.orm import Session, sessionmaker
+from typer.testing import CliRunner, Result
+
+from raiden_platform.cli.app import app
+from raiden_platform.db import releases
+from raiden_platform.db.engine import session_scope
+from tests.datasets.db_rows import add_uploaded
+from tests.fixtures.rows import seed_catalog
+
+runner = CliRunner()
+
+
+def run(*args: str) -> Result:
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def _one_line_error(result: Result, fragment: str) -> None:
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], lines
+
+
+@pytest.fixture
+def cli_db(
+    db_url: str, sessions: sessionmaker[Session], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> sessionmaker[Session]:
+    monkeypatch.setenv("RAIDEN_DATABASE_URL", db_url)
+    monkeypatch.setenv("RAIDEN_DATA_DIR", str(tmp_path / "data"))
+    with session_scope(sessions) as session:
+        seed_catalog(session)
+        for index in range(3):
+            add_uploaded(session, index, f"{index:064x}")
+    return sessions
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
+def test_create_list_show_diff(cli_db: sessionmaker[Session]) -> None:
+    made = run("dataset", "create", "picks", "-t", "pick_cube", "--exclude", "pick_cube/2",
+               "--description", "first picks")  # fmt: skip
+    assert made.exit_code == 0 and "2 uploaded episode(s) match now" in made.stdout, made.output
+    with session_scope(cli_db) as session:
+        plan = releases.plan_release(session, "picks", "lerobot", {}, "1")
+        rows = [releases.EpisodeRows(0, 0, 30, 30), releases.EpisodeRows(1, 30, 61, 31)]
+        releases.publish_release(session, plan.release_id, uri="file:///r/1",
+                                 manifest_sha256="0" * 64, rows=rows, size_bytes=10,
+                                 max_time_error_ns=20_000, filled_rows=1)  # fmt: skip
+        second = releases.plan_release(session, "picks", "lerobot", {"crf": 20}, "1")
+        releases.fail_release(session, second.release_id, "disk full")
+    listed = run("dataset", "list")
+    assert listed.exit_code == 0 and "picks" in listed.stdout and "failed" in listed.stdout
+    shown = run("dataset", "show", "picks")
+    assert "v1" in shown.stdout and "published" in shown.stdout and "disk full" in shown.stdout
+    one = run("dataset", "show", "picks@1")
+    assert "61 frames" in one.stdout and "0.020 ms" in one.stdout and "30-61" in one.stdout
+    same = run("dataset", "diff", "picks@1", "picks@2")
+    assert same.exit_code == 0 and "the same episodes and conversions" in same.stdout
+    assert '"version": 1' in run("dataset", "show", "picks", "--json").stdout
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
+def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) -> None:
+    _one_line_error(run("dataset", "show", "nope"), "unknown dataset 'nope'")
+    _one_line_error(run("dataset", "create", "x", "-t", "nope"), "unknown task 'nope'")
+    _one_line_error(run("dataset", "create", "bad name", "-t", "pick_cube"), "invalid dataset")
+    _one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--since", "soon"),
+                    "--since 'soon'")  # fmt: skip
+    _one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--depth-max", "scene"),
+                    "CAMERA=METRES")  # fmt: skip
+    assert run("dataset", "create", "x", "-t", "pick_cube").exit_code == 0
+    _one_line_error(run("dataset", "create", "x", "-t", "pick_cube"), "already exists")
+    _one_line_error(run("dataset", "diff", "x@1", "y@2"), "two releases of one dataset")
+    _one_line_error(run("dataset", "show", "x@3"), "unknown release 'x@3'")
+    # The rows are there, the processed files are not: one line, nothing published.
+    _one_line_error(run("dataset", "build", "x", "--local", str(tmp_path / "out")),
+                    "not a complete processed episode")  # fmt: skip
+    _one_line_error(run("dataset", "verify", str(tmp_path / "nowhere")), "no such directory")
+    _one_line_error(run("dataset", "verify", str(tmp_path)), "not a LeRobot dataset")
+    with session_scope(cli_db) as session:
+        assert releases.get_release(session, "x", 1).state == "failed"
+    assert not (tmp_path / "out" / "x" / "v1").exists()
