@@ -13,18 +13,16 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import uuid
 from pathlib import Path
 from typing import Any
 
 from prefect import flow, get_run_logger, task
-from prefect.client.orchestration import get_client
-from prefect.client.schemas.actions import ArtifactCreate
-from prefect.runtime import flow_run, task_run
+from prefect.runtime import flow_run
 from prefect.task_runners import ThreadPoolTaskRunner
 from sqlalchemy.orm import Session, sessionmaker
 
 from flows import dataset_store as keys
+from flows.artifacts import _create as _artifact  # the house's client-closing writer
 from flows.context import FlowContext, flow_context
 from flows.progress import progress
 from raiden_platform.datasets import WRITER_VERSION
@@ -48,20 +46,6 @@ BUILD_DIR = "datasets"  # under the data dir: parts/ (a cache) and the releases 
 
 def artifact_key(*parts: str) -> str:
     return re.sub(r"[^a-z0-9-]+", "-", "-".join(parts).lower()).strip("-")
-
-
-def _artifact(kind: str, key: str, data: str, description: str) -> None:
-    run_id, task_id = flow_run.get_id(), task_run.get_id()
-    artifact = ArtifactCreate(
-        type=kind,
-        key=key,
-        data=data,
-        description=description,
-        flow_run_id=uuid.UUID(run_id) if run_id else None,
-        task_run_id=uuid.UUID(task_id) if task_id else None,
-    )
-    with get_client(sync_client=True) as client:
-        client.create_artifact(artifact=artifact)
 
 
 def options_of(sessions: sessionmaker[Session], name: str, fmt: str | None = None) -> ExportOptions:
@@ -240,24 +224,23 @@ def shards(
     return written
 
 
+def _publish(ctx: FlowContext, built: releases.ReleasePlan, target: Path, uri: str,
+             rows: list[releases.EpisodeRows], size_bytes: int, max_error: int | None,
+             filled: int | None, frames: int | None = None) -> None:  # fmt: skip
+    with session_scope(ctx.sessions) as session:
+        releases.publish_release(session, built.release_id, uri=uri,
+                                 manifest_sha256=manifest_sha256(target), rows=rows,
+                                 size_bytes=size_bytes, max_time_error_ns=max_error,
+                                 filled_rows=filled, frame_count=frames,
+                                 flow_run_id=str(flow_run.id) if flow_run.id else None)  # fmt: skip
+
+
 def _build_shards(
     ctx: FlowContext, built: releases.ReleasePlan, options: ExportOptions, target: Path, name: str
 ) -> dict[str, Any]:
     written = shards(ctx, built, options, target, name=name, version=built.version)
     uri = upload(ctx, target, name=name, version=built.version)
-    with session_scope(ctx.sessions) as session:
-        releases.publish_release(
-            session,
-            built.release_id,
-            uri=uri,
-            manifest_sha256=manifest_sha256(target),
-            rows=[],
-            size_bytes=written.size_bytes,
-            max_time_error_ns=None,
-            filled_rows=None,
-            flow_run_id=str(flow_run.id) if flow_run.id else None,
-            frame_count=written.samples,
-        )
+    _publish(ctx, built, target, uri, [], written.size_bytes, None, None, written.samples)
     return {
         "outcome": "published",
         "release": f"{name}@{built.version}",
@@ -329,18 +312,8 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
                 releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
                 for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))
             ]
-            with session_scope(ctx.sessions) as session:
-                releases.publish_release(
-                    session,
-                    built.release_id,
-                    uri=uri,
-                    manifest_sha256=manifest_sha256(target),
-                    rows=rows,
-                    size_bytes=written.size_bytes,
-                    max_time_error_ns=written.max_time_error_ns,
-                    filled_rows=written.filled_rows,
-                    flow_run_id=str(flow_run.id) if flow_run.id else None,
-                )
+            _publish(ctx, built, target, uri, rows, written.size_bytes,
+                     written.max_time_error_ns, written.filled_rows)  # fmt: skip
         except BaseException as exc:
             shutil.rmtree(target, ignore_errors=True)
             try:

@@ -8,7 +8,9 @@ import json
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 from raiden_platform.cli.output import info, stdout, table
@@ -71,6 +73,30 @@ def build(cli: CliState, name: str, fmt: str | None, local: Path | None) -> None
     )
 
 
+@contextmanager
+def _failing_unpublished(cli: CliState, plan: releases.ReleasePlan, target: Path) -> Iterator[None]:
+    """On any error: no release directory left, the release marked failed with the reason."""
+    try:
+        yield
+    except BaseException as exc:
+        shutil.rmtree(target, ignore_errors=True)
+        with session_scope(cli.sessions()) as session:
+            releases.fail_release(session, plan.release_id, str(exc) or repr(exc))
+        raise
+
+
+def _publish_local(cli: CliState, plan: releases.ReleasePlan, target: Path,
+                   rows: list[releases.EpisodeRows], size_bytes: int, max_error: int | None,
+                   filled: int | None, frames: int | None = None) -> None:  # fmt: skip
+    from raiden_platform.datasets.parts import manifest_sha256
+
+    with session_scope(cli.sessions()) as session:
+        releases.publish_release(session, plan.release_id, uri=target.as_uri(),
+                                 manifest_sha256=manifest_sha256(target), rows=rows,
+                                 size_bytes=size_bytes, max_time_error_ns=max_error,
+                                 filled_rows=filled, frame_count=frames)  # fmt: skip
+
+
 def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -> None:
     """The same steps as the flow, here: parts in DATA/datasets/parts, the release in
     ROOT/NAME/vN, published in SQL with its file:// URI once verified."""
@@ -79,7 +105,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
     from raiden_platform.cli.output import stderr
     from raiden_platform.datasets.lerobot_episode import export_episode
     from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
-    from raiden_platform.datasets.parts import load_part, manifest_sha256
+    from raiden_platform.datasets.parts import load_part
     from raiden_platform.datasets.processed import load_processed
     from raiden_platform.datasets.verify import verify_dataset
     from raiden_platform.datasets.verify_media import check_against_processed
@@ -94,7 +120,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         _build_shards_local(cli, plan, options, target)
         return
     sources = {str(e.episode_id): data_dir / e.processed_path for e in plan.episodes}
-    try:
+    with _failing_unpublished(cli, plan, target):
         with Progress(console=stderr, transient=True) as bars:
             overall = bars.add_task(f"{name}@{plan.version}", total=len(plan.episodes))
 
@@ -138,22 +164,8 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
             releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))  # type: ignore[attr-defined]
             for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))
         ]
-        with session_scope(cli.sessions()) as session:
-            releases.publish_release(
-                session,
-                plan.release_id,
-                uri=target.as_uri(),
-                manifest_sha256=manifest_sha256(target),
-                rows=rows,
-                size_bytes=written.size_bytes,
-                max_time_error_ns=written.max_time_error_ns,
-                filled_rows=written.filled_rows,
-            )
-    except BaseException as exc:
-        shutil.rmtree(target, ignore_errors=True)
-        with session_scope(cli.sessions()) as session:
-            releases.fail_release(session, plan.release_id, str(exc) or repr(exc))
-        raise
+        _publish_local(cli, plan, target, rows, written.size_bytes,
+                       written.max_time_error_ns, written.filled_rows)  # fmt: skip
     info(
         f"{name}@{plan.version} published at {target} ({written.episodes} episodes, "
         f"{written.frames} frames, {written.size_bytes / 1e6:.1f} MB)"
@@ -163,12 +175,11 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
 def _build_shards_local(
     cli: CliState, plan: releases.ReleasePlan, options: ExportOptions, target: Path
 ) -> None:
-    from raiden_platform.datasets.parts import manifest_sha256
     from raiden_platform.datasets.processed import load_processed
     from raiden_platform.datasets.webdataset import verify_shards, write_shards
 
     ref = f"{plan.dataset}@{plan.version}"
-    try:
+    with _failing_unpublished(cli, plan, target):
         episodes = [load_processed(cli.settings.data_dir / e.processed_path) for e in plan.episodes]
         written = write_shards(
             episodes,
@@ -179,23 +190,7 @@ def _build_shards_local(
         problems = verify_shards(target)
         if problems:
             raise DatasetError(f"{ref} failed verification: {problems[0]}")
-        with session_scope(cli.sessions()) as session:
-            releases.publish_release(
-                session,
-                plan.release_id,
-                uri=target.as_uri(),
-                manifest_sha256=manifest_sha256(target),
-                rows=[],
-                size_bytes=written.size_bytes,
-                max_time_error_ns=None,
-                filled_rows=None,
-                frame_count=written.samples,
-            )
-    except BaseException as exc:
-        shutil.rmtree(target, ignore_errors=True)
-        with session_scope(cli.sessions()) as session:
-            releases.fail_release(session, plan.release_id, str(exc) or repr(exc))
-        raise
+        _publish_local(cli, plan, target, [], written.size_bytes, None, None, written.samples)
     info(f"{ref} published at {target} ({written.samples} samples in {written.shards} shards)")
 
 

@@ -4,9 +4,7 @@ stats. The part appears whole (staged, then renamed) or not at all."""
 
 from __future__ import annotations
 
-import errno
 import json
-import shutil
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -26,9 +24,8 @@ from raiden_platform.datasets.parts import (
     PART_FILE,
     VIDEOS_DIR,
     EpisodePart,
-    commit_dir,
     load_part,
-    staging_dir,
+    staged,
     write_manifest,
 )
 from raiden_platform.datasets.processed import ProcessedEpisode
@@ -177,7 +174,6 @@ def export_episode(
     }
     table, values = _table(episode, timeline, fps, rows_of)
     streams = features.video_streams(episode, options)
-    staging = staging_dir(part_dir)
     total, done = timeline.length * len(streams), [0]
 
     def tick() -> None:
@@ -185,8 +181,7 @@ def export_episode(
         if progress is not None and done[0] % 10 == 0:
             progress(done[0], total)
 
-    try:
-        staging.mkdir(parents=True)
+    with staged(part_dir) as staging:
         pq.write_table(table, staging / DATA_FILE, compression="snappy")
         jobs = [
             _VideoJob(episode, key, camera, is_depth, rows_of[camera], options)
@@ -226,18 +221,6 @@ def export_episode(
         }
         (staging / PART_FILE).write_text(json.dumps(meta, indent=1))
         write_manifest(staging, export_key=export_key)
-        commit_dir(staging, part_dir)
-    except OSError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        if exc.errno == errno.ENOSPC:
-            raise DatasetError(
-                f"no space left on the device writing {part_dir}; free some and build again "
-                "(finished episodes are kept)"
-            ) from None
-        raise
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     if progress is not None:
         progress(total, total)
     part = load_part(part_dir)

@@ -6,9 +6,7 @@ and renamed, so the directory is whole or absent."""
 
 from __future__ import annotations
 
-import errno
 import json
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,8 +22,7 @@ from raiden_platform.datasets.features import RELEASE_COLUMNS
 from raiden_platform.datasets.parts import (
     DATA_FILE,
     EpisodePart,
-    commit_dir,
-    staging_dir,
+    staged,
     write_manifest,
 )
 from raiden_platform.datasets.video import concatenate
@@ -214,9 +211,7 @@ def write_release(
     video_keys = [k for k, v in features.items() if v["dtype"] == "video"]
     tasks = list(dict.fromkeys(part.task for part in parts))
     task_index = {task: i for i, task in enumerate(tasks)}
-    staging = staging_dir(target)
-    try:
-        staging.mkdir(parents=True)
+    with staged(target) as staging:
         episode_rows: list[dict[str, Any]] = [
             {"episode_index": p, "tasks": [part.task], "length": part.length}
             for p, part in enumerate(parts)
@@ -279,17 +274,6 @@ def write_release(
         manifest = write_manifest(
             staging, dataset=info.dataset, version=info.version, content_key=info.content_key
         )
-        commit_dir(staging, target)
-    except OSError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        if exc.errno == errno.ENOSPC:
-            raise DatasetError(
-                f"no space left on the device writing {target}; free some and build again"
-            ) from None
-        raise
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     rows = [(int(r["dataset_from_index"]), int(r["dataset_to_index"])) for r in episode_rows]
     size = sum(int(f["bytes"]) for f in manifest["files"])
     return WrittenRelease(target, len(parts), frames, rows, max_error, filled, size)

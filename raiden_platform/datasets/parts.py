@@ -10,10 +10,13 @@ release is written from parts without decoding or encoding a frame (`lerobot_rel
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import shutil
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -92,6 +95,28 @@ def commit_dir(staging: Path, target: Path) -> None:
         shutil.rmtree(target)
     staging.rename(target)
     fsync_dir(target.parent)
+
+
+@contextmanager
+def staged(target: Path) -> Iterator[Path]:
+    """A staging dir beside `target`, renamed to `target` when the block succeeds and removed
+    when it fails, so `target` is whole or absent. A full disk is one DatasetError."""
+    staging = staging_dir(target)
+    try:
+        staging.mkdir(parents=True)
+        yield staging
+        commit_dir(staging, target)
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        if exc.errno == errno.ENOSPC:
+            raise DatasetError(
+                f"no space left on the device writing {target}; free some and build again "
+                "(episodes already exported are kept)"
+            ) from None
+        raise
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
 
 
 def load_part(path: Path) -> EpisodePart | None:

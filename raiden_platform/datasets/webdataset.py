@@ -25,7 +25,6 @@ from __future__ import annotations
 import io
 import json
 import random
-import shutil
 import tarfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +37,7 @@ import numpy.typing as npt
 from raiden_platform.conversion import layout
 from raiden_platform.datasets import WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions
-from raiden_platform.datasets.parts import commit_dir, staging_dir, write_manifest
+from raiden_platform.datasets.parts import staged, write_manifest
 from raiden_platform.datasets.processed import ProcessedEpisode
 from raiden_platform.errors import DatasetError
 
@@ -182,9 +181,7 @@ def write_shards(
             "no sample fits the window and padding limits; lower "
             "future_steps/stride or raise max_padding_right"
         )
-    staging = staging_dir(target)
-    try:
-        staging.mkdir(parents=True)
+    with staged(target) as staging:
         lines = []
         for index, start in enumerate(range(0, len(samples), options.samples_per_shard)):
             chunk = samples[start : start + options.samples_per_shard]
@@ -210,10 +207,6 @@ def write_shards(
         manifest = write_manifest(
             staging, **{k: info[k] for k in ("dataset", "version") if k in info}
         )
-        commit_dir(staging, target)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     size = sum(int(f["bytes"]) for f in manifest["files"])
     return ShardSet(target, len(lines), len(samples), size)
 

@@ -115,7 +115,8 @@ def test_files_roll_over_by_size(
     assert report.passed, [(c.name, c.detail) for c in report.failed()]
     tables = [pq.read_table(p) for p in sorted((root / "meta/episodes").glob("*/*.parquet"))]
     assert len(tables) > 1 and sum(t.num_rows for t in tables) == len(sources)
-    assert read_episode(root, 4)["videos"]["observation.images.scene"].shape[0] >= 29
+    fifth = read_episode(root, 4)
+    assert fifth["videos"]["observation.images.scene"].shape[0] == len(fifth["rows"]) > 10
 
 
 def test_depth_zero_survives(processed_set: ProcessedSet, tmp_path: Path) -> None:
