@@ -128,6 +128,11 @@ def test_bad_input_and_a_crash_leave_nothing_visible(
     resumed = build_dataset("picks")  # same content: the same version, parts reused
     assert (resumed["release"], resumed["encoded"]) == ("picks@1", 0), resumed
     assert _release(processing, "picks", 1).state == "published"
+    shards = build_dataset("picks", fmt="webdataset")  # another format: another release
+    assert (shards["outcome"], shards["release"]) == ("published", "picks@2"), shards
+    stored = dataset_store.release_prefix("raiden", "picks", 2)
+    assert _store(processing).exists(f"{stored}/manifest.jsonl")
+    assert _release(processing, "picks", 2).frame_count == shards["frames"] > 0
     # A processed file that no longer matches its manifest: a one-line error, no release.
     episode = processing.episode(processing.episodes[0])
     assert episode.processed_path is not None
