@@ -4,16 +4,28 @@ mistakes as one line and exit 2 (the builds run in tests/flows/test_build_datase
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 from typer.testing import CliRunner, Result
 
+from flows import dataset_store
 from raiden_platform.cli.app import app
+from raiden_platform.datasets.lerobot_episode import export_episode
+from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
+from raiden_platform.datasets.options import ExportOptions
+from raiden_platform.datasets.processed import load_processed
 from raiden_platform.db import releases
 from raiden_platform.db.engine import session_scope
+from raiden_platform.storage.s3 import S3ObjectStore
+from tests.datasets.conftest import ProcessedSet
 from tests.datasets.db_rows import add_uploaded
 from tests.fixtures.rows import seed_catalog
+from tests.fixtures.s3 import ACCESS_KEY_ID, SECRET_ACCESS_KEY
+
+if TYPE_CHECKING:
+    from mypy_boto3_s3 import S3Client
 
 runner = CliRunner()
 
@@ -86,3 +98,30 @@ def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) ->
     with session_scope(cli_db) as session:
         assert releases.get_release(session, "x", 1).state == "failed"
     assert not (tmp_path / "out" / "x" / "v1").exists()
+
+
+def test_verify_a_release_in_s3(
+    processed_set: ProcessedSet,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    s3_client: S3Client,
+    s3_endpoint: str,
+    bucket: str,
+) -> None:
+    part = export_episode(load_processed(processed_set.processed[0]), tmp_path / "part",
+                          ExportOptions(vcodec="h264", crf=23), "k")  # fmt: skip
+    release = tmp_path / "release"
+    write_release([part], release, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
+    prefix = dataset_store.release_prefix("raiden", "picks", 1)
+    dataset_store.upload(S3ObjectStore(s3_client, bucket), release, prefix)
+    monkeypatch.setenv("RAIDEN_S3_ENDPOINT_URL", s3_endpoint)
+    monkeypatch.setenv("AWS_ACCESS_KEY_ID", ACCESS_KEY_ID)
+    monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", SECRET_ACCESS_KEY)
+    monkeypatch.setenv("AWS_DEFAULT_REGION", "us-east-1")
+    monkeypatch.setenv("RAIDEN_DATA_DIR", str(tmp_path / "data"))
+    checked = run("dataset", "verify", f"s3://{bucket}/{prefix}")
+    assert checked.exit_code == 0, checked.output
+    assert "video_frames" in checked.stdout and "passes" in checked.stdout
+    s3_client.delete_object(Bucket=bucket, Key=f"{prefix}/data/chunk-000/file-000.parquet")
+    fails = run("dataset", "verify", f"s3://{bucket}/{prefix}")
+    assert fails.exit_code != 0 and "Traceback" not in fails.output
