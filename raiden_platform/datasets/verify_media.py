@@ -36,17 +36,24 @@ def psnr(a: npt.NDArray[np.uint8], b: npt.NDArray[np.uint8]) -> float:
 
 
 def _frames(path: Path, begin: float, rows: set[int], fps: int, depth: bool) -> dict[int, Any]:
-    """Decoded frames of one episode in a (shared) file, by row."""
+    """Decoded frames of one episode in a (shared) file, by row: from the key frame at or
+    before the episode's start to its last wanted row, not the whole file."""
     out: dict[int, Any] = {}
+    last = begin + max(rows, default=0) / fps
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
         base = float(stream.time_base or 1)
+        container.seek(max(0, int(begin / base) - 1), stream=stream, backward=True)
         for frame in container.decode(stream):
             if frame.pts is None:
                 continue
-            row = round((frame.pts * base - begin) * fps)
-            if row in rows and abs(frame.pts * base - begin - row / fps) <= TOLERANCE_S:
+            at = frame.pts * base
+            row = round((at - begin) * fps)
+            if row in rows and abs(at - begin - row / fps) <= TOLERANCE_S:
                 out[row] = frame.to_ndarray(format="gray12le" if depth else "rgb24")
+            if at > last + TOLERANCE_S:
+                break
     return out
 
 
@@ -66,17 +73,18 @@ def check_against_processed(
     depth_problems: list[str] = []
     rgb_problems: list[str] = []
     worst_psnr, pixels, clipped = float("inf"), 0, 0
+    tables: dict[str, Any] = {}
     for meta, episode in zip(raiden["episodes"], episodes, strict=True):
         source = processed_dir(str(meta["episode_id"]))
         if source is None:
             depth_problems.append(f"episode {meta['episode_id']}: processed files not found")
             continue
-        data = pq.read_table(
-            root
-            / str(info["data_path"]).format(
-                chunk_index=episode["data/chunk_index"], file_index=episode["data/file_index"]
-            )
+        data_path = str(info["data_path"]).format(
+            chunk_index=episode["data/chunk_index"], file_index=episode["data/file_index"]
         )
+        if data_path not in tables:
+            tables[data_path] = pq.read_table(root / data_path)
+        data = tables[data_path]
         start = int(episode["dataset_from_index"])
         rows = set(sample_indices(int(episode["length"])))
         index = data.column("index").to_numpy()
