@@ -51,9 +51,9 @@ def test_new_user_walkthrough_on_the_default_sqlite() -> None:
     assert_one_line_error(run("status"), "raiden db upgrade")
     assert not database.exists(), "a failed status must not create an empty database"
 
-    assert "upgraded: empty -> 0001" in run("db", "upgrade").stdout
+    assert f"upgraded: empty -> {migrate.head_revision()}" in run("db", "upgrade").stdout
     assert database.exists()
-    assert "already at 0001" in run("db", "upgrade").stdout
+    assert f"already at {migrate.head_revision()}" in run("db", "upgrade").stdout
     assert "up to date" in run("db", "current").stdout
 
     assert run("task", "add", "pick_cube", "--instruction", "pick up the cube").exit_code == 0
@@ -151,7 +151,7 @@ def test_bad_config_file(tmp_path: Path) -> None:
 def test_downgrade_needs_confirmation(cli_db: str) -> None:
     assert_one_line_error(run("db", "downgrade", "base"), "--yes")
     assert "up to date" in run("db", "current").stdout
-    assert "0001 -> empty" in run("db", "downgrade", "base", "--yes").stdout
+    assert f"{migrate.head_revision()} -> empty" in run("db", "downgrade", "base", "--yes").stdout
     assert_one_line_error(run("task", "list"), "raiden db upgrade")
     assert_one_line_error(run("db", "downgrade", "nonsense", "--yes"), "nonsense")
 
