@@ -38,12 +38,22 @@ import cv2
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.conversion_bench import _raiden, bench_env  # noqa: E402
+from bench.conversion_bench import _raiden  # noqa: E402
+from bench.conversion_bench import bench_env as _conversion_env  # noqa: E402
 from raiden_platform.datasets import features  # noqa: E402
 from raiden_platform.datasets.lerobot_episode import episode_fps, export_episode  # noqa: E402
 from raiden_platform.datasets.options import ExportOptions  # noqa: E402
 from raiden_platform.datasets.processed import load_processed  # noqa: E402
 from raiden_platform.datasets.video import StreamSettings, StreamWriter, depth_codes  # noqa: E402
+
+
+def bench_env(work: Path) -> dict[str, str]:
+    """The conversion bench's environment, with a joint-gap limit a loaded VM's recorder
+    cannot trip (this bench measures the export, not the recording)."""
+    config = work / "raiden.toml"
+    if not config.exists():
+        config.write_text("[validation]\nmax_robot_gap_ms = 1000.0\n")
+    return {**_conversion_env(work), "RAIDEN_CONFIG_FILE": str(config)}
 
 
 def record_and_convert(work: Path, task: str, duration_s: float, episodes: int = 1) -> list[Path]:

@@ -21,15 +21,7 @@ def add_uploaded(
     episode = add_episode(session, index, **overrides)
     episode.processing_state = ProcessingState.UPLOADED
     episode.processed_path = f"processed/{episode.task.name}/{index:04d}"
-    run_id = runs.start_run(
-        session,
-        episode.id,
-        runs.Stage.ALIGN,
-        flow_run_id=None,
-        converter_version="1.2",
-        parameters={"conversion_key": conversion_key or uuid.uuid4().hex * 2},
-    )
-    runs.finish_run(session, run_id, runs.RunOutcome.COMPLETED)
+    reconvert(session, episode, conversion_key or uuid.uuid4().hex * 2)
     session.flush()
     return episode
 
