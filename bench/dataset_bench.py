@@ -73,14 +73,13 @@ def setup(work: Path) -> None:
     _raiden(env, "teacher", "add", "bench")
 
 
-def throughput(processed: Path, work: Path) -> dict[str, float]:
+def throughput(processed: Path, work: Path, repeats: int = 2) -> dict[str, Any]:
+    """Ours and PyAV alone, `repeats` pairs, the order swapped each pair (a shared VM's load
+    changes by the minute): each pair's ratio and their median."""
     episode = load_processed(processed)
     options = ExportOptions()
     streams = features.video_streams(episode, options)
     frames = episode.frames * len(streams)
-    started = time.perf_counter()
-    export_episode(episode, work / "part", options, "throughput")
-    ours = time.perf_counter() - started
     # PyAV alone: the same frames decoded into memory first, then only the encoders.
     loaded = {}
     for key, camera, is_depth in streams:
@@ -100,13 +99,28 @@ def throughput(processed: Path, work: Path) -> dict[str, float]:
             writer.add_codes(image) if is_depth else writer.add_bgr(image)
         writer.close()
 
-    started = time.perf_counter()
-    with ThreadPoolExecutor(len(streams)) as pool:
-        list(pool.map(encode, streams))
-    alone = time.perf_counter() - started
-    return {"frames": frames, "ours_s": ours, "pyav_alone_s": alone,
-            "ours_fps": frames / ours, "pyav_alone_fps": frames / alone,
-            "ratio": alone / ours}  # fmt: skip
+    def ours(run: int) -> float:
+        started = time.perf_counter()
+        export_episode(episode, work / f"part-{run}", options, f"throughput-{run}")
+        return time.perf_counter() - started
+
+    def alone() -> float:
+        started = time.perf_counter()
+        with ThreadPoolExecutor(len(streams)) as pool:
+            list(pool.map(encode, streams))
+        return time.perf_counter() - started
+
+    pairs = []
+    for run in range(repeats):
+        if run % 2:
+            a = alone()
+            o = ours(run)
+        else:
+            o = ours(run)
+            a = alone()
+        pairs.append({"ours_s": round(o, 2), "pyav_alone_s": round(a, 2), "ratio": round(a / o, 3)})
+    ratios = sorted(p["ratio"] for p in pairs)
+    return {"frames": frames, "pairs": pairs, "median_ratio": ratios[len(ratios) // 2]}
 
 
 _WORKER = """
@@ -200,7 +214,7 @@ def rebuild_and_append(short: Path, work: Path, count: int) -> dict[str, Any]:
 
 
 def sizes(processed: Path, work: Path) -> list[dict[str, Any]]:
-    part = work / "part"
+    part = work / "part-0"
     meta = json.loads((part / "part.json").read_text())
     rows = []
     for key, video in meta["videos"].items():

@@ -123,10 +123,22 @@ class _VideoJob:
         samples = []
         image: npt.NDArray[Any] | None = None
         current = -1
+        # PNGs are decoded one frame ahead on another thread (OpenCV releases the GIL), so
+        # decoding overlaps the encoder instead of stalling it.
+        reader = ThreadPoolExecutor(1, thread_name_prefix=f"read-{self.key}")
+        slots = self.rows.tolist()  # non-decreasing: each slot's rows are consecutive
+        distinct = list(dict.fromkeys(slots))
+        ahead = reader.submit(self._read, distinct[0]) if distinct else None
+        upcoming = 1
         try:
-            for row, slot in enumerate(self.rows.tolist()):
+            for row, slot in enumerate(slots):
                 if slot != current:
-                    image, current = self._read(slot), slot
+                    assert ahead is not None
+                    image, current = ahead.result(), slot
+                    ahead = None
+                    if upcoming < len(distinct):
+                        ahead = reader.submit(self._read, distinct[upcoming])
+                        upcoming += 1
                 assert image is not None
                 if self.is_depth:
                     writer.add_codes(depth_codes(image, self.depth_max_m))
@@ -140,6 +152,8 @@ class _VideoJob:
         except BaseException:
             writer.abort()
             raise
+        finally:
+            reader.shutdown(wait=True, cancel_futures=True)
         scale = 1.0 if self.is_depth else 255.0
         feature_stats = stats.image_stats(np.stack(samples), scale=scale)
         stream = probe(target)

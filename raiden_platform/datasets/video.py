@@ -99,6 +99,9 @@ def depth_quantum_mm(depth_max_m: float) -> float:
 
 def depth_codes(depth_mm: npt.NDArray[np.uint16], depth_max_m: float) -> npt.NDArray[np.uint16]:
     """Millimetres to 12-bit codes of the range [0, depth_max_m]; 0 stays 0."""
+    if depth_max_m == DEPTH_CODES / 1000.0:  # one code per millimetre: no arithmetic needed
+        clipped: npt.NDArray[np.uint16] = np.minimum(depth_mm, DEPTH_CODES).astype(np.uint16)
+        return clipped
     codes = np.rint(depth_mm.astype(np.float64) / depth_quantum_mm(depth_max_m))
     codes = np.clip(codes, 1, DEPTH_CODES)
     out: npt.NDArray[np.uint16] = np.where(depth_mm == 0, 0, codes).astype(np.uint16)
