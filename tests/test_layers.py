@@ -19,6 +19,7 @@ ALLOWED: dict[str, set[str]] = {
     },
     "raiden_platform.conversion": {"raiden_platform.episode", "raiden_platform.upstream_episode"},
     "raiden_platform.upstream_episode": {"raiden_platform.episode"},
+    "raiden_platform.datasets": {"raiden_platform.episode", "raiden_platform.conversion.layout"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
     # Rerun's view of a processed episode: pure, like conversion.
@@ -40,6 +41,16 @@ FORBIDDEN_EXTERNAL = {
     # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
     "raiden_platform.web": {"prefect"},
     "raiden_platform.viewer": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    # The dataset writer and verifier: no database, orchestrator or store, no lerobot or torch.
+    "raiden_platform.datasets": {
+        "sqlalchemy",
+        "prefect",
+        "boto3",
+        "alembic",
+        "lerobot",
+        "torch",
+        "datasets",
+    },
 }
 
 
