@@ -33,6 +33,8 @@ TreeProgress = Callable[[int, int], None]
 """Called with (done_bytes, total_bytes) while a tree uploads."""
 
 MANIFEST_NAME = "manifest.json"
+#: What temp files of a download or a local object start with (never a valid object name).
+TEMP_PREFIX = ".raiden-tmp-"
 HASH_BLOCK_BYTES = 1 << 20
 MAX_KEY_BYTES = 1024  # the S3 limit, applied to both stores so keys stay portable
 _SHA256_HEX = re.compile(r"[0-9a-f]{64}")

@@ -6,10 +6,11 @@ The embedded default when no bucket is configured, and the test double for S3.
     <root>/.raiden-meta/<key>.json   its SHA-256, plus the size, inode and mtime it describes
 
 Every write goes to a temp file in the object's directory (`.raiden-tmp-…`), is fsynced and
-renamed over the final name, so a reader sees the old object or the new one, never part of
-one. The sidecar is written after the rename and trusted only while the file still has the
-size, inode and mtime it records; otherwise the SHA-256 is reported as unknown and the next
-put rewrites the object. Nothing is ever written outside the root.
+renamed over the final name with mode 0644 (`atomic_files.atomic_writer`), so a reader sees
+the old object or the new one, never part of one. The sidecar is written after the rename
+and trusted only while the file still has the size, inode and mtime it records; otherwise
+the SHA-256 is reported as unknown and the next put rewrites the object. Nothing is ever
+written outside the root.
 """
 
 from __future__ import annotations
@@ -19,13 +20,10 @@ import json
 import logging
 import os
 import stat
-import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
-from raiden_platform.atomic_files import fsync_dir
+from raiden_platform.atomic_files import atomic_writer
 from raiden_platform.errors import (
     ChecksumMismatchError,
     InvalidNameError,
@@ -35,6 +33,7 @@ from raiden_platform.errors import (
 )
 from raiden_platform.storage.base import (
     HASH_BLOCK_BYTES,
+    TEMP_PREFIX,
     ByteProgress,
     ObjectInfo,
     ObjectStore,
@@ -47,30 +46,7 @@ from raiden_platform.storage.base import (
 logger = logging.getLogger(__name__)
 
 META_DIR = ".raiden-meta"
-TEMP_PREFIX = ".raiden-tmp-"
 RESERVED_PREFIX = ".raiden-"  # key segments starting with this would collide with our files
-OBJECT_MODE = 0o644  # mkstemp creates 0600; objects are data for other users (trainers) too
-
-
-@contextmanager
-def _atomic_file(final: Path, *, durable: bool) -> Iterator[IO[bytes]]:
-    """Yield a temp file beside `final`; on success it replaces `final`, on error it vanishes.
-    `durable` fsyncs the data and the directory (objects); sidecars can be rebuilt, so skip it."""
-    fd, temp_name = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{final.name[:100]}-", dir=final.parent)
-    temp = Path(temp_name)
-    try:
-        os.fchmod(fd, OBJECT_MODE)
-        with os.fdopen(fd, "wb") as handle:
-            yield handle
-            if durable:
-                handle.flush()
-                os.fsync(handle.fileno())
-        os.replace(temp, final)
-        if durable:
-            fsync_dir(final.parent)
-    except BaseException:
-        temp.unlink(missing_ok=True)
-        raise
 
 
 def _copy_hashing(source: IO[bytes], target: IO[bytes], progress: ByteProgress | None) -> str:
@@ -135,7 +111,7 @@ class LocalObjectStore(ObjectStore):
             "inode": st.st_ino,
             "mtime_ns": st.st_mtime_ns,
         }
-        with _atomic_file(sidecar, durable=False) as handle:
+        with atomic_writer(sidecar, durable=False, temp_prefix=TEMP_PREFIX) as handle:
             handle.write(json.dumps(record).encode())
 
     # --- the interface ---------------------------------------------------------------------
@@ -161,7 +137,7 @@ class LocalObjectStore(ObjectStore):
                     return PutResult(key, uri, size_bytes, expected, skipped=True)
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
-                with _atomic_file(path, durable=True) as target:
+                with atomic_writer(path, temp_prefix=TEMP_PREFIX) as target:
                     actual = _copy_hashing(source, target, progress)
                     if actual != expected:
                         raise ChecksumMismatchError(
@@ -195,7 +171,7 @@ class LocalObjectStore(ObjectStore):
         try:
             with (
                 self._object_path(key).open("rb") as source,
-                _atomic_file(local_path, durable=True) as target,
+                atomic_writer(local_path, temp_prefix=TEMP_PREFIX) as target,
             ):
                 actual = _copy_hashing(source, target, None)
                 if info.sha256 is not None and actual != info.sha256:

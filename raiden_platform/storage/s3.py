@@ -26,7 +26,6 @@ import binascii
 import hashlib
 import logging
 import os
-import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -38,6 +37,7 @@ from botocore.config import Config
 from botocore.exceptions import BotoCoreError, ClientError, NoCredentialsError
 from s3transfer.utils import ChunksizeAdjuster
 
+from raiden_platform.atomic_files import atomic_writer, sha256_stream
 from raiden_platform.errors import (
     ChecksumMismatchError,
     NotFoundError,
@@ -46,13 +46,13 @@ from raiden_platform.errors import (
 )
 from raiden_platform.storage.base import (
     HASH_BLOCK_BYTES,
+    TEMP_PREFIX,
     ByteProgress,
     ObjectInfo,
     ObjectStore,
     PutResult,
     check_key,
     check_sha256,
-    sha256_file,
 )
 
 if TYPE_CHECKING:
@@ -65,7 +65,6 @@ MIB = 1 << 20
 DEFAULT_PART_BYTES = 8 * MIB
 DEFAULT_MAX_CONCURRENCY = 4  # parts in flight per file; enough to fill a lab uplink
 SHA256_METADATA = "sha256"  # sent as x-amz-meta-sha256
-TEMP_PREFIX = ".raiden-tmp-"
 _BOTO_ERRORS = (BotoCoreError, ClientError, Boto3Error)
 
 
@@ -318,29 +317,26 @@ class S3ObjectStore(ObjectStore):
         info = self.head(key)
         if info is None:
             raise NotFoundError("object", self.uri(key))
-        local_path.parent.mkdir(parents=True, exist_ok=True)
-        fd, temp_name = tempfile.mkstemp(prefix=TEMP_PREFIX, dir=local_path.parent)
-        os.close(fd)
-        temp = Path(temp_name)
         try:
-            try:
-                self._client.download_file(self.bucket, key, temp_name, Config=self._config)
-            except _BOTO_ERRORS as exc:
-                raise StorageError(
-                    f"download of {self.uri(key)} failed: {_reason(exc)}",
-                    key=key, bucket=self.bucket,
-                ) from exc  # fmt: skip
-            actual = sha256_file(temp)
-            if info.sha256 is not None and actual != info.sha256:
-                raise ChecksumMismatchError(
-                    f"{self.uri(key)} downloaded with sha256 {actual}, but {info.sha256} was "
-                    "recorded for it",
-                    key=key, bucket=self.bucket, expected=info.sha256, actual=actual,
-                    found_in="stored object",
-                )  # fmt: skip
-            os.replace(temp, local_path)
-        finally:
-            temp.unlink(missing_ok=True)
+            with atomic_writer(local_path, "w+b", temp_prefix=TEMP_PREFIX) as handle:
+                try:
+                    self._client.download_fileobj(self.bucket, key, handle, Config=self._config)
+                except _BOTO_ERRORS as exc:
+                    raise StorageError(
+                        f"download of {self.uri(key)} failed: {_reason(exc)}",
+                        key=key, bucket=self.bucket,
+                    ) from exc  # fmt: skip
+                handle.seek(0)
+                actual = sha256_stream(handle)
+                if info.sha256 is not None and actual != info.sha256:
+                    raise ChecksumMismatchError(
+                        f"{self.uri(key)} downloaded with sha256 {actual}, but {info.sha256} was "
+                        "recorded for it",
+                        key=key, bucket=self.bucket, expected=info.sha256, actual=actual,
+                        found_in="stored object",
+                    )  # fmt: skip
+        except OSError as exc:
+            raise StorageError(f"cannot write {local_path}: {exc}", key=key) from exc
 
     def list(self, prefix: str) -> list[ObjectInfo]:
         found: list[ObjectInfo] = []

@@ -358,3 +358,23 @@ def test_importing_the_package_does_not_load_boto3() -> None:
 
     code = "import sys, raiden_platform.storage\nassert 'boto3' not in sys.modules\n"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077], ids=["umask022", "umask077"])
+def test_stored_and_downloaded_files_are_0644(
+    store_case: StoreCase, make_file: MakeFile, tmp_path: Path, umask: int
+) -> None:
+    import os
+    import stat
+
+    source = make_file("a.bin", 1000)
+    previous = os.umask(umask)
+    try:
+        store_case.store.put_file(source.path, "k/a.bin", sha256=source.sha256)
+        store_case.store.get_file("k/a.bin", tmp_path / "back" / "a.bin")
+    finally:
+        os.umask(previous)
+    assert stat.S_IMODE((tmp_path / "back" / "a.bin").stat().st_mode) == 0o644
+    if store_case.name == "local":
+        stored = Path(store_case.store.uri("k/a.bin").removeprefix("file://"))
+        assert stat.S_IMODE(stored.stat().st_mode) == 0o644

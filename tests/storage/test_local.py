@@ -94,7 +94,7 @@ def test_a_killed_writer_leaves_no_partial_object(tmp_path: Path, make_file: Mak
     assert store.head("ep/big.bin") is None
     assert store.list("") == []
     leftovers = [p.name for p in (root / "ep").iterdir()]
-    assert len(leftovers) == 1 and leftovers[0].startswith(".raiden-tmp-big.bin-")  # invisible
+    assert len(leftovers) == 1 and leftovers[0].startswith(".raiden-tmp-big.bin.")  # invisible
     assert not store.put_file(source.path, "ep/big.bin", sha256=source.sha256).skipped
     assert store.head("ep/big.bin") == ObjectInfo("ep/big.bin", source.size_bytes, source.sha256)
 
