@@ -1,14 +1,21 @@
 """Is each configured device there? Harmless checks only: motors are pinged with a refresh
-request (which commands nothing), cameras are looked up by serial without opening them, and
-the foot pedal's input device is opened for reading and closed again, without grabbing it."""
+request (which commands nothing), real cameras are looked up by serial without opening them,
+a simulated camera makes its software device and records a few frames with the SDK's recorder
+into a temp file (what `raiden record` will do with it), and the foot pedal's input device is
+opened for reading and closed again, without grabbing it."""
 
 from __future__ import annotations
 
 import errno
+import logging
 import os
+import tempfile
+import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.config import (
@@ -53,7 +60,7 @@ def probe_arm(config: ArmConfig) -> Probe:
 def probe_camera(config: CameraConfig) -> Probe:
     match config:
         case SimCameraConfig():
-            return Probe(config.name, True, "simulated (pyrealsense2 software device)")
+            return _probe_sim_camera(config)
         case RealSenseCameraConfig():
             return _by_serial(config.name, config.serial, _realsense_serials)
         case ZedCameraConfig():
@@ -81,6 +88,53 @@ def probe_pedal(config: PedalConfig) -> Probe:
         return Probe("foot pedal", False, f"{path} ({name}): cannot open it ({exc.strerror}); "
                      f"to fix: {fix}")  # fmt: skip
     return Probe("foot pedal", True, f"{path} ({name}) opens for reading")
+
+
+#: Frames a simulated camera must record for the probe, and how long it may take.
+SIM_PROBE_FRAMES = 3
+SIM_PROBE_TIMEOUT_S = 5.0
+
+
+def _probe_sim_camera(config: SimCameraConfig) -> Probe:
+    """Make the camera's pyrealsense2 software device and the SDK's recorder on it, record a
+    few frames into a temp file and close it again."""
+    from raiden_platform.devices.factory import make_camera
+
+    try:
+        camera = make_camera(config)
+    except ImportError as exc:
+        return Probe(config.name, False, f"SDK not installed ({exc.name or exc})")
+    try:
+        # The camera's own INFO lines (open, recording to a temp file) are not news here.
+        with _quiet(logging.getLogger(type(camera).__module__)), \
+                tempfile.TemporaryDirectory(prefix="raiden-probe-") as scratch:  # fmt: skip
+            camera.open()
+            try:
+                camera.start_recording(Path(scratch) / f"probe{camera.recording_extension}")
+                deadline = time.monotonic() + SIM_PROBE_TIMEOUT_S
+                got = 0
+                while got < SIM_PROBE_FRAMES and time.monotonic() < deadline:
+                    got += camera.grab(timeout_s=1.0) is not None
+                summary = camera.stop_recording()
+            finally:
+                camera.close()
+    except RaidenError as exc:
+        return Probe(config.name, False, str(exc))
+    if summary.frames == 0:
+        return Probe(config.name, False, f"simulated: its recorder wrote no frame in "
+                     f"{SIM_PROBE_TIMEOUT_S:g} s")  # fmt: skip
+    return Probe(config.name, True, f"simulated: its software device recorded {summary.frames} "
+                 "frames")  # fmt: skip
+
+
+@contextmanager
+def _quiet(logger: logging.Logger) -> Iterator[None]:
+    level = logger.level
+    logger.setLevel(max(level, logging.WARNING))
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def _by_serial(name: str, serial: str, list_serials: Callable[[], list[str]]) -> Probe:

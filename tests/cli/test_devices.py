@@ -20,6 +20,7 @@ def test_devices_on_the_simulated_rig() -> None:
     assert result.stdout.count("motors answer") == 4
     assert "handle answers" in result.stdout
     assert "scene (reference clock)" in result.stdout and " NO " not in result.stdout
+    assert result.stdout.count("its software device recorded") == 3  # each camera, for real
     assert "Foot pedal" in result.stdout and "no [pedal] table" in result.stdout
 
 

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 from raiden_platform.devices import probe
+from raiden_platform.devices.config import SimCameraConfig
 from raiden_platform.devices.probe import probe_pedal
+from raiden_platform.errors import CameraError
 from tests.fakes.input_device import FakeInputDevices
 
 
@@ -67,3 +69,39 @@ def test_a_listed_node_that_is_gone_is_not_reachable(devices: FakeInputDevices) 
     result = probe_pedal(devices.config())
     assert not result.reachable
     assert "No such file" in result.detail and "plugged in" in result.detail
+
+
+def _sim_camera() -> SimCameraConfig:
+    return SimCameraConfig(name="scene", role="scene", serial="sim-probe-1", width=160, height=120)
+
+
+def test_a_simulated_camera_records_for_real() -> None:
+    result = probe.probe_camera(_sim_camera())
+    assert result.reachable, result.detail
+    assert (
+        result.detail == f"simulated: its software device recorded {probe.SIM_PROBE_FRAMES} frames"
+    )
+
+
+def test_a_simulated_camera_whose_recorder_fails_is_not_reachable(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from raiden_platform.devices.sim.camera import SimCamera
+
+    def refuse(self: SimCamera, path: Path) -> None:
+        raise CameraError(f"camera {self.name!r}: cannot record to {path}: no space", self.name)
+
+    monkeypatch.setattr(SimCamera, "start_recording", refuse)
+    result = probe.probe_camera(_sim_camera())
+    assert not result.reachable and "cannot record" in result.detail
+
+
+def test_a_simulated_camera_without_its_sdk_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
+    from raiden_platform.devices import factory
+
+    def missing(*args: object, **kwargs: object) -> None:
+        raise ImportError("No module named 'pyrealsense2'", name="pyrealsense2")
+
+    monkeypatch.setattr(factory, "make_camera", missing)
+    result = probe.probe_camera(_sim_camera())
+    assert not result.reachable and result.detail == "SDK not installed (pyrealsense2)"
