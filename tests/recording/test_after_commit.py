@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -8,7 +10,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
 from raiden_platform.recording import after_commit
-from raiden_platform.recording.after_commit import RawUploader, RecordedEvents
+from raiden_platform.recording.after_commit import CommittedEpisode, RawUploader, RecordedEvents
 from raiden_platform.recording.controls import ScriptedControls
 from raiden_platform.recording.session import RecordingSession
 from raiden_platform.rig_devices import open_rig
@@ -51,9 +53,39 @@ def test_each_committed_episode_is_uploaded_with_the_manifest_last(
         assert files and all(f.s3_key and f.uploaded_at for f in files)
 
 
-def test_no_prefect_api_means_no_event_and_no_wait(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_no_prefect_api_means_no_event_and_no_wait(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """The real decision (`prefect_api_configured`), with neither the variable nor a profile
+    setting: no event is sent, so Prefect never starts a throwaway server (which would block
+    the recorder's exit for ~20 s and leave a database in PREFECT_HOME)."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
     monkeypatch.delenv("PREFECT_API_URL", raising=False)
-    monkeypatch.setattr(after_commit, "prefect_api_configured", lambda: False)
-    events = RecordedEvents()
-    assert not events.enabled
-    events.close()
+    monkeypatch.setenv("PREFECT_HOME", str(tmp_path / "prefect-home"))
+    with temporary_settings(restore_defaults={PREFECT_API_URL}):
+        assert not after_commit.prefect_api_configured()
+        events = RecordedEvents()
+        assert not events.enabled
+        began = time.monotonic()
+        events.submit(_committed(tmp_path))
+        events.close()
+        assert time.monotonic() - began < 1.0
+    assert not (tmp_path / "prefect-home").exists()
+
+
+def test_a_prefect_api_in_the_settings_counts_as_configured(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Set in a profile (Prefect's settings), not only in the environment."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    with temporary_settings(updates={PREFECT_API_URL: "http://127.0.0.1:9/api"}):
+        assert after_commit.prefect_api_configured()
+    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:9/api")
+    assert after_commit.prefect_api_configured()
+
+
+def _committed(directory: Path) -> CommittedEpisode:
+    return CommittedEpisode(uuid.uuid4(), "pick_cube", 0, "sim", directory)
