@@ -3,8 +3,8 @@
 Camera SDK calls can hold Python's GIL for milliseconds (pushing a frame into pyrealsense2's
 recorder measured up to 5 ms), which stalls the 100 Hz teleop and recording loops of the
 process that makes them. `CameraProcess` runs the real camera in a child process instead:
-control messages are JSON over a pipe (no pickled data), the child drains and counts frames
-itself, and a simulated camera's follower pose comes in through shared memory.
+control messages are JSON over a pipe (`pipe_child`: no pickled data), the child drains and
+counts frames itself, and a simulated camera's follower pose comes in through shared memory.
 
 `timestamp_ns()` is local: host time plus the camera-minus-host offset that the child reports
 about once a second, which is how a RealSense reference clock is read (never a 30 Hz step).
@@ -13,9 +13,7 @@ about once a second, which is how a RealSense reference clock is read (never a 3
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
-import multiprocessing as mp
 import os
 import signal
 import threading
@@ -43,6 +41,7 @@ from raiden_platform.devices.config import (
     ZedCameraConfig,
 )
 from raiden_platform.devices.factory import PoseSource
+from raiden_platform.devices.pipe_child import PipeChild, report_started, serve_requests
 from raiden_platform.errors import CameraError, DeviceNotFoundError
 from raiden_platform.pacing import HELPER_PRIORITY, try_realtime_priority
 
@@ -138,20 +137,11 @@ def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | Non
             server = _Server(make_camera(_CONFIG.validate_json(config_json), seed=seed,
                                          pose_source=pose_source))  # fmt: skip
         except Exception as exc:  # e.g. the SDK is missing: the parent raises it
-            conn.send_bytes(json.dumps({"error": type(exc).__name__,
-                                        "message": str(exc)}).encode())  # fmt: skip
+            report_started(conn, exc)
             return
-        conn.send_bytes(b'{"ok": null}')
-        while True:
-            message = json.loads(conn.recv_bytes())
-            try:
-                reply = {"ok": server.handle(message["command"], message.get("args", {}))}
-            except Exception as exc:  # reported to the parent, which raises it there
-                reply = {"error": type(exc).__name__, "message": str(exc)}
-            conn.send_bytes(json.dumps(reply).encode())
-            if message["command"] == "close":
-                return
-    except (EOFError, OSError):
+        report_started(conn)
+        serve_requests(conn, server.handle, last="close")
+    except OSError:
         return  # the parent went away; `finally` still finishes the recording
     finally:
         if server is not None and not server.closed:
@@ -173,46 +163,17 @@ class CameraProcess(Camera):
         self._pose_source = pose_source
         self._pose_size = pose_size
         self._memory: SharedMemory | None = None
-        self._process: Any = None
-        self._conn: Connection | None = None
-        self._lock = threading.Lock()
+        self._child = PipeChild(f"camera-{self.name}", self._error, _ERRORS)
         self._intrinsics: Intrinsics | None = None
         self._offset: tuple[int, int] = (0, 0)  # (host_ns, camera_ns) of the latest reading
         self._stop = threading.Event()
         self._helper: threading.Thread | None = None
 
+    def _error(self, message: str) -> CameraError:
+        return CameraError(f"camera {self.name!r}: {message}", device=self.name)
+
     def _call(self, command: str, timeout_s: float = 30.0, **args: Any) -> Any:
-        if self._conn is None:
-            raise CameraError(f"camera {self.name!r} is not open", device=self.name)
-        with self._lock:
-            try:
-                self._conn.send_bytes(json.dumps({"command": command, "args": args}).encode())
-                if not self._conn.poll(timeout_s):
-                    # A late reply would answer the next command: give up on this process.
-                    self._abandon()
-                    raise CameraError(f"camera {self.name!r}: no answer to {command} in "
-                                      f"{timeout_s:.0f} s", device=self.name)  # fmt: skip
-                reply = json.loads(self._conn.recv_bytes())
-            except (EOFError, BrokenPipeError, ConnectionResetError) as exc:
-                raise CameraError(f"camera {self.name!r}: its process died ({exc})",
-                                  device=self.name) from exc  # fmt: skip
-        self._raise_for(reply)
-        return reply["ok"]
-
-    def _raise_for(self, reply: dict[str, Any]) -> None:
-        if "error" not in reply:
-            return
-        error = _ERRORS.get(reply["error"])
-        if error is not None:
-            raise error(reply["message"])
-        raise CameraError(f"camera {self.name!r}: {reply['message']}", device=self.name)
-
-    def _abandon(self) -> None:
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-        if self._process is not None and self._process.is_alive():
-            self._process.kill()
+        return self._child.call(command, timeout_s, **args)
 
     def open(self) -> None:
         try:
@@ -224,29 +185,11 @@ class CameraProcess(Camera):
     def _open(self) -> None:
         if self._pose_source is not None:
             self._memory = SharedMemory(create=True, size=8 * self._pose_size)
-        parent, child = mp.get_context("spawn").Pipe()
-        process = mp.get_context("spawn").Process(
-            target=_serve, name=f"camera-{self.name}", daemon=True,
-            args=(child, _CONFIG.dump_json(self.config).decode(), self._seed,
-                  self._memory.name if self._memory else None, self._pose_size),
+        self._child.start(
+            _serve, _CONFIG.dump_json(self.config).decode(), self._seed,
+            self._memory.name if self._memory else None, self._pose_size,
+            timeout_s=START_TIMEOUT_S,
         )  # fmt: skip
-        try:
-            process.start()
-        except BaseException:
-            parent.close()
-            child.close()
-            raise
-        self._process = process  # only a started process: close() joins it
-        child.close()
-        self._conn = parent
-        if not parent.poll(START_TIMEOUT_S):
-            raise CameraError(f"camera {self.name!r}: its process did not start", self.name)
-        try:
-            ready = json.loads(parent.recv_bytes())
-        except EOFError:
-            raise CameraError(f"camera {self.name!r}: its process died while starting",
-                              device=self.name) from None  # fmt: skip
-        self._raise_for(ready)
         opened = self._call("open")
         self.recording_extension = opened["extension"]
         fields = opened["intrinsics"]
@@ -282,18 +225,7 @@ class CameraProcess(Camera):
         self._stop.set()
         if self._helper is not None:
             self._helper.join(timeout=2)
-        if self._conn is not None:
-            try:
-                self._call("close", timeout_s=10)
-            except CameraError as exc:
-                logger.warning("%s", exc)
-            self._conn.close()
-            self._conn = None
-        if self._process is not None:
-            self._process.join(timeout=5)
-            if self._process.is_alive():
-                self._process.kill()
-            self._process = None
+        self._child.stop("close", timeout_s=10)
         if self._memory is not None:
             self._memory.close()
             self._memory.unlink()

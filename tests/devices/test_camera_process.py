@@ -69,7 +69,7 @@ def test_ctrl_c_in_the_process_group_does_not_lose_the_recording(tmp_path: Path)
         path = tmp_path / "scene.db3"
         camera.start_recording(path)
         time.sleep(0.3)
-        os.kill(camera._process.pid, signal.SIGINT)  # what Ctrl-C sends the whole group
+        os.kill(camera._child.pid, signal.SIGINT)  # type: ignore[arg-type]  # what Ctrl-C sends the whole group
         time.sleep(0.3)
         summary = camera.stop_recording()
     assert summary.frames > 5 and path.exists()
@@ -93,4 +93,4 @@ def test_a_process_that_cannot_start_raises_its_own_error(monkeypatch: pytest.Mo
     # Not "can only join a started process" from close(); the shared memory is released.
     with pytest.raises(OSError, match="no more processes"):
         camera.open()
-    assert camera._memory is None and camera._process is None
+    assert camera._memory is None and camera._child.pid is None

@@ -5,26 +5,23 @@ In the drivers' process the simulator took more of Python's GIL than the drivers
 millisecond the 100 Hz teleop and recording loops could not run. Real motors answer from
 their own microcontrollers; in a child process the simulator likewise runs beside the
 drivers instead of taking turns with them. Control messages (press a handle button, report
-CPU, stop) are JSON over a pipe; no data is pickled.
+CPU, stop) are JSON over a pipe (`pipe_child`); no data is pickled.
 """
 
 from __future__ import annotations
 
-import contextlib
-import json
 import logging
-import multiprocessing as mp
 import os
 import signal
 import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
-from multiprocessing.process import BaseProcess
 from typing import Any
 
 from pydantic import TypeAdapter
 
 from raiden_platform.devices.config import ArmConfig
+from raiden_platform.devices.pipe_child import PipeChild, report_started, serve_requests
 from raiden_platform.errors import DeviceError
 
 logger = logging.getLogger(__name__)
@@ -48,26 +45,25 @@ def _serve(conn: Connection, arms_json: str, seed: int, latency_s: float, host_p
             interface=INTERFACE, bus_options={"side": "device", "host_pid": host_pid},
         ).start()  # fmt: skip
     except Exception as exc:
-        conn.send_bytes(json.dumps({"error": f"{type(exc).__name__}: {exc}"}).encode())
+        report_started(conn, exc)
         return
     prepare_for_control_loops()
-    conn.send_bytes(json.dumps({"ready": True}).encode())
+
+    def handle(command: str, args: dict[str, Any]) -> Any:
+        if command == "press":
+            simulator.press(args["button"], args["duration_s"])
+            return None
+        if command == "cpu":
+            return time.process_time()
+        if command == "stop":
+            return None
+        raise ValueError(f"unknown command {command!r}")
+
     try:
-        while True:
-            try:
-                request = json.loads(conn.recv_bytes())
-            except EOFError:  # the drivers' process is gone
-                return
-            command = request["command"]
-            if command == "press":
-                simulator.press(request["button"], request["duration_s"])
-                conn.send_bytes(b"{}")
-            elif command == "cpu":
-                conn.send_bytes(json.dumps({"cpu_s": time.process_time()}).encode())
-            elif command == "stop":
-                return
-            else:
-                conn.send_bytes(json.dumps({"error": f"unknown command {command!r}"}).encode())
+        report_started(conn)
+        serve_requests(conn, handle, last="stop")
+    except OSError:
+        return  # the drivers' process is gone
     finally:
         simulator.stop()
 
@@ -81,66 +77,35 @@ class MotorSimulatorProcess:
         self.arms = [a for a in arms if a.interface == INTERFACE]
         self.seed = seed
         self.latency_s = latency_s
-        self._conn: Connection | None = None
-        self._process: BaseProcess | None = None
+        self._child = PipeChild("motor-simulator", _error)
 
     def start(self) -> MotorSimulatorProcess:
-        context = mp.get_context("spawn")  # fork would copy the parent's threads' locks
-        parent, child = context.Pipe()
         arms_json = _ARMS.dump_json(self.arms).decode()
-        self._process = context.Process(
-            target=_serve, args=(child, arms_json, self.seed, self.latency_s, os.getpid()),
-            name="motor-simulator", daemon=True,
-        )  # fmt: skip
-        self._process.start()
-        child.close()
-        self._conn = parent
-        if not parent.poll(START_TIMEOUT_S):
-            self.stop()
-            raise DeviceError(f"motor simulator did not start within {START_TIMEOUT_S:.0f} s")
         try:
-            reply = json.loads(parent.recv_bytes())
-        except EOFError:
-            reply = {"error": f"its process exited with code {self._process.exitcode}"}
-        if "error" in reply:
+            self._child.start(_serve, arms_json, self.seed, self.latency_s, os.getpid(),
+                              timeout_s=START_TIMEOUT_S)  # fmt: skip
+        except DeviceError as exc:
             self.stop()
-            raise DeviceError(f"motor simulator failed to start: {reply['error']}")
-        logger.debug("motor simulator (pid %d) answering on %s", self._process.pid,
+            raise DeviceError(f"motor simulator failed to start: {_reason(exc)}") from exc
+        logger.debug("motor simulator (pid %s) answering on %s", self._child.pid,
                      ", ".join(a.channel for a in self.arms))  # fmt: skip
         return self
 
-    def _call(self, command: str, **fields: Any) -> dict[str, Any]:
-        if self._conn is None:
-            raise DeviceError("motor simulator is not running")
-        try:
-            self._conn.send_bytes(json.dumps({"command": command, **fields}).encode())
-            if not self._conn.poll(CALL_TIMEOUT_S):
-                raise DeviceError(f"motor simulator did not answer {command!r} within "
-                                  f"{CALL_TIMEOUT_S:.0f} s")  # fmt: skip
-            reply: dict[str, Any] = json.loads(self._conn.recv_bytes())
-        except (EOFError, OSError) as exc:
-            raise DeviceError(f"motor simulator process died ({exc})") from exc
-        if "error" in reply:
-            raise DeviceError(f"motor simulator: {reply['error']}")
-        return reply
-
     def press(self, button: str, duration_s: float = 0.15) -> None:
         """Press a handle button on every simulated leader now (keyboard input, tests)."""
-        self._call("press", button=button, duration_s=duration_s)
+        self._child.call("press", CALL_TIMEOUT_S, button=button, duration_s=duration_s)
 
     def cpu_s(self) -> float:
         """CPU time of the whole simulator process so far."""
-        return float(self._call("cpu")["cpu_s"])
+        return float(self._child.call("cpu", CALL_TIMEOUT_S))
 
     def stop(self) -> None:
-        if self._conn is not None:
-            with contextlib.suppress(OSError):  # already gone
-                self._conn.send_bytes(json.dumps({"command": "stop"}).encode())
-        if self._process is not None:
-            self._process.join(timeout=5)
-            if self._process.is_alive():
-                self._process.kill()
-                self._process.join()
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+        self._child.stop("stop", CALL_TIMEOUT_S)
+
+
+def _error(message: str) -> DeviceError:
+    return DeviceError(f"motor simulator: {message}")
+
+
+def _reason(exc: DeviceError) -> str:
+    return str(exc).removeprefix("motor simulator: ")
