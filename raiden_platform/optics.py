@@ -46,3 +46,20 @@ class Intrinsics:
         return cls(int(sdk.width), int(sdk.height), float(sdk.fx), float(sdk.fy),
                    float(sdk.ppx), float(sdk.ppy), str(sdk.model.name),
                    tuple(float(c) for c in sdk.coeffs))  # fmt: skip
+
+    @classmethod
+    def from_zed(cls, left: Any) -> Intrinsics:
+        """From the ZED SDK's `calibration_parameters.left_cam`: the left camera as the SDK
+        delivers its images. `disto` is [k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4].
+        Rectified images (what the driver records and the reader plays back) have none, which
+        is the "none" model, as pyrealsense2 reports for undistorted streams: zeros under a
+        distortion model's name would tell a reader there is a lens model to apply."""
+        disto = tuple(float(k) for k in left.disto)
+        if any(disto[5:]):  # OpenCV's 12-coefficient model uses the SDK's order
+            model, coeffs = "opencv_rational_thin_prism", disto
+        elif any(disto):
+            model, coeffs = "brown_conrady", (disto + (0.0,) * 5)[:5]
+        else:
+            model, coeffs = "none", (0.0,) * 5
+        return cls(int(left.image_size.width), int(left.image_size.height), float(left.fx),
+                   float(left.fy), float(left.cx), float(left.cy), model, coeffs)  # fmt: skip

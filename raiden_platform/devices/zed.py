@@ -267,26 +267,10 @@ class ZedCamera(Camera):
         return int(zed.get_timestamp(self._sl.TIME_REFERENCE.CURRENT).get_nanoseconds())
 
     def intrinsics(self) -> Intrinsics:
-        """The left camera as the SDK delivers its images (rectified), so distortion is
-        normally zero. `disto` is [k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4]."""
+        """The left camera as the SDK delivers its images (rectified: no distortion)."""
         zed = self._require_open()
         calibration = zed.get_camera_information().camera_configuration.calibration_parameters
-        left = calibration.left_cam
-        disto = tuple(float(k) for k in left.disto)
-        if any(disto[5:]):  # OpenCV's 12-coefficient model uses the SDK's order
-            model, coeffs = "opencv_rational_thin_prism", disto
-        else:
-            model, coeffs = "brown_conrady", (disto + (0.0,) * 5)[:5]
-        return Intrinsics(
-            width=int(left.image_size.width),
-            height=int(left.image_size.height),
-            fx=float(left.fx),
-            fy=float(left.fy),
-            ppx=float(left.cx),
-            ppy=float(left.cy),
-            model=model,
-            coeffs=coeffs,
-        )
+        return Intrinsics.from_zed(calibration.left_cam)
 
     def clock_samples(self) -> list[ClockSample]:
         with self._lock:

@@ -193,7 +193,7 @@ def test_timestamp_is_the_sdk_clock_and_intrinsics_come_from_left_cam(
     intrinsics = camera.intrinsics()
     assert (intrinsics.width, intrinsics.height) == (1280, 720)
     assert intrinsics.fx == pytest.approx(0.55 * 1280) and intrinsics.ppx == 639.5
-    assert intrinsics.model == "brown_conrady"
+    assert intrinsics.model == "none"  # rectified images, as the reader says (optics.from_zed)
     assert intrinsics.coeffs == (0.0,) * 5
 
 

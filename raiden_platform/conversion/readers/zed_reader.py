@@ -119,7 +119,7 @@ class ZedReader:
             serial=str(information.serial_number),
             fps=float(config.fps),
             clock="host",
-            color=_intrinsics(config.calibration_parameters.left_cam),
+            color=Intrinsics.from_zed(config.calibration_parameters.left_cam),
             has_depth=self._depth_enabled,
             expected_frames=sdk_frames if sdk_frames >= 0 else None,
             extra={
@@ -206,28 +206,6 @@ def _check_container(path: Path, report: Svo2Report) -> None:
         raise _unreadable(path, f"not a complete SVO2 recording: {found}")
     if report.problems:
         logger.warning("%s: %s", path, "; ".join(report.problems))
-
-
-def _intrinsics(left: Any) -> Intrinsics:
-    """The left camera as the SDK delivers its images. `disto` is [k1, k2, p1, p2, k3, k4,
-    k5, k6, s1, s2, s3, s4]; rectified images have none, which is the "none" model."""
-    disto = tuple(float(k) for k in left.disto)
-    if any(disto[5:]):
-        model, coeffs = "opencv_rational_thin_prism", disto
-    elif any(disto):
-        model, coeffs = "brown_conrady", (disto + (0.0,) * 5)[:5]
-    else:
-        model, coeffs = "none", (0.0,) * 5
-    return Intrinsics(
-        width=int(left.image_size.width),
-        height=int(left.image_size.height),
-        fx=float(left.fx),
-        fy=float(left.fy),
-        ppx=float(left.cx),
-        ppy=float(left.cy),
-        model=model,
-        coeffs=coeffs,
-    )
 
 
 def _enum_name(code: Any) -> str:
