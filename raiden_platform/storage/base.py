@@ -23,6 +23,7 @@ from typing import Literal, NamedTuple
 
 from raiden_platform.atomic_files import sha256_file as sha256_file  # re-exported
 from raiden_platform.errors import ChecksumMismatchError, InvalidNameError
+from raiden_platform.manifest_paths import path_problem
 
 logger = logging.getLogger(__name__)
 
@@ -38,7 +39,6 @@ TEMP_PREFIX = ".raiden-tmp-"
 HASH_BLOCK_BYTES = 1 << 20
 MAX_KEY_BYTES = 1024  # the S3 limit, applied to both stores so keys stay portable
 _SHA256_HEX = re.compile(r"[0-9a-f]{64}")
-_CONTROL_CHARS = re.compile(r"[\x00-\x1f\x7f]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,26 +79,8 @@ def check_sha256(value: str) -> str:
     return digest
 
 
-def _path_problem(path: str) -> str | None:
-    """Why `path` is not a safe relative key path, or None if it is one."""
-    if not path:
-        return "it is empty"
-    if "\\" in path:
-        return "it contains a backslash"
-    if _CONTROL_CHARS.search(path):
-        return "it contains a control character"
-    if path.startswith("/"):
-        return "it is absolute"
-    segments = path.split("/")
-    if ".." in segments:
-        return "it contains '..'"
-    if "." in segments or "" in segments:
-        return "it has an empty or '.' segment"
-    return None
-
-
 def _key_problem(key: str) -> str | None:
-    problem = _path_problem(key)
+    problem = path_problem(key)
     if problem is None and len(key.encode()) > MAX_KEY_BYTES:
         problem = f"it is longer than {MAX_KEY_BYTES} bytes"
     return problem
@@ -118,7 +100,7 @@ def check_key(key: str) -> str:
 
 
 def _check_segment(what: str, value: str) -> str:
-    if not value or "/" in value or value in (".", "..") or _path_problem(value):
+    if not value or "/" in value or value in (".", "..") or path_problem(value):
         raise InvalidNameError(f"invalid {what} {value!r} for an object key: one path segment")
     return value
 
@@ -143,7 +125,7 @@ def episode_key(
         canonical_uuid = str(uuid.UUID(str(episode_uuid)))
     except ValueError:
         raise InvalidNameError(f"invalid episode UUID {str(episode_uuid)!r}") from None
-    problem = _path_problem(relative_path)
+    problem = path_problem(relative_path)
     if problem is not None:
         raise InvalidNameError(f"invalid file path {relative_path!r} in an episode: {problem}")
     parts = [_check_segment("rig", rig), _check_segment("task", task), canonical_uuid, kind]
@@ -237,7 +219,7 @@ def upload_tree(
     """
     entries = [TreeFile(*entry) for entry in files]
     for entry in entries:
-        problem = _path_problem(entry.relative_path)
+        problem = path_problem(entry.relative_path)
         if problem is not None:
             raise InvalidNameError(f"invalid file path {entry.relative_path!r}: {problem}")
     if manifest_name is not None:

@@ -224,6 +224,22 @@ def test_raw_files_missing_or_extra(tmp_path: Path) -> None:
     assert "not checked" in report.result("robot_rate_hz").message  # robot_data.npz is gone
 
 
+@pytest.mark.parametrize(
+    ("listed", "reason"),
+    [("../escape.bin", "'..'"), ("cameras\\scene.db3", "backslash"), ("a//b.bin", "empty"),
+     ("/etc/passwd", "absolute")],
+)  # fmt: skip
+def test_a_manifest_path_outside_the_episode(tmp_path: Path, listed: str, reason: str) -> None:
+    """The storage layer's rule (raiden_platform.manifest_paths), not a looser one of its own."""
+    paths = write_episode(tmp_path)
+    manifest = json.loads((paths.raw / "manifest.json").read_text())
+    manifest["files"].append({"path": listed, "bytes": 1, "sha256": "0" * 64})
+    (paths.raw / "manifest.json").write_text(json.dumps(manifest))
+    check = _validate(paths).result("raw_manifest")
+    assert not check.passed
+    assert f"{listed!r}: not a path inside the episode" in check.message and reason in check.message
+
+
 def test_output_from_another_raw_episode(tmp_path: Path) -> None:
     def other_source(data: EpisodeData) -> None:
         data.metadata["source_manifest_sha256"] = "0" * 64

@@ -21,7 +21,7 @@ import json
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -126,11 +126,6 @@ def numeric(path: Path, key: str, array: npt.NDArray[Any]) -> npt.NDArray[Any]:
     if array.dtype.kind not in "biuf" or array.ndim == 0:
         raise InputError(path, f"{key!r} is not a numeric array ({array.dtype}, {array.shape})")
     return array
-
-
-def is_safe_relative(path: str) -> bool:
-    pure = PurePosixPath(path)
-    return not pure.is_absolute() and ".." not in pure.parts
 
 
 @dataclass(slots=True)

@@ -16,12 +16,12 @@ from raiden_platform.conversion.validation.checks import Finding
 from raiden_platform.conversion.validation.inputs import (
     EpisodeInputs,
     InputError,
-    is_safe_relative,
     load_manifest_entries,
     lookup,
 )
 from raiden_platform.episode import CAMERAS_DIR, MANIFEST_FILE, ManifestEntry
 from raiden_platform.errors import EpisodeDataError
+from raiden_platform.manifest_paths import path_problem
 
 _SHOWN_PROBLEMS = 5
 
@@ -53,8 +53,8 @@ def check_manifest(directory: Path, hash_threads: int) -> Finding:
         problems.append(f"{MANIFEST_FILE} says the episode is incomplete")
     to_hash: list[ManifestEntry] = []
     for entry in entries:
-        if not is_safe_relative(entry.path):
-            problems.append(f"{entry.path}: outside the episode directory")
+        if (unsafe := path_problem(entry.path)) is not None:
+            problems.append(f"{entry.path!r}: not a path inside the episode ({unsafe})")
             continue
         try:
             size = (directory / entry.path).stat().st_size
