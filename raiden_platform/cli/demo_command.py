@@ -19,12 +19,14 @@ from raiden_platform.cli.processing_view import (
 from raiden_platform.cli.state import CliState
 from raiden_platform.db import catalog, migrate
 from raiden_platform.db.engine import describe, make_session_factory, session_scope
-from raiden_platform.db.states import Verdict
+from raiden_platform.db.episodes import set_recording_state
+from raiden_platform.db.states import RecordingState, Verdict
 from raiden_platform.errors import AlreadyExistsError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording.controls import ScriptedControls
 from raiden_platform.recording.lock import data_dir_lock
 from raiden_platform.recording.session import RecordingSession
+from raiden_platform.recording.stalled_takes import Retakes
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import open_rig
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
@@ -58,15 +60,26 @@ def demo_command(
         f"({len(config.arms)} arms, {len(config.cameras)} cameras)"
     )
     data_dir = cli.settings.data_dir
+    thresholds = cli.settings.validation
+    controls = ScriptedControls(episodes, duration, Verdict.SUCCESS)
+    # A take a stall of the machine spoiled is recorded again (recording/stalled_takes.py).
+    retakes = Retakes(thresholds.max_robot_gap_ms, thresholds.max_dropped_frames_per_camera,
+                      limit=max(2, episodes), add_take=controls.add_episode,
+                      on_event=info)  # fmt: skip
     with data_dir_lock(data_dir), open_rig(config) as devices:
         prepare_for_control_loops()
         session = RecordingSession(devices, data_dir, sessions, task=DEMO_TASK,
                                    instruction=DEMO_INSTRUCTION, teacher=DEMO_TEACHER,
                                    on_event=info)  # fmt: skip
-        outcomes = session.run(ScriptedControls(episodes, duration, Verdict.SUCCESS))
+        session.after_commit.append(retakes)
+        outcomes = session.run(controls)
     if session.failure is not None:
         raise UserError(f"the demo recording stopped: {session.failure}")
-    recorded = [o.episode_id for o in outcomes if o.registered]
+    spoiled = {take.episode_id for take in retakes.stalled}
+    with session_scope(sessions) as db:
+        for episode_id in spoiled:  # kept on disk and in the database, never processed
+            set_recording_state(db, episode_id, RecordingState.DISCARDED)
+    recorded = [o.episode_id for o in outcomes if o.registered and o.episode_id not in spoiled]
     prepare_prefect_environment(cli.config_file, quiet_console=True)
     info(f"[3/4] processing {len(recorded)} episodes with {describe_api()}")
     from flows.process_episode import process_episode

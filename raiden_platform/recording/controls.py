@@ -42,6 +42,10 @@ class ScriptedControls:
         self._verdict = verdict
         self.pause_s = pause_s
 
+    def add_episode(self) -> None:
+        """One more episode than asked for (a take to record again)."""
+        self.remaining += 1
+
     def wait_start(self, abort: threading.Event) -> bool:
         if self.remaining <= 0 or abort.is_set():
             return False

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -163,22 +164,48 @@ def _wait(condition: object, serve: subprocess.Popen[str], timeout_s: float) -> 
         time.sleep(0.5)
 
 
-def test_demo_records_processes_and_says_where_everything_is() -> None:
-    result = run("demo", "--episodes", "1", "--duration", "1")
+def test_demo_records_processes_and_says_where_everything_is(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every episode the demo keeps is uploaded. A take a stall of the machine spoiled (a gap
+    in the joints over the converter's limit, frames lost) is recorded again and discarded,
+    so on a loaded machine the demo still uploads what it was asked for. The first run's
+    first take is reported spoiled on purpose, so the retake is always exercised."""
+    from raiden_platform.recording import stalled_takes
+
+    real = stalled_takes.stall_problems
+    calls: list[Path] = []
+
+    def first_take_spoiled(directory: Path, max_gap_ms: float, max_lost: int) -> list[str]:
+        calls.append(directory)
+        found = real(directory, max_gap_ms, max_lost)
+        return found if len(calls) > 1 else [*found, "a 99 ms gap in its joints (injected)"]
+
+    with monkeypatch.context() as patch:
+        patch.setattr(stalled_takes, "stall_problems", first_take_spoiled)
+        result = run("demo", "--episodes", "1", "--duration", "1")
     assert result.exit_code == 0, result.output
-    assert "saved demo_pick_place/0000: success" in result.stdout
+    said = " ".join(result.stdout.split())  # as one line, however the console wrapped it
+    assert re.search(
+        r"demo_pick_place/0000: .*?a 99 ms gap in its joints \(injected\)"
+        r" \(the machine stalled while it recorded\); recording it again",
+        said,
+    ), said
+    assert len(calls) >= 2
     data = Path.cwd() / "data"
     assert f"object store:       {data / 'object-store'}/raiden/" in result.stdout
-    payload = json.loads(run("status", "--json").stdout)
-    (episode,) = payload["episodes"]
-    # On a loaded machine the simulated rig can stall long enough for a real gap in the
-    # joints; then the demo says so instead of uploading (the reason is printed).
-    assert episode["processing_state"] in ("uploaded", "failed"), episode
-    if episode["processing_state"] == "uploaded":
-        assert episode["s3_uri"].startswith(f"file://{data / 'object-store'}/raiden/")
-        assert (data / "processed" / "demo_pick_place" / "0000" / "manifest.json").is_file()
-    else:
-        assert "gap" in episode["processing_error"] and episode["processing_error"] in result.stdout
     again = run("demo", "--episodes", "1", "--duration", "1")  # a second run adds to the first
-    assert again.exit_code == 0 and "demo_pick_place/0001" in again.stdout
-    assert json.loads(run("status", "--json").stdout)["total"] == 2
+    assert again.exit_code == 0, again.output
+    said += " " + " ".join(again.stdout.split())
+    episodes = json.loads(run("status", "--all", "--json").stdout)["episodes"]
+    kept = [e for e in episodes if e["recording_state"] == "recorded"]
+    retaken = [e for e in episodes if e["recording_state"] == "discarded"]
+    assert len(kept) == 2 and len(retaken) >= 1 and len(episodes) == 2 + len(retaken), episodes
+    for episode in kept:
+        assert episode["processing_state"] == "uploaded", episode
+        assert episode["s3_uri"].startswith(f"file://{data / 'object-store'}/raiden/")
+        processed = data / "processed" / "demo_pick_place" / f"{episode['episode_index']:04d}"
+        assert (processed / "manifest.json").is_file()
+    for episode in retaken:  # said on the console, kept on disk, never processed
+        assert f"demo_pick_place/{episode['episode_index']:04d}: " in said
+        assert episode["processing_state"] == "none", episode
