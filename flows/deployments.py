@@ -1,5 +1,8 @@
 """The deployments of the processing flows, served from one process (`raiden serve`) or
 registered with a process work pool for workers on several machines (`raiden serve --pool`).
+A pool's deployments name their flows by module path (`flows.process_episode.process_episode`),
+so a worker runs them from the installed package: it needs `pip install raiden-platform` and
+the settings, not a checkout at the same path as whoever deployed them.
 
 - `process-episode/on-recorded`: runs on every `raiden.episode.recorded` event (the recorder
   emits it after each commit) with the episode's UUID, so an episode is processed seconds
@@ -13,27 +16,30 @@ from __future__ import annotations
 import inspect
 from collections.abc import Coroutine
 from datetime import timedelta
-from pathlib import Path
 from typing import Any, TypeVar, cast
 
 from prefect import Flow, serve
 from prefect.deployments.runner import RunnerDeployment
 from prefect.events import DeploymentEventTrigger, DeploymentTriggerTypes, TriggerTypes
+from prefect.types.entrypoint import EntrypointType
 
 from flows.context import worker_host
 from flows.conversion_tasks import gpu_limit_name
-from flows.limits import ensure_gpu_limit
+from flows.limits import EPISODE_LIMIT, SWEEP_LIMIT, ensure_gpu_limit, ensure_limit
 from flows.process_episode import process_episode
 from flows.sweep import reprocess, sweep
 from raiden_platform.recording.after_commit import RECORDED_EVENT
 from raiden_platform.settings import Settings
 
 TAGS = ["raiden"]
+#: Each flow's entrypoint in a pool deployment: importable from the installed distribution.
 ENTRYPOINTS = {
-    "process-episode": "flows/process_episode.py:process_episode",
-    "sweep": "flows/sweep.py:sweep",
-    "reprocess": "flows/sweep.py:reprocess",
+    "process-episode": "flows.process_episode.process_episode",
+    "sweep": "flows.sweep.sweep",
+    "reprocess": "flows.sweep.reprocess",
 }
+FLOWS: dict[str, Flow[Any, Any]] = {"process-episode": process_episode, "sweep": sweep,
+                                    "reprocess": reprocess}  # fmt: skip
 
 
 T = TypeVar("T")
@@ -65,18 +71,28 @@ def build_deployments(settings: Settings) -> list[RunnerDeployment]:
     )]  # fmt: skip
 
 
+def ensure_lab_limits(settings: Settings) -> None:
+    """The lab's limits (flows/limits.py), `raiden-episodes` set to `episode_concurrency`."""
+    ensure_limit(EPISODE_LIMIT, settings.episode_concurrency, reset=True)
+    ensure_limit(SWEEP_LIMIT, 1)
+
+
 def serve_here(settings: Settings, *, poll_s: float = 2.0) -> None:
     """Serve every deployment from this process until it is stopped (Ctrl-C, SIGTERM). Runs
-    start in subprocesses; at most one sweep plus `episode_concurrency` episodes at once."""
+    start in subprocesses, at most `episode_concurrency + 1` at once (a sweep and as many
+    event runs as there are episode slots); the limits in flows/limits.py bound the episodes
+    processed at once and the sweeps, across every process serving or working for the lab."""
+    ensure_lab_limits(settings)
     ensure_gpu_limit(gpu_limit_name(worker_host()), settings.zed_gpu_slots)
     serve(*build_deployments(settings), limit=settings.episode_concurrency + 1,
           query_seconds=poll_s)  # fmt: skip
 
 
-def deploy_to_pool(settings: Settings, pool: str, source_dir: Path) -> list[str]:
+def deploy_to_pool(settings: Settings, pool: str) -> list[str]:
     """Register the deployments with the process work pool `pool`; workers started with
-    `prefect worker start --pool POOL` run them from `source_dir` (which must exist at the
-    same path on every worker). Returns the deployment names."""
+    `prefect worker start --pool POOL` import the flows from their installed package (no
+    pull step, no source directory). Returns the deployment names."""
+    ensure_lab_limits(settings)
     names = []
     triggers: dict[str, list[DeploymentTriggerTypes | TriggerTypes]] = {
         "process-episode": [recorded_trigger()]
@@ -84,13 +100,13 @@ def deploy_to_pool(settings: Settings, pool: str, source_dir: Path) -> list[str]
     schedules = {"sweep": timedelta(seconds=settings.sweep_interval_s)}
     deployment_names = {"process-episode": "on-recorded", "sweep": "sweep",
                         "reprocess": "reprocess"}  # fmt: skip
-    for flow_name, entrypoint in ENTRYPOINTS.items():
-        flow = _synchronous(Flow.from_source(source=str(source_dir), entrypoint=entrypoint))
+    for flow_name, flow in FLOWS.items():
         flow.deploy(
             name=deployment_names[flow_name], work_pool_name=pool, tags=TAGS,
             triggers=triggers.get(flow_name), interval=schedules.get(flow_name),
             parameters={"limit": settings.sweep_limit} if flow_name == "sweep" else None,
             job_variables={"env": {"PREFECT_LOGGING_EXTRA_LOGGERS": "raiden_platform"}},
+            entrypoint_type=EntrypointType.MODULE_PATH, build=False, push=False,
             print_next_steps=False, ignore_warnings=True,
         )  # fmt: skip
         names.append(f"{flow_name}/{deployment_names[flow_name]}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from prefect import get_run_logger
@@ -34,6 +35,7 @@ from flows.conversion_tasks import (
 )
 from flows.limits import ensure_gpu_limit
 from flows.progress import progress
+from flows.raw_fetch import RawSource, find_raw
 from flows.retry import db_retry_options, upload_retry_options
 from flows.upload import TreeToUpload, manifest_files, upload_episode
 from raiden_platform import episode as layout
@@ -86,6 +88,7 @@ class EpisodeRun:
         self.options = settings.conversion_options()
         self.thresholds = settings.validation
         self.run_id: int | None = None  # the stage run now open
+        self.raw: RawSource | None = None  # where the raw episode is read, once found
         self.extracted: dict[str, ExtractedCamera] = {}
         self.job: ConversionJob | None = None
         self.summary = EpisodeSummary(
@@ -122,8 +125,15 @@ class EpisodeRun:
 
     # --- stages ------------------------------------------------------------------------------
 
+    @property
+    def raw_dir(self) -> Path:
+        return self.raw.directory if self.raw is not None else self.ctx.raw_dir(self.work)
+
     def convert(self) -> ConversionJob:
-        raw_dir, output_dir = self.ctx.raw_dir(self.work), self.ctx.processed_dir(self.work)
+        output_dir = self.ctx.processed_dir(self.work)
+        # This worker's copy of the raw episode, or a verified one from the store (before the
+        # stage: an episode that is not in the store yet is given back still `queued`).
+        self.raw = find_raw(self.ctx, self.work, self.upload_options, label=self.label)
         self.begin(
             Stage.CONVERT,
             ProcessingState.CONVERTING,
@@ -132,7 +142,7 @@ class EpisodeRun:
         )
         assert self.run_id is not None
         job = prepare_conversion(
-            raw_dir,
+            self.raw.directory,
             output_dir,
             self.options,
             force=self.reconvert,
@@ -146,7 +156,11 @@ class EpisodeRun:
             self.logger.info("%s is already converted (key %s)", self.label, job.conversion_key)
             self.end(
                 Stage.CONVERT,
-                db.StageEnd(self.run_id, RunOutcome.SKIPPED, parameters={"up_to_date": True}),
+                db.StageEnd(
+                    self.run_id,
+                    RunOutcome.SKIPPED,
+                    parameters={"up_to_date": True, **self.raw.parameters()},
+                ),
             )
             self.extracted = {}
             return job
@@ -171,7 +185,11 @@ class EpisodeRun:
         frames = {camera: e.frames for camera, e in self.extracted.items()}
         self.end(
             Stage.CONVERT,
-            db.StageEnd(self.run_id, RunOutcome.COMPLETED, parameters={"frames": frames}),
+            db.StageEnd(
+                self.run_id,
+                RunOutcome.COMPLETED,
+                parameters={"frames": frames, **self.raw.parameters()},
+            ),
         )
         return job
 
@@ -210,7 +228,7 @@ class EpisodeRun:
         self.begin(Stage.VALIDATE, None, thresholds=self.thresholds.model_dump())
         assert self.run_id is not None
         report = validate(
-            self.ctx.raw_dir(self.work),
+            self.raw_dir,
             self.ctx.processed_dir(self.work),
             self.thresholds,
             label=self.label,
@@ -254,7 +272,7 @@ class EpisodeRun:
         uri = ctx.episode_uri(work)
         self.begin(Stage.UPLOAD, None, uri=uri)
         assert self.run_id is not None
-        raw_dir, processed_dir = ctx.raw_dir(work), ctx.processed_dir(work)
+        raw_dir, processed_dir = self.raw_dir, ctx.processed_dir(work)
         raw_files = manifest_files(raw_dir)
         trees = {
             "raw": TreeToUpload(raw_dir, ctx.key_prefix(work, "raw"), raw_files),
@@ -313,11 +331,17 @@ class EpisodeRun:
             self.finish_failed(str(exc), mark=isinstance(exc, EpisodeDataError))
             raise
         except StorageError as exc:
-            if isinstance(exc, ChecksumMismatchError) and exc.found_in == "local file":
-                # A file changed on disk since it was recorded: a retry would not help.
-                self.finish_failed(f"{exc} (its files changed on disk)", mark=True)
+            fetching = self.raw is None  # the raw episode could not be fetched from the store
+            if isinstance(exc, ChecksumMismatchError) and (
+                exc.found_in == "local file" or fetching
+            ):
+                # A file changed on disk since it was recorded, or the stored raw episode
+                # differs from its manifest: a retry would not help.
+                where = "the stored raw episode" if fetching else "its files changed on disk"
+                self.finish_failed(f"{exc} ({where})", mark=True)
                 raise
-            error = f"upload failed, will retry on a later sweep: {exc}"
+            what = "fetching the raw episode" if fetching else "upload"
+            error = f"{what} failed, will retry on a later sweep: {exc}"
             self.logger.error("%s: %s", self.label, error)
             db.release.with_options(**self.db_options)(
                 self.ctx.sessions, self.work, self.worker, self.run_id, error, label=self.label

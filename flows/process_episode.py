@@ -3,7 +3,9 @@ upload -> done, for one episode (the stages are in `episode_run`).
 
 A run on an episode that is not ready (already uploaded by this converter version, held by a
 live worker, not a successful recording) is a no-op. The claim is kept alive by a heartbeat,
-so an episode whose worker dies is taken over by another once its claim expires.
+so an episode whose worker dies is taken over by another once its claim expires. The stages
+run while the run holds a slot of `raiden-episodes` (flows/limits.py): at most
+`episode_concurrency` episodes are processed at once in the whole lab.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from flows import bookkeeping as db
 from flows.context import flow_context, worker_name
 from flows.episode_run import EpisodeRun, run_name
 from flows.heartbeat import ClaimHeartbeat, heartbeat_interval
+from flows.limits import episode_slot
 from flows.progress import progress
+from flows.raw_fetch import scratch_removed
 from flows.retry import db_retry_options
 from raiden_platform.conversion import pipeline
 from raiden_platform.settings import load_settings
@@ -69,5 +73,8 @@ def process_episode(
             "processing %s (%s) as %s, attempt %d", work.label, episode_id, worker, work.attempt
         )
         interval = heartbeat_interval(settings.claim_ttl_s)
-        with ClaimHeartbeat(ctx.sessions, episode_id, worker, interval):
+        # The claim is kept alive while the run waits for one of the lab's episode slots.
+        with ClaimHeartbeat(ctx.sessions, episode_id, worker, interval), \
+                episode_slot(settings.episode_concurrency, work.label), \
+                scratch_removed(ctx.data_dir, episode_id):  # fmt: skip
             return EpisodeRun(ctx, work, worker, run_id, reconvert=reconvert).run()

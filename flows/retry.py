@@ -17,6 +17,7 @@ from sqlalchemy.exc import DBAPIError, DisconnectionError, OperationalError
 from raiden_platform.errors import (
     ChecksumMismatchError,
     DatabaseUnavailableError,
+    RawEpisodeUnavailableError,
     StorageError,
 )
 
@@ -30,6 +31,8 @@ def is_transient_db_error(exc: BaseException) -> bool:
 
 
 def is_transient_storage_error(exc: BaseException) -> bool:
+    if isinstance(exc, RawEpisodeUnavailableError):
+        return False  # not uploaded yet: a later sweep tries again, without holding a slot
     if isinstance(exc, ChecksumMismatchError):
         return exc.found_in != "local file"  # damaged on the way: sending again can fix it
     return isinstance(exc, StorageError)

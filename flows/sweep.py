@@ -3,8 +3,10 @@
 `sweep` is the safety net behind the event trigger: it claims the oldest ready episode
 (recorded, complete, verdict success, not processed, a stale claim, a claim given back after
 a failed upload, or processed by an older converter version), one at a time as a slot frees
-up, so workers sweeping together share the work instead of racing for it. `reprocess` takes
-the episodes of a task (and, optionally, since a time) and converts them again.
+up, so it never holds more claims than it is working on. At most one sweep runs at a time in
+the lab (`raiden-sweep`, flows/limits.py); one that finds another running does nothing.
+`reprocess` takes the episodes of a task (and, optionally, since a time) and converts them
+again. Their episodes, like those of event runs, wait for the lab's `raiden-episodes` slots.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from prefect.runtime import flow_run
 from flows import bookkeeping as db
 from flows.context import flow_context, worker_name
 from flows.heartbeat import ClaimHeartbeat, heartbeat_interval
+from flows.limits import sole_sweep
 from flows.process_episode import process_episode
 from flows.retry import db_retry_options
 from raiden_platform.conversion import pipeline
@@ -107,7 +110,10 @@ def sweep(limit: int | None = None, concurrency: int | None = None) -> dict[str,
     limit = limit or settings.sweep_limit
     worker = worker_name(str(flow_run.id) if flow_run.id else None)
     options = db_retry_options(settings.db_retries, settings.db_retry_delay_s)
-    with flow_context(settings) as ctx:
+    with sole_sweep() as alone, flow_context(settings) as ctx:
+        if not alone:
+            get_run_logger().warning("another sweep is running: this one does nothing")
+            return {}
         taken: set[uuid.UUID] = set()
 
         def next_episode() -> tuple[str, str] | None:

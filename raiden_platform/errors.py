@@ -11,7 +11,8 @@
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
     │   └── DeviceNotFoundError   a configured camera or CAN channel is absent
-    ├── StorageError              an object store failed: UploadError, ChecksumMismatchError
+    ├── StorageError              an object store failed: UploadError, ChecksumMismatchError,
+    │                             RawEpisodeUnavailableError (not in this data dir nor the store)
     ├── EpisodeDataError          a raw episode file cannot be read at all (missing, corrupt)
     ├── ConcurrentUpdateError     another worker changed the row first (retry)
     └── DeviceError               hardware failing at run time
@@ -170,6 +171,11 @@ class ChecksumMismatchError(StorageError):
         self.actual = actual
         self.found_in = found_in
         super().__init__(message, key=key, bucket=bucket)
+
+
+class RawEpisodeUnavailableError(StorageError):
+    """A worker has the raw episode neither in its data dir nor in the object store (the rig has
+    not uploaded it yet, or its upload failed): the episode is given back, not failed."""
 
 
 # --- episode data (raiden_platform.conversion) ---

@@ -26,7 +26,7 @@ from raiden_platform.db.states import Verdict
 from raiden_platform.errors import EmergencyStop, RaidenError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording import registration
-from raiden_platform.recording.after_commit import RawUploader, RecordedEvents
+from raiden_platform.recording.after_commit import RawUploader, RecordedEvents, not_uploaded
 from raiden_platform.recording.controls import (
     EpisodeControls,
     KeyReader,
@@ -140,8 +140,9 @@ def record_command(
                         help="Seconds per episode (non-interactive).")] = 10.0,
     verdict: Annotated[Verdict, typer.Option("--verdict", help="Verdict of every episode "
                        "(non-interactive).")] = Verdict.PENDING,
-    upload: Annotated[bool, typer.Option("--upload", help="Upload each raw episode in the "
-                      "background as soon as it commits.")] = False,
+    upload: Annotated[bool | None, typer.Option("--upload/--no-upload", help="Upload each raw "
+                      "episode in the background as soon as it commits (default: when an S3 "
+                      "bucket is configured, so workers need not share this disk).")] = None,
 ) -> None:  # fmt: skip
     """Record episodes on the rig. Interactive by default (handle buttons, the rig's foot
     pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits, e is a soft e-stop
@@ -175,24 +176,31 @@ def record_command(
                 )
                 inputs.enter_context(attach_pedal(controls, config.pedal))
             events = RecordedEvents()
-            session.after_commit.append(events.submit)
             uploader = None
-            if upload:
-                settings = cli.settings
+            settings = cli.settings
+            if upload if upload is not None else settings.s3_bucket is not None:
                 store = configured_store(settings.s3_bucket, settings.s3_endpoint_url, data_dir)
-                uploader = RawUploader(store, settings.s3_prefix, sessions)
+                # The event follows the upload, so the worker it wakes finds the raw episode.
+                uploader = RawUploader(store, settings.s3_prefix, sessions, then=events.submit)
                 session.after_commit.append(uploader.submit)
+                left = not_uploaded(sessions, data_dir) if sessions is not None else []
+                if left:
+                    info(f"uploading {len(left)} raw episode(s) an earlier session did not")
+                for item in left:
+                    uploader.submit(item)
+            else:
+                session.after_commit.append(events.submit)
             try:
                 outcomes = session.run(controls)
             except KeyboardInterrupt:
                 info("interrupted: an episode being recorded is kept as incomplete")
                 outcomes = session.outcomes
             finally:
-                events.close()
                 if uploader is not None:
                     info("finishing uploads...")
                     if not uploader.close():
                         info("uploads still running were left; upload later with the flows")
+                events.close()
     rows = [(f"{o.task}/{o.index:04d}", str(o.episode_id)[:8], o.verdict.value,
              "yes" if o.complete else "NO", o.robot_samples,
              " ".join(f"{k}:{v}" for k, v in o.camera_frames.items()),

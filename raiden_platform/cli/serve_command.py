@@ -3,7 +3,6 @@ work pool. Needs a Prefect server (`prefect server start`, or PREFECT_API_URL of
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -13,8 +12,6 @@ from raiden_platform.cli.processing_view import prefect_api_url, prepare_prefect
 from raiden_platform.cli.state import CliState
 from raiden_platform.errors import UserError
 
-SOURCE_DIR = Path(__file__).resolve().parents[2]  # the checkout holding flows/ and the package
-
 
 def serve_command(
     ctx: typer.Context,
@@ -22,18 +19,11 @@ def serve_command(
         str | None,
         typer.Option(
             "--pool",
-            help="Register the deployments with this process work pool "
-            "(run by `prefect worker start --pool POOL`) and exit.",
+            help="Register the deployments with this process work pool and exit. Its "
+            "workers (`prefect worker start --pool POOL`) run the flows from their installed "
+            "raiden-platform: no checkout needed.",
         ),
     ] = None,
-    source: Annotated[
-        Path,
-        typer.Option(
-            "--source",
-            help="With --pool: the checkout workers run the flows "
-            "from (the same path on every worker).",
-        ),
-    ] = SOURCE_DIR,
 ) -> None:
     """Process episodes as they are recorded: `process-episode` on each raiden.episode.recorded
     event, `sweep` every sweep_interval_s for anything missed, `reprocess` on demand.
@@ -52,7 +42,7 @@ def serve_command(
     from flows.deployments import deploy_to_pool, serve_here
 
     if pool is not None:
-        for name in deploy_to_pool(settings, pool, source.absolute()):
+        for name in deploy_to_pool(settings, pool):
             info(f"deployed {name} to work pool {pool!r}")
         info(
             f"start workers with: prefect worker start --pool {pool} --limit "

@@ -1,6 +1,10 @@
-"""What happens after an episode commits, off the recording path: the Prefect event that wakes
-the processing flow, and the optional upload of the raw episode. Both run in background
-threads and can only ever delay themselves, never the recorder."""
+"""What happens after an episode commits, off the recording path: the upload of the raw
+episode (when an object store is configured: workers that share no filesystem with the rig
+fetch it from there by the keys recorded here), then the Prefect event that wakes the
+processing flow. Both run in background threads and can only ever delay themselves, never
+the recorder. With an upload, the event waits for it: a worker woken by the event finds the
+raw episode in the store (an upload that failed still sends the event; a worker that cannot
+find the episode gives it back to a later sweep)."""
 
 from __future__ import annotations
 
@@ -14,12 +18,12 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from sqlalchemy import update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
-from raiden_platform.db.states import FileKind
+from raiden_platform.db.states import FileKind, RecordingState
 from raiden_platform.episode import Manifest
 from raiden_platform.storage import MANIFEST_NAME, ObjectStore, TreeFile, episode_key, upload_tree
 
@@ -106,15 +110,24 @@ class RecordedEvents:
 
 
 class RawUploader:
-    """Uploads each committed raw episode (manifest last) and records the keys in the DB."""
+    """Uploads each committed raw episode (manifest last), records the keys in the DB, then
+    hands the episode to `then` (the recorded event), whether the upload worked or not."""
 
-    def __init__(self, store: ObjectStore, prefix: str,
-                 sessions: sessionmaker[Session] | None) -> None:  # fmt: skip
+    def __init__(self, store: ObjectStore, prefix: str, sessions: sessionmaker[Session] | None,
+                 then: Callable[[CommittedEpisode], None] | None = None) -> None:  # fmt: skip
         self.store = store
         self.prefix = prefix
         self.sessions = sessions
+        self.then = then
         self.uploaded: list[uuid.UUID] = []
-        self._worker = _Worker("raw-upload", self._upload)
+        self._worker = _Worker("raw-upload", self._upload_then)
+
+    def _upload_then(self, item: CommittedEpisode) -> None:
+        try:
+            self._upload(item)
+        finally:
+            if self.then is not None:
+                self.then(item)
 
     def _upload(self, item: CommittedEpisode) -> None:
         manifest = Manifest.model_validate_json((item.directory / MANIFEST_NAME).read_text())
@@ -134,8 +147,9 @@ class RawUploader:
                                EpisodeFile.relative_path == relative)
                         .values(s3_key=result.key, uploaded_at=now)
                     )  # fmt: skip
+                episode_uri = self.store.uri(key_prefix.rsplit("/", 1)[0])  # raw/'s parent
                 session.execute(update(Episode).where(Episode.id == item.episode_id)
-                                .values(s3_uri=self.store.uri(key_prefix)))  # fmt: skip
+                                .values(s3_uri=episode_uri))  # fmt: skip
         self.uploaded.append(item.episode_id)
         logger.info("uploaded %s/%04d to %s", item.task, item.index, self.store.uri(key_prefix))
 
@@ -144,3 +158,26 @@ class RawUploader:
 
     def close(self, timeout_s: float = 600.0) -> bool:
         return self._worker.close(timeout_s)
+
+
+def not_uploaded(sessions: sessionmaker[Session], data_dir: Path) -> list[CommittedEpisode]:
+    """Recorded episodes in `data_dir` with a raw file that has no object key yet: an upload
+    that failed, or was still running when a session ended. Oldest first."""
+    with session_scope(sessions) as session:
+        missing = (
+            select(EpisodeFile.id)
+            .where(EpisodeFile.episode_id == Episode.id, EpisodeFile.kind == FileKind.RAW,
+                   EpisodeFile.s3_key.is_(None))
+            .exists()
+        )  # fmt: skip
+        query = (
+            select(Episode)
+            .where(Episode.recording_state == RecordingState.RECORDED, missing)
+            .order_by(Episode.created_at)
+        )
+        found = [
+            CommittedEpisode(e.id, e.task.name, e.episode_index, e.rig.name,
+                             data_dir / e.raw_path)
+            for e in session.scalars(query)
+        ]  # fmt: skip
+    return [item for item in found if (item.directory / MANIFEST_NAME).is_file()]

@@ -265,6 +265,40 @@ def upload_tree(
     return results
 
 
+def download_tree(
+    store: ObjectStore,
+    root_dir: Path,
+    files: Sequence[tuple[str, TreeFile]],
+) -> int:
+    """Download each `(key, file)` to `root_dir/<file.relative_path>` and check it is exactly
+    the file described (size and SHA-256, hashed here whatever the store knows). Returns the
+    bytes fetched. A path outside `root_dir` is refused (InvalidNameError) before anything
+    is fetched; a file that differs raises ChecksumMismatchError (found in the stored object)
+    and is removed; a missing object raises NotFoundError."""
+    for _key, entry in files:
+        problem = path_problem(entry.relative_path)
+        if problem is not None:
+            raise InvalidNameError(f"invalid file path {entry.relative_path!r}: {problem}")
+    fetched = 0
+    for key, entry in files:
+        local_path = root_dir / entry.relative_path
+        store.get_file(key, local_path)
+        size_bytes = local_path.stat().st_size
+        actual = sha256_file(local_path) if size_bytes == entry.size_bytes else None
+        if actual != entry.sha256:
+            local_path.unlink()
+            found = f"{size_bytes} bytes" if actual is None else f"sha256 {actual}"
+            expected = (f"{entry.size_bytes} bytes" if actual is None
+                        else f"sha256 {entry.sha256}")  # fmt: skip
+            raise ChecksumMismatchError(
+                f"{store.uri(key)} has {found}, but its manifest lists {entry.relative_path} "
+                f"with {expected}",
+                key=key, expected=expected, actual=found, found_in="stored object",
+            )  # fmt: skip
+        fetched += size_bytes
+    return fetched
+
+
 def _describe_local_file(root_dir: Path, relative_path: str) -> TreeFile:
     path = root_dir / relative_path
     return TreeFile(relative_path, sha256_file(path), path.stat().st_size)

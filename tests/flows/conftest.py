@@ -6,6 +6,8 @@ backends), with the settings the flows read from the environment."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
 import uuid
 from collections.abc import Iterator
@@ -32,6 +34,24 @@ from raiden_platform.db.models import Episode
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.processing_episodes import register_copies
 from tests.fixtures.s3 import ACCESS_KEY_ID, SECRET_ACCESS_KEY
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def installed_package(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """raiden-platform as `pip install` puts it on a worker: built as a wheel from this checkout
+    and installed (not editable) into a directory of its own. First on PYTHONPATH, with a
+    working directory outside the checkout, it is where `flows` and `raiden_platform` come
+    from (this venv's editable install stays behind it). About 6 s."""
+    root = tmp_path_factory.mktemp("installed")
+    pip = [sys.executable, "-m", "pip", "-q"]
+    subprocess.run([*pip, "wheel", "--no-deps", "-w", str(root / "wheel"), str(REPO)],
+                   check=True, capture_output=True, timeout=300)  # fmt: skip
+    (wheel,) = (root / "wheel").glob("raiden_platform-*.whl")
+    subprocess.run([*pip, "install", "--no-deps", "--no-compile", "--target", str(root / "site"),
+                    str(wheel)], check=True, capture_output=True, timeout=300)  # fmt: skip
+    return root / "site"
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -86,26 +86,34 @@ class Lab:
         steps = zip(self.marks, self.marks[1:], strict=False)
         return ", ".join(f"{phase} {end - start:.1f} s" for (_, start), (phase, end) in steps)
 
-    def start(self, name: str, *argv: str, **env: str) -> subprocess.Popen[bytes]:
+    def start(self, name: str, *argv: str, cwd: Path = REPO, **env: str) -> subprocess.Popen[bytes]:
         """Start a service: it runs until stopped, and its exit fails every wait_for."""
         self.services.add(name)
-        return self._spawn(name, argv, env)
+        return self._spawn(name, argv, env, cwd)
 
     def _spawn(
-        self, name: str, argv: tuple[str, ...], env: dict[str, str]
+        self,
+        name: str,
+        argv: tuple[str, ...],
+        env: dict[str, str],
+        cwd: Path = REPO,
+        unset: tuple[str, ...] = (),
     ) -> subprocess.Popen[bytes]:
+        environment = {k: v for k, v in {**self.env, **env}.items() if k not in unset}
         with (self.root / f"{name}.log").open("wb") as log:
             process = subprocess.Popen(
-                [sys.executable, "-c", SIGINT_DEFAULT, *argv], cwd=REPO, env={**self.env, **env},
+                [sys.executable, "-c", SIGINT_DEFAULT, *argv], cwd=cwd, env=environment,
                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                 start_new_session=True,
             )  # fmt: skip
         self.processes[name] = process
         return process
 
-    def run(self, name: str, *argv: str, timeout_s: float) -> str:
-        """Run a command to its end; its output, or a failure with the logs."""
-        process = self._spawn(name, argv, {})
+    def run(self, name: str, *argv: str, timeout_s: float, cwd: Path = REPO,
+            unset: tuple[str, ...] = (), **env: str) -> str:  # fmt: skip
+        """Run a command to its end (`unset`: variables of the lab it does not get); its
+        output, or a failure with the logs."""
+        process = self._spawn(name, argv, env, cwd, unset)
         try:
             process.wait(timeout_s)
         except subprocess.TimeoutExpired:

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from flows.limits import EPISODE_LIMIT
 from flows.sweep import sweep
 from raiden_platform.conversion import pipeline
 from raiden_platform.db import files, runs
@@ -23,6 +24,19 @@ from raiden_platform.storage.configured import LOCAL_STORE_DIR
 from tests.flows.conftest import Processing
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+def _free_dead_slots() -> None:
+    """What the Prefect server's repossessor does once a dead holder's lease expires (within
+    flows.limits.LEASE_S): the test harness's API runs no services, so the test frees the
+    killed worker's episode slot itself."""
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.actions import GlobalConcurrencyLimitUpdate
+
+    with get_client(sync_client=True) as client:
+        client.update_global_concurrency_limit(
+            EPISODE_LIMIT, GlobalConcurrencyLimitUpdate(active_slots=0)
+        )
 
 
 def _worker(processing: Processing, prefect_api: str, *args: str) -> subprocess.Popen[str]:
@@ -44,11 +58,16 @@ def _result(worker: subprocess.Popen[str], timeout_s: float = 240) -> dict[str, 
 def test_two_workers_process_each_episode_exactly_once(
     processing: Processing, prefect_api: str
 ) -> None:
+    """A sweep on one worker and, on the other, a run per episode (as events start them): they
+    race for the same claims. (Two sweeps would not: only one runs at a time.)"""
     processing.set(RAIDEN_EPISODE_CONCURRENCY="1")
-    workers = [_worker(processing, prefect_api, "sweep") for _ in range(2)]
+    episodes = [str(e) for e in processing.episodes]
+    workers = [_worker(processing, prefect_api, "sweep"),
+               _worker(processing, prefect_api, "episode", *episodes)]  # fmt: skip
     counts = [_result(w) for w in workers]
     assert sum(c.get("uploaded", 0) for c in counts) == 3, counts
-    assert all(set(c) <= {"uploaded"} for c in counts), counts
+    assert set(counts[0]) <= {"uploaded"} and set(counts[1]) <= {"uploaded", "skipped"}, counts
+    assert sum(counts[1].values()) == 3, counts  # each of its runs either did it or found it taken
     flow_runs = set()
     for episode_id in processing.episodes:
         assert processing.episode(episode_id).processing_state is ProcessingState.UPLOADED
@@ -76,6 +95,7 @@ def test_a_killed_worker_is_taken_over_once_its_claim_expires(
         time.sleep(0.2)
     os.kill(worker.pid, signal.SIGKILL)
     worker.communicate()
+    _free_dead_slots()
     row = processing.episode(episode_id)
     assert row.processing_state is ProcessingState.CONVERTING and row.claimed_by is not None
     with session_scope(processing.sessions) as session:  # not before the claim expires

@@ -2,7 +2,10 @@
 Prefect API named by its environment, then prints `RESULT <json>`.
 
     python -m tests.flows.worker_process sweep
-    python -m tests.flows.worker_process episode UUID [--stall-align SECONDS]
+    python -m tests.flows.worker_process episode UUID... [--stall-align SECONDS]
+
+`episode` runs one `process-episode` per UUID, one after another (as event runs would), and
+prints the count of each outcome.
 
 `--stall-align` makes the align stage wait first, so a test can kill the worker mid-episode.
 """
@@ -30,7 +33,7 @@ def _stall_align(seconds: float) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("flow", choices=["sweep", "episode"])
-    parser.add_argument("episode", nargs="?")
+    parser.add_argument("episodes", nargs="*")
     parser.add_argument("--stall-align", type=float, default=0.0)
     args = parser.parse_args()
     if args.stall_align:
@@ -42,7 +45,8 @@ def main() -> None:
     else:
         from flows.process_episode import process_episode
 
-        result = process_episode(args.episode)
+        outcomes = [process_episode(episode)["outcome"] for episode in args.episodes]
+        result = {outcome: outcomes.count(outcome) for outcome in set(outcomes)}
     print("RESULT " + json.dumps(result), flush=True)
 
 

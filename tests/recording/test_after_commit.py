@@ -10,7 +10,12 @@ from sqlalchemy.orm import Session, sessionmaker
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
 from raiden_platform.recording import after_commit
-from raiden_platform.recording.after_commit import CommittedEpisode, RawUploader, RecordedEvents
+from raiden_platform.recording.after_commit import (
+    CommittedEpisode,
+    RawUploader,
+    RecordedEvents,
+    not_uploaded,
+)
 from raiden_platform.recording.controls import ScriptedControls
 from raiden_platform.recording.session import RecordingSession
 from raiden_platform.rig_devices import open_rig
@@ -19,7 +24,7 @@ from tests.fixtures.rows import seed_catalog
 from tests.fixtures.sim_rig_config import small_sim_rig
 
 
-def test_each_committed_episode_is_uploaded_with_the_manifest_last(
+def test_each_committed_episode_is_uploaded_with_the_manifest_last_then_announced(
     sessions: sessionmaker[Session], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     with session_scope(sessions) as db:
@@ -33,7 +38,13 @@ def test_each_committed_episode_is_uploaded_with_the_manifest_last(
         return original(local_path, key, **kwargs)
 
     monkeypatch.setattr(store, "put_file", recording_put)
-    uploader = RawUploader(store, "lab", sessions)
+    announced: list[tuple[uuid.UUID, bool]] = []  # (episode, its manifest was stored by then)
+
+    def announce(item: CommittedEpisode) -> None:
+        key = f"lab/sim-test/pick_cube/{item.episode_id}/raw/manifest.json"
+        announced.append((item.episode_id, store.exists(key)))
+
+    uploader = RawUploader(store, "lab", sessions, then=announce)
     with open_rig(small_sim_rig()) as devices:
         session = RecordingSession(devices, tmp_path / "data", sessions, task="pick_cube",
                                    instruction="", teacher="ada")  # fmt: skip
@@ -41,16 +52,49 @@ def test_each_committed_episode_is_uploaded_with_the_manifest_last(
         outcomes = session.run(ScriptedControls(2, 0.4))
     assert uploader.close(60)
     assert set(uploader.uploaded) == {o.episode_id for o in outcomes}
+    assert announced == [(o.episode_id, True) for o in outcomes]  # after the upload, in order
     manifests = [i for i, key in enumerate(order) if key.endswith("/manifest.json")]
     assert len(manifests) == 2 and manifests[-1] == len(order) - 1
     first = outcomes[0]
-    prefix = f"lab/sim-test/pick_cube/{first.episode_id}/raw"
-    assert store.exists(f"{prefix}/robot_data.npz") and store.exists(f"{prefix}/manifest.json")
+    prefix = f"lab/sim-test/pick_cube/{first.episode_id}"
+    assert store.exists(f"{prefix}/raw/robot_data.npz") and store.exists(
+        f"{prefix}/raw/manifest.json"
+    )
     with session_scope(sessions) as db:
         row = db.get(Episode, first.episode_id)
-        assert row is not None and row.s3_uri == store.uri(prefix)
+        assert row is not None and row.s3_uri == store.uri(prefix)  # the episode's location
         files = db.query(EpisodeFile).filter_by(episode_id=first.episode_id).all()
         assert files and all(f.s3_key and f.uploaded_at for f in files)
+    assert not_uploaded(sessions, tmp_path / "data") == []
+
+
+def test_a_failed_upload_is_announced_and_caught_up_later(
+    sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """The event still goes (a worker sharing the disk can process it; others give it back),
+    and the next `raiden record` on this data dir finds the episode to upload."""
+    with session_scope(sessions) as db:
+        seed_catalog(db)
+    broken = LocalObjectStore(tmp_path / "store")
+    (tmp_path / "store").write_text("not a directory")  # every put fails
+    announced: list[uuid.UUID] = []
+    uploader = RawUploader(broken, "lab", sessions, then=lambda item: announced.append(
+        item.episode_id))  # fmt: skip
+    with open_rig(small_sim_rig()) as devices:
+        session = RecordingSession(devices, tmp_path / "data", sessions, task="pick_cube",
+                                   instruction="", teacher="ada")  # fmt: skip
+        session.after_commit.append(uploader.submit)
+        (outcome,) = session.run(ScriptedControls(1, 0.4))
+    assert uploader.close(60)
+    assert announced == [outcome.episode_id] and uploader.uploaded == []
+    (left,) = not_uploaded(sessions, tmp_path / "data")
+    assert (left.episode_id, left.task, left.index, left.directory) == (
+        outcome.episode_id, "pick_cube", outcome.index, outcome.directory
+    )  # fmt: skip
+    again = RawUploader(LocalObjectStore(tmp_path / "store2"), "lab", sessions)
+    again.submit(left)
+    assert again.close(60) and again.uploaded == [outcome.episode_id]
+    assert not_uploaded(sessions, tmp_path / "data") == []
 
 
 def test_no_prefect_api_means_no_event_and_no_wait(
