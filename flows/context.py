@@ -21,7 +21,7 @@ from raiden_platform.db.engine import check_connection, make_engine, make_sessio
 from raiden_platform.db.processing import EpisodeWork
 from raiden_platform.settings import Settings
 from raiden_platform.storage import MANIFEST_NAME, EpisodeArea, ObjectStore, episode_key
-from raiden_platform.storage.configured import configured_store
+from raiden_platform.storage.configured import store_for
 
 STARTUP_DB_RETRIES = 2
 STARTUP_DB_DELAY_S = 0.5
@@ -66,17 +66,6 @@ def worker_name(flow_run_id: str | None) -> str:
     return f"{worker_host()}:{os.getpid()}:{run}"
 
 
-def object_store(settings: Settings) -> ObjectStore:
-    """The configured store: S3 (boto3 attempts per request from the settings; the flows
-    retry a failed upload on top) or the local directory store."""
-    if settings.s3_bucket is None:
-        return configured_store(None, None, settings.data_dir)
-    from raiden_platform.storage.s3 import S3ObjectStore, make_s3_client
-
-    client = make_s3_client(settings.s3_endpoint_url, total_attempts=settings.s3_max_attempts)
-    return S3ObjectStore(client, settings.s3_bucket)
-
-
 def _check_database(engine: Engine) -> None:
     """Reachable and at the current schema. A connection dropped between the pool's ping and
     the schema query (a server restart, an admin killing sessions) is tried again."""
@@ -98,7 +87,7 @@ def flow_context(settings: Settings) -> Iterator[FlowContext]:
     engine = make_engine(settings.resolved_database_url)
     try:
         _check_database(engine)
-        store = object_store(settings)
+        store = store_for(settings)  # boto3's attempts per request; the flows retry on top
         yield FlowContext(settings, engine, make_session_factory(engine), store)
     finally:
         engine.dispose()

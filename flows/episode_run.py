@@ -51,6 +51,7 @@ from raiden_platform.errors import (
     EpisodeDataError,
     StorageError,
 )
+from raiden_platform.upstream_episode import raw_files_dir
 
 
 class BlockingChecksFailed(Exception):
@@ -92,8 +93,9 @@ class EpisodeRun:
         self.extracted: dict[str, ExtractedCamera] = {}
         self.job: ConversionJob | None = None
         self.summary = EpisodeSummary(
-            work.episode_id, self.label, "queued", converter_version=pipeline.CONVERTER_VERSION
-        )
+            work.episode_id, self.label, "queued", converter_version=pipeline.CONVERTER_VERSION,
+            web_url=settings.web_url,
+        )  # fmt: skip
 
     # --- bookkeeping -------------------------------------------------------------------------
 
@@ -167,11 +169,11 @@ class EpisodeRun:
         expected = job.raw.metadata.camera_frames
         progress().episode_started(self.label, {c: int(expected.get(c, 0)) for c in job.cameras})
         gpu = gpu_limit_name(worker_host())
-        if any(job.own_process(c) for c in job.cameras):
+        if any(job.uses_gpu(c) for c in job.cameras):
             ensure_gpu_limit(gpu, self.ctx.settings.zed_gpu_slots)
         futures = {}
         for camera in job.cameras:
-            own = job.own_process(camera)
+            own = job.uses_gpu(camera)  # a ZED: a GPU slot (a .bag's own process takes none)
             runner = convert_camera.with_options(tags=[ZED_TAG] if own else [])
             futures[camera] = runner.submit(
                 job, camera, label=self.label, gpu_limit=gpu if own else None
@@ -275,7 +277,9 @@ class EpisodeRun:
         raw_dir, processed_dir = self.raw_dir, ctx.processed_dir(work)
         raw_files = manifest_files(raw_dir)
         trees = {
-            "raw": TreeToUpload(raw_dir, ctx.key_prefix(work, "raw"), raw_files),
+            "raw": TreeToUpload(
+                raw_files_dir(raw_dir), ctx.key_prefix(work, "raw"), raw_files, raw_dir
+            ),
             "processed": TreeToUpload(
                 processed_dir, ctx.key_prefix(work, "processed"), manifest_files(processed_dir)
             ),

@@ -10,6 +10,7 @@
     │   ├── DatabaseUnavailableError   the database URL cannot be reached
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
+    │   ├── StaleReviewError      a review form older than the episode's last review change
     │   └── DeviceNotFoundError   a configured camera or CAN channel is absent
     ├── StorageError              an object store failed: UploadError, ChecksumMismatchError,
     │                             RawEpisodeUnavailableError (not in this data dir nor the store)
@@ -67,6 +68,26 @@ class InvalidNameError(UserError):
     """A name that must be a slug is not one."""
 
 
+class EpisodeIndexTakenError(UserError):
+    """Registering an episode whose task/index another live episode (or another directory)
+    already holds. One line naming the episode."""
+
+    def __init__(self, episode: str, holder: str) -> None:
+        self.episode = episode
+        self.holder = holder
+        super().__init__(f"episode {episode} is already taken by {holder}: not registered")
+
+
+class UpstreamChangedError(UserError):
+    """An imported upstream episode whose files changed on disk since its import."""
+
+    def __init__(self, episode: str, path: str, problem: str) -> None:
+        self.episode = episode
+        self.path = path
+        super().__init__(f"{path}: {problem} since episode {episode} was imported; refused "
+                         "(restore the file, or import it under another task)")  # fmt: skip
+
+
 class DatabaseUnavailableError(UserError):
     """The database cannot be reached. The message never carries a password."""
 
@@ -85,6 +106,11 @@ class StateTransitionError(UserError):
         self.episode = episode
         where = f"episode {episode}: " if episode else ""
         super().__init__(f"{where}{machine} state cannot go from {current!r} to {requested!r}")
+
+
+class StaleReviewError(UserError):
+    """A review change was made against an older review of the episode (a stale form): the
+    episode was reviewed again since, and nothing was changed."""
 
 
 class ConcurrentUpdateError(RaidenError):

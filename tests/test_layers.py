@@ -15,11 +15,18 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.devices": {"raiden_platform.episode"},
     "raiden_platform.recording": {
         "raiden_platform.devices", "raiden_platform.episode", "raiden_platform.rig",
-        "raiden_platform.db",
+        "raiden_platform.db", "raiden_platform.upstream_episode",
     },
-    "raiden_platform.conversion": {"raiden_platform.episode"},
+    "raiden_platform.conversion": {"raiden_platform.episode", "raiden_platform.upstream_episode"},
+    "raiden_platform.upstream_episode": {"raiden_platform.episode"},
     "raiden_platform.db": set(),
     "raiden_platform.storage": set(),
+    # Rerun's view of a processed episode: pure, like conversion.
+    "raiden_platform.viewer": {"raiden_platform.conversion.layout"},
+    # The console sits on top like the CLI; of conversion it reads only the file layout.
+    "raiden_platform.web": {
+        "raiden_platform.db", "raiden_platform.storage", "raiden_platform.conversion.layout",
+    },
 }  # fmt: skip
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
@@ -27,7 +34,13 @@ SHARED = {
     "raiden_platform.zed_sdk", "raiden_platform.manifest_paths",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
-FORBIDDEN_EXTERNAL = {"raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"}}
+FORBIDDEN_EXTERNAL = {
+    "raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    "raiden_platform.upstream_episode": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
+    "raiden_platform.web": {"prefect"},
+    "raiden_platform.viewer": {"sqlalchemy", "prefect", "boto3", "alembic"},
+}
 
 
 def _module_name(path: Path) -> str:

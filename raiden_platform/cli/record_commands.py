@@ -26,7 +26,12 @@ from raiden_platform.db.states import Verdict
 from raiden_platform.errors import EmergencyStop, RaidenError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording import registration
-from raiden_platform.recording.after_commit import RawUploader, RecordedEvents, not_uploaded
+from raiden_platform.recording.after_commit import (
+    CommittedEpisode,
+    RawUploader,
+    RecordedEvents,
+    not_uploaded,
+)
 from raiden_platform.recording.controls import (
     EpisodeControls,
     KeyReader,
@@ -37,10 +42,11 @@ from raiden_platform.recording.controls import (
 from raiden_platform.recording.lock import data_dir_lock
 from raiden_platform.recording.recovery import recover_all
 from raiden_platform.recording.session import RecordingSession
+from raiden_platform.recording.upstream_db import UpstreamDatabase
 from raiden_platform.recording.upstream_import import import_directory
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import RigDevices, open_rig
-from raiden_platform.storage.configured import configured_store
+from raiden_platform.storage.configured import store_for
 
 logger = logging.getLogger(__name__)
 
@@ -176,31 +182,21 @@ def record_command(
                 )
                 inputs.enter_context(attach_pedal(controls, config.pedal))
             events = RecordedEvents()
-            uploader = None
-            settings = cli.settings
-            if upload if upload is not None else settings.s3_bucket is not None:
-                store = configured_store(settings.s3_bucket, settings.s3_endpoint_url, data_dir)
-                # The event follows the upload, so the worker it wakes finds the raw episode.
-                uploader = RawUploader(store, settings.s3_prefix, sessions, then=events.submit)
-                session.after_commit.append(uploader.submit)
-                left = not_uploaded(sessions, data_dir) if sessions is not None else []
+            uploader = _raw_uploader(cli, sessions, events, upload)
+            session.after_commit.append(uploader.submit if uploader else events.submit)
+            if uploader is not None and sessions is not None:
+                left = not_uploaded(sessions, data_dir)
                 if left:
                     info(f"uploading {len(left)} raw episode(s) an earlier session did not")
                 for item in left:
                     uploader.submit(item)
-            else:
-                session.after_commit.append(events.submit)
             try:
                 outcomes = session.run(controls)
             except KeyboardInterrupt:
                 info("interrupted: an episode being recorded is kept as incomplete")
                 outcomes = session.outcomes
             finally:
-                if uploader is not None:
-                    info("finishing uploads...")
-                    if not uploader.close():
-                        info("uploads still running were left; upload later with the flows")
-                events.close()
+                _finish(uploader, events)
     rows = [(f"{o.task}/{o.index:04d}", str(o.episode_id)[:8], o.verdict.value,
              "yes" if o.complete else "NO", o.robot_samples,
              " ".join(f"{k}:{v}" for k, v in o.camera_frames.items()),
@@ -215,6 +211,26 @@ def record_command(
         raise typer.Exit(1)
     if session.failure is not None:
         raise UserError(f"recording stopped: {session.failure}")
+
+
+def _raw_uploader(cli: CliState, sessions: sessionmaker[Session] | None, events: RecordedEvents,
+                  upload: bool | None) -> RawUploader | None:  # fmt: skip
+    """The background upload of each committed raw episode (by default when a bucket is set,
+    so workers need not share this disk), which then sends its event; None: no upload."""
+    settings = cli.settings
+    if not (upload if upload is not None else settings.s3_bucket is not None):
+        return None
+    store = store_for(settings)
+    # The event follows the upload, so the worker it wakes finds the raw episode.
+    return RawUploader(store, settings.s3_prefix, sessions, then=events.submit)
+
+
+def _finish(uploader: RawUploader | None, events: RecordedEvents) -> None:
+    if uploader is not None:
+        info("finishing uploads...")
+        if not uploader.close():
+            info("uploads still running were left; the next `raiden record` sends them")
+    events.close()
 
 
 @contextmanager
@@ -258,6 +274,12 @@ def register_command(
                           "without modifying their files.")] = None,
     teacher: Annotated[str, typer.Option("--teacher", help="Teacher for imported episodes "
                        "(upstream metadata does not name one).")] = "imported",
+    upstream_db: Annotated[Path | None, typer.Option("--upstream-db", help="The upstream "
+                           "toolkit's database directory (~/.config/raiden/db): verdict, "
+                           "teacher and task instruction of each imported episode.")] = None,
+    reference_camera: Annotated[str | None, typer.Option("--reference-camera", help="The "
+                                "camera whose clock the imported robot data is on (default: "
+                                "upstream's rule, the first ZED, else the first bag).")] = None,
 ) -> None:  # fmt: skip
     """Register committed episodes that were saved while the database was unreachable, or
     (with --import) episodes recorded by the upstream toolkit."""
@@ -265,7 +287,9 @@ def register_command(
     data_dir = cli.settings.data_dir
     sessions = cli.sessions()
     if import_dir is not None:
-        _import_upstream(sessions, import_dir, data_dir, teacher, cli.settings.rig)
+        database = UpstreamDatabase(upstream_db) if upstream_db is not None else None
+        _import_upstream(cli, sessions, import_dir, data_dir, teacher, cli.settings.rig, database,
+                         reference_camera)  # fmt: skip
         return
     pending = registration.unregistered_episodes(sessions, data_dir)
     for directory, state in pending:
@@ -275,18 +299,32 @@ def register_command(
         info("every committed episode is already registered")
 
 
-def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path,
-                     teacher: str, rig: str) -> None:  # fmt: skip
+def _import_upstream(cli: CliState, sessions: sessionmaker[Session], root: Path, data_dir: Path,
+                     teacher: str, rig: str, database: UpstreamDatabase | None,
+                     reference_camera: str | None) -> None:  # fmt: skip
     if not root.is_dir():
         raise UserError(f"{root} is not a directory of upstream episodes (<task>/<NNNN>/)")
-    with session_scope(sessions) as session:
-        imported = import_directory(session, root, data_dir, teacher, rig)
+    imported = import_directory(sessions, root, data_dir, teacher, rig, upstream_db=database,
+                                reference_camera=reference_camera)  # fmt: skip
+    events = RecordedEvents()  # wakes the served processing flow, as a recording does
+    uploader = _raw_uploader(cli, sessions, events, None)  # to the bucket first, if one is set
+    for i in imported:
+        if i.outcome == "imported" and i.episode_id is not None:
+            item = CommittedEpisode(i.episode_id, i.task, i.index, rig, i.directory)
+            (uploader.submit if uploader else events.submit)(item)
+    _finish(uploader, events)
     if not imported:
         info(f"no upstream episodes (<task>/<NNNN>/metadata.json) under {root}")
         return
-    stdout.print(table(f"Imported from {root}", ["episode", "id", "new", "warnings"], [
-        (f"{i.task}/{i.index:04d}", str(i.episode_id)[:8], "yes" if i.new else "already",
-         "; ".join(i.warnings) or "-") for i in imported]))  # fmt: skip
+    shown = {"imported": "yes", "already": "already", "failed": "failed", "refused": "refused"}
+    rows = [(f"{i.task}/{i.index:04d}", str(i.episode_id)[:8] if i.episode_id else "-",
+             shown[i.outcome], i.reason or "; ".join(i.warnings) or "-")
+            for i in imported]  # fmt: skip
+    stdout.print(table(f"Imported from {root}", ["episode", "id", "new", "reason"],
+                       rows))  # fmt: skip
+    refused = [i for i in imported if i.outcome == "refused"]
+    if refused:
+        raise UserError(f"{len(refused)} of {len(imported)} episodes refused: {refused[0].reason}")
 
 
 def register(app: typer.Typer) -> None:

@@ -30,6 +30,7 @@ from typing import Any
 from raiden_platform.atomic_files import fsync_dir
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.assemble import assemble
+from raiden_platform.conversion.clocks import ClockFit, fit_clock, host_clock
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
 from raiden_platform.conversion.extract_process import extract_in_child
 from raiden_platform.conversion.inputs import (
@@ -38,9 +39,10 @@ from raiden_platform.conversion.inputs import (
     load_raw_episode,
     load_robot_data,
 )
-from raiden_platform.conversion.readers import needs_own_process, open_reader
+from raiden_platform.conversion.readers import needs_gpu, needs_own_process, open_reader
 from raiden_platform.conversion.sync import CameraSync, MissingPolicy
 from raiden_platform.errors import EpisodeDataError
+from raiden_platform.upstream_episode import choose_reference
 
 logger = logging.getLogger(__name__)
 SCRATCH_DIR = ".scratch"  # inside the staging dir: frames by recording position
@@ -154,6 +156,9 @@ class ConversionJob:
     def own_process(self, camera: str) -> bool:
         return needs_own_process(self.raw.camera_files[camera])
 
+    def uses_gpu(self, camera: str) -> bool:
+        return needs_gpu(self.raw.camera_files[camera])
+
     def scratch_dir(self, camera: str) -> Path:
         return self.staging / SCRATCH_DIR / camera
 
@@ -191,6 +196,8 @@ class ConversionJob:
         if self.up_to_date:
             return self.existing_result()
         try:
+            if self.raw.reference_candidates:
+                self.raw = _upstream_reference(self.raw, extracted)
             assembled = assemble(
                 self.raw,
                 self.robot,
@@ -258,6 +265,26 @@ class ConversionJob:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
                 self._pool = None
+
+
+def _host_fit(raw: RawEpisode, camera: str, extracted: ExtractedCamera) -> ClockFit | None:
+    """The camera's clock as a fit to host time (None: on its own clock, with no samples)."""
+    if extracted.info["clock"] == "host":
+        return host_clock()
+    samples = raw.metadata.clock_offset_samples.get(camera)
+    return fit_clock([(int(h), int(c)) for h, c in samples]) if samples else None
+
+
+def _upstream_reference(raw: RawEpisode, extracted: dict[str, ExtractedCamera]) -> RawEpisode:
+    """An imported episode's reference camera by upstream's rule (§3.3): the first camera in
+    its converter's order whose first frame, on host time, is after 2020."""
+    first: dict[str, int | None] = {}
+    for camera, cam in extracted.items():
+        times, fit = cam.source_timestamps(), _host_fit(raw, camera, cam)
+        first[camera] = int(fit.to_host(times[:1])[0]) if fit and len(times) else None
+    chosen = choose_reference(list(raw.reference_candidates), first)
+    logger.info("%s: reference camera %s (upstream's rule)", raw.raw_dir, chosen)
+    return raw.with_reference(chosen)
 
 
 def extract_in_subprocess(

@@ -1,5 +1,9 @@
 """The robot recorder: every arm's observation and every follower's command at 100 Hz on a
-deadline schedule, stamped on the reference camera's clock, streamed to disk as it goes."""
+deadline schedule, stamped on the reference camera's clock, streamed to disk as it goes.
+
+Keys are `<prefix>_<obs>`, the prefix being the seed recorder's name for the arm
+(`follower_l`, `leader_r`; `key_prefixes`), so upstream tools read robot_data.npz as theirs:
+joint/gripper observations float64, `<prefix>_joint_pos_7d` and `_joint_cmd` float32 (7,)."""
 
 from __future__ import annotations
 
@@ -28,8 +32,11 @@ class RobotRecorder:
         realtime: bool = True,
         on_failure: Callable[[BaseException], None] | None = None,
         phase_s: float = 0.0,
+        key_prefixes: dict[str, str] | None = None,
     ) -> None:
         self.arms = arms
+        #: arm name -> key prefix in robot_data.npz (default: the arm's name).
+        self.key_prefixes = {name: (key_prefixes or {}).get(name, name) for name in arms}
         self.clock_ns = clock_ns
         self.stream = stream
         self.rate_hz = rate_hz
@@ -42,6 +49,12 @@ class RobotRecorder:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="robot-recorder", daemon=True)
         self._steal_at_start: float | None = None
+        self._last_t_ns: int | None = None
+        #: Samples whose clock reading was not after the previous one, and the largest such
+        #: step back (ns): a camera clock estimate that moves to a better host/camera pair
+        #: can step back by a millisecond; the sample is stamped 1 ns after the previous.
+        self.clock_steps_back = 0
+        self.largest_step_back_ns = 0
 
     def start(self) -> None:
         self._steal_at_start = host_steal_s()
@@ -60,22 +73,34 @@ class RobotRecorder:
             missed_deadlines=stats.missed_deadlines,
             scheduling=self.scheduling,
             host_steal_s=steal_since(self._steal_at_start),
+            clock_steps_back=self.clock_steps_back,
+            largest_step_back_ms=round(self.largest_step_back_ns / 1e6, 3),
         )
 
     def sample(self) -> tuple[int, dict[str, np.ndarray]]:
         # The timestamp is taken just before the observations are read.
-        t_ns = self.clock_ns()
+        t_ns = self._monotonic(self.clock_ns())
         values: dict[str, np.ndarray] = {}
         for name, arm in self.arms.items():
+            prefix = self.key_prefixes[name]
             observation = arm.get_observations()
             for key, array in observation.arrays().items():
-                values[f"{name}_{key}"] = array
+                values[f"{prefix}_{key}"] = array
             if observation.gripper_pos is not None:
-                values[f"{name}_joint_pos_7d"] = np.concatenate(
+                values[f"{prefix}_joint_pos_7d"] = np.concatenate(
                     [observation.joint_pos, observation.gripper_pos]
                 ).astype(np.float32)
-                values[f"{name}_joint_cmd"] = arm.commanded().astype(np.float32)
+                values[f"{prefix}_joint_cmd"] = arm.commanded().astype(np.float32)
         return t_ns, values
+
+    def _monotonic(self, t_ns: int) -> int:
+        last = self._last_t_ns
+        if last is not None and t_ns <= last:
+            self.clock_steps_back += 1
+            self.largest_step_back_ns = max(self.largest_step_back_ns, last - t_ns)
+            t_ns = last + 1
+        self._last_t_ns = t_ns
+        return t_ns
 
     def _run(self) -> None:
         if self.realtime:

@@ -9,7 +9,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from raiden_platform.atomic_files import sha256_file
+from raiden_platform.conversion.readers.guard import as_data_error
 from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+from raiden_platform.conversion.readers.rosbag1_full import full_read_problems
 from raiden_platform.conversion.readers.rosbag1_index import chunk_problems, read_bag_index
 from raiden_platform.conversion.readers.svo2_inspector import inspect_svo2
 from raiden_platform.conversion.validation.checks import Finding
@@ -19,7 +21,12 @@ from raiden_platform.conversion.validation.inputs import (
     load_manifest_entries,
     lookup,
 )
-from raiden_platform.episode import CAMERAS_DIR, MANIFEST_FILE, ManifestEntry
+from raiden_platform.episode import (
+    CAMERAS_DIR,
+    IMPORT_RECORD_FILE,
+    MANIFEST_FILE,
+    ManifestEntry,
+)
 from raiden_platform.errors import EpisodeDataError
 from raiden_platform.manifest_paths import path_problem
 
@@ -42,11 +49,13 @@ def _summary(problems: list[str], what: str) -> str:
     return f"{count} with {what}: {shown}{more}"
 
 
-def check_manifest(directory: Path, hash_threads: int) -> Finding:
+def check_manifest(directory: Path, hash_threads: int, files_dir: Path | None = None) -> Finding:
     """Every file the manifest lists exists with its size and sha256, and nothing else is
     there. Sizes first (cheap); only files of the right size are hashed, in a thread pool
-    (sha256 releases the GIL, so the threads read and hash in parallel)."""
+    (sha256 releases the GIL, so the threads read and hash in parallel). An imported
+    episode's manifest is in `directory`, its files in `files_dir` (upstream's directory)."""
     manifest_path = directory / MANIFEST_FILE
+    directory = files_dir or directory
     entries, fields = load_manifest_entries(manifest_path).get()
     problems: list[str] = []
     if fields.get("complete") is False:
@@ -74,7 +83,7 @@ def check_manifest(directory: Path, hash_threads: int) -> Finding:
     listed = {entry.path for entry in entries}
     on_disk = (p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file())
     problems += [f"{path}: not in the manifest" for path in sorted(on_disk)
-                 if path not in listed and path != MANIFEST_FILE
+                 if path not in listed and path not in (MANIFEST_FILE, IMPORT_RECORD_FILE)
                  and not path.endswith(".partial")]  # fmt: skip
     if not problems:
         return Finding(True, 0.0, 0.0, f"{len(entries)} files match {manifest_path}")
@@ -106,11 +115,12 @@ def _sqlite_problems(path: Path) -> list[str]:
 
 
 def _bag_problems(path: Path) -> list[str]:
-    """A ROS1 bag's index is readable and agrees with every chunk's own index records (the
-    compressed messages themselves are only checked by playing them: conversion does)."""
+    """A ROS1 bag's index is readable and agrees with every chunk's own index records, and
+    every chunk decompresses and every message in it parses (`rosbag1_full`)."""
     if path.stat().st_size == 0:
         return ["empty file"]
-    return chunk_problems(path, read_bag_index(path))
+    # The index first (cheap); then every chunk decompressed, where most damage shows.
+    return chunk_problems(path, read_bag_index(path)) or full_read_problems(path)
 
 
 def _container_problems(path: Path) -> tuple[list[str], str]:
@@ -135,6 +145,8 @@ def _container_problems(path: Path) -> tuple[list[str], str]:
         return [str(exc)], ""
     except OSError as exc:
         return [f"unreadable ({exc.strerror or exc})"], ""
+    except Exception as exc:  # whatever a container library raises on a damaged file
+        return [str(as_data_error(path, exc))], ""
 
 
 def check_containers(inputs: EpisodeInputs) -> Finding:
@@ -152,4 +164,4 @@ def check_containers(inputs: EpisodeInputs) -> Finding:
         found.append(f"{name}: {facts}")
     if not problems:
         return Finding(True, 0.0, 0.0, "; ".join(found))
-    return Finding(False, float(bad), 0.0, _summary(problems, str(inputs.raw_dir / CAMERAS_DIR)))
+    return Finding(False, float(bad), 0.0, _summary(problems, str(inputs.files_dir / CAMERAS_DIR)))
