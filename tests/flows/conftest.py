@@ -45,12 +45,14 @@ def installed_package(tmp_path_factory: pytest.TempPathFactory) -> Path:
     working directory outside the checkout, it is where `flows` and `raiden_platform` come
     from (this venv's editable install stays behind it). About 6 s."""
     root = tmp_path_factory.mktemp("installed")
+    # Nothing to fetch (no dependencies; hatchling, the backend, is in the dev extras).
     pip = [sys.executable, "-m", "pip", "-q"]
-    subprocess.run([*pip, "wheel", "--no-deps", "-w", str(root / "wheel"), str(REPO)],
-                   check=True, capture_output=True, timeout=300)  # fmt: skip
+    quiet = {"check": True, "capture_output": True, "timeout": 300}
+    subprocess.run([*pip, "wheel", "--no-index", "--no-deps", "--no-build-isolation",
+                    "-w", str(root / "wheel"), str(REPO)], **quiet)  # fmt: skip
     (wheel,) = (root / "wheel").glob("raiden_platform-*.whl")
-    subprocess.run([*pip, "install", "--no-deps", "--no-compile", "--target", str(root / "site"),
-                    str(wheel)], check=True, capture_output=True, timeout=300)  # fmt: skip
+    subprocess.run([*pip, "install", "--no-index", "--no-deps", "--no-compile",
+                    "--target", str(root / "site"), str(wheel)], **quiet)  # fmt: skip
     return root / "site"
 
 

@@ -178,7 +178,7 @@ def _rehearse(lab: Lab, sessions: sessionmaker[Session], installed: Path, s3_cli
     # The rig records two episodes while its Prefect API is not configured (their events are
     # never sent: the sweep's work), then two that are announced.
     rig = ("--rig", str(_rig_file(lab.root / "rig.toml")), "--task", "pick_cube", "--teacher",
-           "ada", "-d", "2", "--verdict", "success")  # fmt: skip
+           "ada", "-d", "1", "--verdict", "success")  # fmt: skip
     offline = lab.run("record-offline", *RAIDEN, "record", *rig, "-n", "2", timeout_s=300,
                       unset=("PREFECT_API_URL",), RAIDEN_DATA_DIR=str(data["rig"]))  # fmt: skip
     online = lab.run("record", *RAIDEN, "record", *rig, "-n", "2", timeout_s=300,
