@@ -123,8 +123,9 @@ def fetch_raw(ctx: FlowContext, work: EpisodeWork, *, label: str) -> RawSource:
     except NotFoundError:
         raise RawEpisodeUnavailableError(
             f"{label}: the raw episode is neither in {local} nor in the object store "
-            f"({ctx.store.uri(manifest_key)}); the rig uploads it after each commit "
-            "(`raiden record` with a bucket configured)", key=manifest_key,
+            f"({ctx.store.uri(manifest_key)}); the rig uploads its recordings after each "
+            "commit (`raiden record` with a bucket configured); an imported episode is "
+            "processed where its source directory is readable", key=manifest_key,
         ) from None  # fmt: skip
     manifest_path = target / MANIFEST_NAME
     try:

@@ -288,7 +288,7 @@ def register_command(
     sessions = cli.sessions()
     if import_dir is not None:
         database = UpstreamDatabase(upstream_db) if upstream_db is not None else None
-        _import_upstream(cli, sessions, import_dir, data_dir, teacher, cli.settings.rig, database,
+        _import_upstream(sessions, import_dir, data_dir, teacher, cli.settings.rig, database,
                          reference_camera)  # fmt: skip
         return
     pending = registration.unregistered_episodes(sessions, data_dir)
@@ -299,20 +299,20 @@ def register_command(
         info("every committed episode is already registered")
 
 
-def _import_upstream(cli: CliState, sessions: sessionmaker[Session], root: Path, data_dir: Path,
+def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path,
                      teacher: str, rig: str, database: UpstreamDatabase | None,
                      reference_camera: str | None) -> None:  # fmt: skip
     if not root.is_dir():
         raise UserError(f"{root} is not a directory of upstream episodes (<task>/<NNNN>/)")
     imported = import_directory(sessions, root, data_dir, teacher, rig, upstream_db=database,
                                 reference_camera=reference_camera)  # fmt: skip
-    events = RecordedEvents()  # wakes the served processing flow, as a recording does
-    uploader = _raw_uploader(cli, sessions, events, None)  # to the bucket first, if one is set
+    # Wakes the served processing flow, as a recording does. Not uploaded: an imported
+    # episode's files stay in its source directory (after_commit.imported).
+    events = RecordedEvents()
     for i in imported:
         if i.outcome == "imported" and i.episode_id is not None:
-            item = CommittedEpisode(i.episode_id, i.task, i.index, rig, i.directory)
-            (uploader.submit if uploader else events.submit)(item)
-    _finish(uploader, events)
+            events.submit(CommittedEpisode(i.episode_id, i.task, i.index, rig, i.directory))
+    events.close()
     if not imported:
         info(f"no upstream episodes (<task>/<NNNN>/metadata.json) under {root}")
         return

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
 from raiden_platform.db.states import FileKind, RecordingState
-from raiden_platform.episode import Manifest
+from raiden_platform.episode import IMPORT_RECORD_FILE, Manifest
 from raiden_platform.storage import MANIFEST_NAME, ObjectStore, TreeFile, episode_key, upload_tree
 
 logger = logging.getLogger(__name__)
@@ -130,6 +130,10 @@ class RawUploader:
                 self.then(item)
 
     def _upload(self, item: CommittedEpisode) -> None:
+        if imported(item.directory):
+            logger.info("%s/%04d was imported from upstream: its files stay where they are "
+                        "(not uploaded from the rig)", item.task, item.index)  # fmt: skip
+            return
         manifest = Manifest.model_validate_json((item.directory / MANIFEST_NAME).read_text())
         key_prefix = episode_key(self.prefix, item.rig, item.task, item.episode_id, "raw",
                                  MANIFEST_NAME).rsplit("/", 1)[0]  # fmt: skip
@@ -180,4 +184,11 @@ def not_uploaded(sessions: sessionmaker[Session], data_dir: Path) -> list[Commit
                              data_dir / e.raw_path)
             for e in session.scalars(query)
         ]  # fmt: skip
-    return [item for item in found if (item.directory / MANIFEST_NAME).is_file()]
+    kept = [item for item in found if (item.directory / MANIFEST_NAME).is_file()]
+    return [item for item in kept if not imported(item.directory)]
+
+
+def imported(directory: Path) -> bool:
+    """An episode imported from upstream keeps its files in its source directory, which a
+    worker elsewhere cannot fetch from the bucket: it is processed where that is readable."""
+    return (directory / IMPORT_RECORD_FILE).is_file()

@@ -133,3 +133,18 @@ def test_a_prefect_api_in_the_settings_counts_as_configured(
 
 def _committed(directory: Path) -> CommittedEpisode:
     return CommittedEpisode(uuid.uuid4(), "pick_cube", 0, "sim", directory)
+
+
+def test_an_imported_episode_is_announced_but_not_uploaded(tmp_path: Path) -> None:
+    """Its files stay in upstream's source directory; a worker that cannot read it gives the
+    episode back (docs/processing.md)."""
+    directory = tmp_path / "raw" / "pick_cube" / "0000"
+    directory.mkdir(parents=True)
+    (directory / "upstream.json").write_text("{}")
+    store = LocalObjectStore(tmp_path / "store")
+    announced: list[CommittedEpisode] = []
+    uploader = RawUploader(store, "lab", None, then=announced.append)
+    item = _committed(directory)
+    uploader.submit(item)
+    assert uploader.close(10)
+    assert announced == [item] and uploader.uploaded == [] and store.list("") == []
