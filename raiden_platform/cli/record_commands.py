@@ -26,7 +26,12 @@ from raiden_platform.db.states import Verdict
 from raiden_platform.errors import EmergencyStop, RaidenError, UserError
 from raiden_platform.pacing import prepare_for_control_loops
 from raiden_platform.recording import registration
-from raiden_platform.recording.after_commit import CommittedEpisode, RawUploader, RecordedEvents
+from raiden_platform.recording.after_commit import (
+    CommittedEpisode,
+    RawUploader,
+    RecordedEvents,
+    not_uploaded,
+)
 from raiden_platform.recording.controls import (
     EpisodeControls,
     KeyReader,
@@ -41,7 +46,7 @@ from raiden_platform.recording.upstream_db import UpstreamDatabase
 from raiden_platform.recording.upstream_import import import_directory
 from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import RigDevices, open_rig
-from raiden_platform.storage.configured import configured_store
+from raiden_platform.storage.configured import store_for
 
 logger = logging.getLogger(__name__)
 
@@ -141,8 +146,9 @@ def record_command(
                         help="Seconds per episode (non-interactive).")] = 10.0,
     verdict: Annotated[Verdict, typer.Option("--verdict", help="Verdict of every episode "
                        "(non-interactive).")] = Verdict.PENDING,
-    upload: Annotated[bool, typer.Option("--upload", help="Upload each raw episode in the "
-                      "background as soon as it commits.")] = False,
+    upload: Annotated[bool | None, typer.Option("--upload/--no-upload", help="Upload each raw "
+                      "episode in the background as soon as it commits (default: when an S3 "
+                      "bucket is configured, so workers need not share this disk).")] = None,
 ) -> None:  # fmt: skip
     """Record episodes on the rig. Interactive by default (handle buttons, the rig's foot
     pedal or keys: Enter starts/stops, s/f/p give the verdict, q quits, e is a soft e-stop
@@ -176,24 +182,21 @@ def record_command(
                 )
                 inputs.enter_context(attach_pedal(controls, config.pedal))
             events = RecordedEvents()
-            session.after_commit.append(events.submit)
-            uploader = None
-            if upload:
-                settings = cli.settings
-                store = configured_store(settings.s3_bucket, settings.s3_endpoint_url, data_dir)
-                uploader = RawUploader(store, settings.s3_prefix, sessions)
-                session.after_commit.append(uploader.submit)
+            uploader = _raw_uploader(cli, sessions, events, upload)
+            session.after_commit.append(uploader.submit if uploader else events.submit)
+            if uploader is not None and sessions is not None:
+                left = not_uploaded(sessions, data_dir)
+                if left:
+                    info(f"uploading {len(left)} raw episode(s) an earlier session did not")
+                for item in left:
+                    uploader.submit(item)
             try:
                 outcomes = session.run(controls)
             except KeyboardInterrupt:
                 info("interrupted: an episode being recorded is kept as incomplete")
                 outcomes = session.outcomes
             finally:
-                events.close()
-                if uploader is not None:
-                    info("finishing uploads...")
-                    if not uploader.close():
-                        info("uploads still running were left; upload later with the flows")
+                _finish(uploader, events)
     rows = [(f"{o.task}/{o.index:04d}", str(o.episode_id)[:8], o.verdict.value,
              "yes" if o.complete else "NO", o.robot_samples,
              " ".join(f"{k}:{v}" for k, v in o.camera_frames.items()),
@@ -208,6 +211,26 @@ def record_command(
         raise typer.Exit(1)
     if session.failure is not None:
         raise UserError(f"recording stopped: {session.failure}")
+
+
+def _raw_uploader(cli: CliState, sessions: sessionmaker[Session] | None, events: RecordedEvents,
+                  upload: bool | None) -> RawUploader | None:  # fmt: skip
+    """The background upload of each committed raw episode (by default when a bucket is set,
+    so workers need not share this disk), which then sends its event; None: no upload."""
+    settings = cli.settings
+    if not (upload if upload is not None else settings.s3_bucket is not None):
+        return None
+    store = store_for(settings)
+    # The event follows the upload, so the worker it wakes finds the raw episode.
+    return RawUploader(store, settings.s3_prefix, sessions, then=events.submit)
+
+
+def _finish(uploader: RawUploader | None, events: RecordedEvents) -> None:
+    if uploader is not None:
+        info("finishing uploads...")
+        if not uploader.close():
+            info("uploads still running were left; the next `raiden record` sends them")
+    events.close()
 
 
 @contextmanager
@@ -283,7 +306,9 @@ def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path
         raise UserError(f"{root} is not a directory of upstream episodes (<task>/<NNNN>/)")
     imported = import_directory(sessions, root, data_dir, teacher, rig, upstream_db=database,
                                 reference_camera=reference_camera)  # fmt: skip
-    events = RecordedEvents()  # wakes the served processing flow, as a recording does
+    # Wakes the served processing flow, as a recording does. Not uploaded: an imported
+    # episode's files stay in its source directory (after_commit.imported).
+    events = RecordedEvents()
     for i in imported:
         if i.outcome == "imported" and i.episode_id is not None:
             events.submit(CommittedEpisode(i.episode_id, i.task, i.index, rig, i.directory))

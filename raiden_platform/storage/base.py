@@ -23,6 +23,7 @@ from typing import Literal, NamedTuple
 
 from raiden_platform.atomic_files import sha256_file as sha256_file  # re-exported
 from raiden_platform.errors import ChecksumMismatchError, InvalidNameError
+from raiden_platform.manifest_paths import path_problem
 
 logger = logging.getLogger(__name__)
 
@@ -33,10 +34,11 @@ TreeProgress = Callable[[int, int], None]
 """Called with (done_bytes, total_bytes) while a tree uploads."""
 
 MANIFEST_NAME = "manifest.json"
+#: What temp files of a download or a local object start with (never a valid object name).
+TEMP_PREFIX = ".raiden-tmp-"
 HASH_BLOCK_BYTES = 1 << 20
 MAX_KEY_BYTES = 1024  # the S3 limit, applied to both stores so keys stay portable
 _SHA256_HEX = re.compile(r"[0-9a-f]{64}")
-_CONTROL_CHARS = re.compile(r"[\x00-\x1f\x7f]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,26 +79,8 @@ def check_sha256(value: str) -> str:
     return digest
 
 
-def _path_problem(path: str) -> str | None:
-    """Why `path` is not a safe relative key path, or None if it is one."""
-    if not path:
-        return "it is empty"
-    if "\\" in path:
-        return "it contains a backslash"
-    if _CONTROL_CHARS.search(path):
-        return "it contains a control character"
-    if path.startswith("/"):
-        return "it is absolute"
-    segments = path.split("/")
-    if ".." in segments:
-        return "it contains '..'"
-    if "." in segments or "" in segments:
-        return "it has an empty or '.' segment"
-    return None
-
-
 def _key_problem(key: str) -> str | None:
-    problem = _path_problem(key)
+    problem = path_problem(key)
     if problem is None and len(key.encode()) > MAX_KEY_BYTES:
         problem = f"it is longer than {MAX_KEY_BYTES} bytes"
     return problem
@@ -116,7 +100,7 @@ def check_key(key: str) -> str:
 
 
 def _check_segment(what: str, value: str) -> str:
-    if not value or "/" in value or value in (".", "..") or _path_problem(value):
+    if not value or "/" in value or value in (".", "..") or path_problem(value):
         raise InvalidNameError(f"invalid {what} {value!r} for an object key: one path segment")
     return value
 
@@ -141,7 +125,7 @@ def episode_key(
         canonical_uuid = str(uuid.UUID(str(episode_uuid)))
     except ValueError:
         raise InvalidNameError(f"invalid episode UUID {str(episode_uuid)!r}") from None
-    problem = _path_problem(relative_path)
+    problem = path_problem(relative_path)
     if problem is not None:
         raise InvalidNameError(f"invalid file path {relative_path!r} in an episode: {problem}")
     parts = [_check_segment("rig", rig), _check_segment("task", task), canonical_uuid, kind]
@@ -238,7 +222,7 @@ def upload_tree(
     """
     entries = [TreeFile(*entry) for entry in files]
     for entry in entries:
-        problem = _path_problem(entry.relative_path)
+        problem = path_problem(entry.relative_path)
         if problem is not None:
             raise InvalidNameError(f"invalid file path {entry.relative_path!r}: {problem}")
     if manifest_name is not None:
@@ -284,6 +268,40 @@ def upload_tree(
         sum(r.skipped for r in results), sent,
     )  # fmt: skip
     return results
+
+
+def download_tree(
+    store: ObjectStore,
+    root_dir: Path,
+    files: Sequence[tuple[str, TreeFile]],
+) -> int:
+    """Download each `(key, file)` to `root_dir/<file.relative_path>` and check it is exactly
+    the file described (size and SHA-256, hashed here whatever the store knows). Returns the
+    bytes fetched. A path outside `root_dir` is refused (InvalidNameError) before anything
+    is fetched; a file that differs raises ChecksumMismatchError (found in the stored object)
+    and is removed; a missing object raises NotFoundError."""
+    for _key, entry in files:
+        problem = path_problem(entry.relative_path)
+        if problem is not None:
+            raise InvalidNameError(f"invalid file path {entry.relative_path!r}: {problem}")
+    fetched = 0
+    for key, entry in files:
+        local_path = root_dir / entry.relative_path
+        store.get_file(key, local_path)
+        size_bytes = local_path.stat().st_size
+        actual = sha256_file(local_path) if size_bytes == entry.size_bytes else None
+        if actual != entry.sha256:
+            local_path.unlink()
+            found = f"{size_bytes} bytes" if actual is None else f"sha256 {actual}"
+            expected = (f"{entry.size_bytes} bytes" if actual is None
+                        else f"sha256 {entry.sha256}")  # fmt: skip
+            raise ChecksumMismatchError(
+                f"{store.uri(key)} has {found}, but its manifest lists {entry.relative_path} "
+                f"with {expected}",
+                key=key, expected=expected, actual=found, found_in="stored object",
+            )  # fmt: skip
+        fetched += size_bytes
+    return fetched
 
 
 def _describe_local_file(root_dir: Path, relative_path: str) -> TreeFile:

@@ -21,8 +21,8 @@ def configured_store(bucket: str | None, endpoint_url: str | None, data_dir: Pat
 
 
 def store_for(settings: Settings) -> ObjectStore:
-    """The store `settings` name, with their boto3 attempts per request (readers such as the
-    review console and `raiden view`; the flows build theirs in `flows.context`)."""
+    """The store `settings` name, with their boto3 attempts per request (the flows, the
+    recorder's after-commit upload, the review console, `raiden view`)."""
     if settings.s3_bucket is None:
         return configured_store(None, None, settings.data_dir)
     from raiden_platform.storage.s3 import S3ObjectStore, make_s3_client
