@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,3 +27,18 @@ def clean_environ(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Iterator[N
     workdir.mkdir()
     monkeypatch.chdir(workdir)
     yield
+
+
+@pytest.fixture(autouse=True)
+def restore_package_logger() -> Iterator[None]:
+    """The CLI, run in-process by CliRunner, gives the package logger a console handler and stops
+    propagation; without this, that handler outlives the test and later tests' stderr and caplog
+    see (or miss) records depending on which test ran first."""
+    package_logger = logging.getLogger("raiden_platform")
+    saved = (package_logger.handlers[:], package_logger.level, package_logger.propagate)
+    yield
+    package_logger.handlers[:], package_logger.level, package_logger.propagate = (
+        saved[0],
+        saved[1],
+        saved[2],
+    )
