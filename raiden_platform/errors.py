@@ -3,6 +3,7 @@
     RaidenError
     ├── UserError                 the operator can fix it (CLI: one line, exit 2)
     │   ├── ConfigError           bad settings, TOML or environment
+    │   │   └── CalibrationFileError  a calibration file that cannot be used
     │   ├── DataDirError          the data directory cannot be created or written
     │   ├── NotFoundError         an unknown task, teacher, rig or episode
     │   ├── AlreadyExistsError    a duplicate name
@@ -224,3 +225,17 @@ class DatasetError(UserError):
     """A dataset cannot be built or read as asked: a processed episode that fails its
     manifest, a codec this PyAV lacks, a directory that is not a LeRobot dataset, a full disk.
     The message names the file or value and what to do."""
+
+
+# --- kinematics and calibration (raiden_platform.kinematics) ---
+
+
+class CalibrationFileError(ConfigError):
+    """A calibration file that cannot be used: unreadable, a missing camera, a rotation that
+    is not orthonormal, a NaN, an unknown format version. One line naming file and field;
+    nothing is changed."""
+
+    def __init__(self, path: str, field: str, problem: str) -> None:
+        self.path = path
+        self.field = field
+        super().__init__(f"calibration file {path}: {field}: {problem}")

@@ -12,12 +12,17 @@ PACKAGES = ("raiden_platform", "flows")
 
 # What each area may import from inside the project (besides itself, errors and settings).
 ALLOWED: dict[str, set[str]] = {
-    "raiden_platform.devices": {"raiden_platform.episode"},
+    "raiden_platform.devices": {"raiden_platform.episode", "raiden_platform.kinematics"},
     "raiden_platform.recording": {
         "raiden_platform.devices", "raiden_platform.episode", "raiden_platform.rig",
         "raiden_platform.db", "raiden_platform.upstream_episode",
     },
-    "raiden_platform.conversion": {"raiden_platform.episode", "raiden_platform.upstream_episode"},
+    "raiden_platform.conversion": {
+        "raiden_platform.episode", "raiden_platform.upstream_episode",
+        "raiden_platform.kinematics",
+    },
+    # Forward kinematics and the calibration file: pure, below devices and conversion.
+    "raiden_platform.kinematics": set(),
     "raiden_platform.upstream_episode": {"raiden_platform.episode"},
     "raiden_platform.datasets": {"raiden_platform.episode", "raiden_platform.conversion.layout"},
     "raiden_platform.db": set(),
@@ -38,6 +43,7 @@ SHARED = {
 FORBIDDEN_EXTERNAL = {
     "raiden_platform.conversion": {"sqlalchemy", "prefect", "boto3", "alembic"},
     "raiden_platform.upstream_episode": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    "raiden_platform.kinematics": {"sqlalchemy", "prefect", "boto3", "alembic", "yam_common"},
     # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
     "raiden_platform.web": {"prefect"},
     "raiden_platform.viewer": {"sqlalchemy", "prefect", "boto3", "alembic"},

@@ -126,3 +126,16 @@ def test_a_rig_simulates_its_arms_one_way(tmp_path: Path) -> None:
     path.write_text(mixed)
     with pytest.raises(ConfigError, match="one interface, virtual or sim_link"):
         load_rig(path)
+
+
+def test_each_arm_names_its_kinematic_model(raw: dict[str, Any]) -> None:
+    rig = parse_rig(copy.deepcopy(raw))
+    models = {a.name: (a.role.value, a.model) for a in rig.arms}
+    assert models["follower_left"] == ("follower", "yam_4310_linear")  # upstream's defaults
+    assert models["leader_left"] == ("leader", "yam_teaching_handle")
+    raw["arms"][1]["model"] = "yam"
+    assert parse_rig(copy.deepcopy(raw)).arms[1].model == "yam"
+    raw["arms"][1]["model"] = "yam_9000"
+    message = _error(raw)
+    assert message.startswith("rig.toml: arms[1] (follower_left)")
+    assert "unknown arm model 'yam_9000'" in message

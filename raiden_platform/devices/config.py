@@ -5,12 +5,17 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from raiden_platform.devices.dm_protocol import MotorModel
 from raiden_platform.episode import YAM_JOINT_LOWER_RAD, YAM_JOINT_UPPER_RAD
+from raiden_platform.kinematics.model_files import (
+    DEFAULT_MODEL,
+    LEADER_MODEL,
+    check_model_name,
+)
 
 NAME_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Six = tuple[float, float, float, float, float, float]
@@ -65,6 +70,16 @@ class ArmConfig(_Frozen):
     pipelined: bool = True
     #: SCHED_FIFO priority of the bus thread when permitted (0 = normal scheduling).
     realtime_priority: int = Field(default=40, ge=0, le=99)
+    #: The arm's MuJoCo model in yam-common (raiden_platform.kinematics). Left out: upstream's,
+    #: "yam_4310_linear" for a follower, "yam_teaching_handle" for a leader.
+    model: str = DEFAULT_MODEL
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_model(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "model" not in data and data.get("role") == "leader":
+            return {**data, "model": LEADER_MODEL}
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -72,6 +87,10 @@ class ArmConfig(_Frozen):
             raise ValueError(f"arm {self.name}: joint_motors needs 6 models")
         if self.role is ArmRole.LEADER and self.gripper_motor is not None:
             raise ValueError(f"arm {self.name}: a leader has a teaching handle, not a gripper")
+        try:
+            check_model_name(self.model)
+        except ValueError as exc:
+            raise ValueError(f"arm {self.name}: {exc}") from None
         for low, high, home in zip(
             self.joint_lower_rad, self.joint_upper_rad, self.home_rad, strict=True
         ):
