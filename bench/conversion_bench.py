@@ -15,10 +15,14 @@ then, side by side in one run:
 4. PNG parameters: time and size per frame for each compression level and strategy;
 5. imported: the same recording in the upstream toolkit's layout (its metadata only, robot
    data on host time), registered with `raiden register --import`, converted side by side
-   with the native episode (alternating, best of `--repeats`); the ratio of throughputs.
+   with the native episode (alternating, best of `--repeats`); the ratio of throughputs;
+6. kinematics: the forward kinematics conversion does (both arms' grasp site, measured and
+   commanded, on the grid, plus two wrist cameras at their frame times), best of
+   `--repeats`, against that episode's end-to-end conversion time.
 
     python bench/conversion_bench.py --duration 60
     python bench/conversion_bench.py --duration 20 --only-imported
+    python bench/conversion_bench.py --duration 60 --only-kinematics
 """
 
 from __future__ import annotations
@@ -310,6 +314,25 @@ def imported_row(raw: Path, work: Path, max_gap_ms: float, repeats: int) -> dict
     return best
 
 
+def kinematics_row(processed: Path, repeats: int) -> float:
+    """Seconds of the FK a conversion of `processed`'s episode does (best of `repeats`)."""
+    from raiden_platform.kinematics.model import ArmKinematics
+
+    metadata = json.loads((processed / "metadata.json").read_text())
+    with np.load(processed / "lowdim.npz") as lowdim:
+        joints = [lowdim[f"{arm}_{kind}"][:, :6] for arm in metadata["kinematics"]
+                  for kind in ("joint_pos_7d", "joint_cmd")]  # fmt: skip
+    joints += joints[::2]  # a wrist camera per arm, at its own frame times: as many rows
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        arm = ArmKinematics.from_model()
+        for q in joints:
+            arm.grasp_poses(q)
+        best = min(best, time.perf_counter() - started)
+    return best
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="episode length, s")
@@ -325,11 +348,21 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=3, help="imported-row alternations")
     parser.add_argument("--only-imported", action="store_true", help="only the imported row")
+    parser.add_argument("--only-kinematics", action="store_true", help="only the FK row")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="raiden-conv-bench-") as tmp:
         work = args.work or Path(tmp)
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
+        if args.only_kinematics:
+            out = work / "processed-kept" / "0000"
+            run = end_to_end(raw, out, args.max_gap_ms, "kept")
+            fk_s = kinematics_row(out, args.repeats)
+            ratio = fk_s / run["seconds"]
+            print(f"kinematics: FK {fk_s * 1e3:.0f} ms for {run['grid_frames']:.0f} grid frames "
+                  f"(2 arms measured + commanded, 2 wrist cameras) / conversion "
+                  f"{run['seconds']:.1f} s = {ratio:.2%} (target <= 2 %)")  # fmt: skip
+            return
         best = imported_row(raw, work, args.max_gap_ms, args.repeats)
         native, imported = frames / best["native"], frames / best["imported"]
         print(f"imported upstream episode: {imported:.1f} pairs/s, the same recording native "

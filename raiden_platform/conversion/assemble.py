@@ -25,9 +25,11 @@ from raiden_platform.conversion.clocks import ClockFit, fit_clock, host_clock, t
 from raiden_platform.conversion.extract import COLOR, DEPTH, ExtractedCamera
 from raiden_platform.conversion.frames import Intrinsics
 from raiden_platform.conversion.inputs import RawEpisode, RobotArrays, joint_keys
+from raiden_platform.conversion.poses import episode_poses
 from raiden_platform.conversion.sync import MissingPolicy, SyncResult, sync_cameras
 from raiden_platform.episode import METADATA_FILE, Manifest, ManifestEntry
 from raiden_platform.errors import EpisodeDataError
+from raiden_platform.kinematics.poses import GRASP_SITE
 
 Int64Array = npt.NDArray[np.int64]
 
@@ -155,9 +157,11 @@ def _npz(arrays: dict[str, npt.NDArray[Any]]) -> bytes:
 
 
 def _lowdim(
-    raw: RawEpisode, robot: RobotArrays, sync: SyncResult, numbers: dict[str, Int64Array]
+    raw: RawEpisode,
+    resampled: dict[str, npt.NDArray[np.float64]],
+    sync: SyncResult,
+    numbers: dict[str, Int64Array],
 ) -> dict[str, npt.NDArray[Any]]:
-    resampled = align(robot, sync.grid_ns)
     measured = [resampled[joint_keys(f)[0]] for f in raw.followers]
     commanded = [resampled[joint_keys(f)[1]] for f in raw.followers]
     arrays: dict[str, npt.NDArray[Any]] = {
@@ -221,14 +225,25 @@ def assemble(
     sync = _sync(raw, robot, times, period_ns, policy, max_gap_ns)
     files = _Files(staging)
     numbers = {name: cam.frame_numbers() for name, cam in extracted.items()}
+    frame_times = {}
     for name, cam in extracted.items():
         index = sync.frame_index[name]
         _link_frames(files, cam, index)
         used = np.where(index >= 0, times[name][np.maximum(index, 0)], -1).astype(np.int64)
         files.write(f"{layout.TIMESTAMPS_DIR}/{name}.npy", _npy(used))
-    files.write(layout.LOWDIM_FILE, _npz(_lowdim(raw, robot, sync, numbers)))
-    cameras = [_camera_entry(raw, extracted[name]) for name in raw.camera_files]
-    files.write(layout.CAMERAS_FILE, json.dumps({"cameras": cameras}, indent=1).encode())
+        frame_times[name] = used
+    resampled = align(robot, sync.grid_ns)
+    rotations = {name: cam.rotation_deg for name, cam in extracted.items()}
+    poses = episode_poses(raw, robot, resampled, sync.grid_ns, frame_times, rotations)
+    files.write(layout.LOWDIM_FILE, _npz(_lowdim(raw, resampled, sync, numbers) | poses.lowdim))
+    for name, extrinsics in poses.per_frame.items():
+        files.write(f"{layout.EXTRINSICS_DIR}/{name}.npy", _npy(extrinsics))
+    cameras = [_camera_entry(raw, extracted[name]) | {"extrinsics": poses.cameras[name]}
+               for name in raw.camera_files]  # fmt: skip
+    files.write(
+        layout.CAMERAS_FILE,
+        json.dumps({"cameras": cameras, "calibration": poses.summary}, indent=1).encode(),
+    )
     meta = raw.metadata
     metadata = {
         "episode_id": str(meta.episode_id),
@@ -258,6 +273,10 @@ def assemble(
         "source_gaps": {n: _source_gaps(sync.frame_index[n], numbers[n]) for n in extracted},
         "joint_limits": {f.name: {"lower": f.lower, "upper": f.upper} for f in raw.followers},
         "joint_columns": [f"{f.name}:{i}" for f in raw.followers for i in range(7)],
+        "kinematics": {
+            f.name: {"side": f.side, "model": f.model, "site": GRASP_SITE} for f in raw.followers
+        },
+        "calibration": poses.summary,
         "converted_at": datetime.now(UTC).isoformat(),
     }
     files.write(layout.METADATA_FILE, json.dumps(metadata, indent=1).encode())

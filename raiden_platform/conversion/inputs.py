@@ -36,6 +36,7 @@ from raiden_platform.episode import (
     RawMetadata,
 )
 from raiden_platform.errors import EpisodeDataError
+from raiden_platform.kinematics.model_files import DEFAULT_MODEL, MODEL_NAMES
 from raiden_platform.upstream_episode import (
     ImportRecord,
     camera_order,
@@ -60,6 +61,8 @@ class Follower:
     side: str
     lower: list[float]  # 7 values: six joints, then the gripper
     upper: list[float]
+    #: The arm's MuJoCo model (raiden_platform.kinematics); older episodes: upstream's.
+    model: str = DEFAULT_MODEL
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,7 +124,10 @@ def _followers(metadata: RawMetadata, path: Path) -> list[Follower]:
             # The 7th column is the gripper as observed: 0 closed .. 1 open (YamArm).
             lower = [*arm["joint_lower_rad"], GRIPPER_CLOSED]
             upper = [*arm["joint_upper_rad"], GRIPPER_OPEN]
-            found.append(Follower(arm["name"], arm["side"], lower, upper))
+            model = str(arm.get("model", DEFAULT_MODEL))
+            if model not in MODEL_NAMES:
+                raise _bad(path, f"rig_config arm {arm['name']!r}: unknown arm model {model!r}")
+            found.append(Follower(arm["name"], arm["side"], lower, upper, model))
         except (KeyError, TypeError) as exc:
             raise _bad(path, f"rig_config arm {arm.get('name')!r} lacks {exc}") from exc
     if not found:

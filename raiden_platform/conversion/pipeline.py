@@ -47,7 +47,7 @@ from raiden_platform.upstream_episode import choose_reference
 logger = logging.getLogger(__name__)
 SCRATCH_DIR = ".scratch"  # inside the staging dir: frames by recording position
 
-CONVERTER_VERSION = "1.2"
+CONVERTER_VERSION = "1.3"  # 1.3: grasp-site poses, extrinsics, calibration
 
 #: Called with (camera name, frames done so far) as frames are written.
 ProgressCallback = Callable[[str, int], None]

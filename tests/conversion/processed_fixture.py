@@ -24,6 +24,8 @@ from raiden_platform.atomic_files import sha256_file
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.align import align
 from raiden_platform.conversion.sync import CameraSync
+from raiden_platform.kinematics.model import ArmKinematics
+from raiden_platform.kinematics.poses import pose_vectors
 from raiden_platform.recording.episode_writer import build_manifest
 from tests.conversion.svo2_files import regular_times, write_svo2
 from tests.fixtures.realsense_bag import OLD_BAG
@@ -33,6 +35,7 @@ PERIOD_NS = 33_333_333
 ROBOT_PERIOD_NS = 10_000_000
 CAMERAS = ("scene", "left_wrist")
 ARMS = ("follower_left", "follower_right")
+SIDES = ("left", "right")
 LOWER = [-2.6, -0.1, -0.1, -1.6, -1.6, -2.1]
 UPPER = [2.6, 3.6, 3.6, 1.6, 1.6, 2.1]
 WRIST_OFFSET_NS = 1_000_000  # left_wrist frames land 1 ms after the grid
@@ -74,6 +77,22 @@ def robot_arrays(start_ns: int, end_ns: int, period_ns: int = ROBOT_PERIOD_NS
     return arrays
 
 
+def _poses(lowdim: dict[str, npt.NDArray[Any]]) -> dict[str, npt.NDArray[Any]]:
+    """Grasp-site poses as conversion writes them (raiden_platform.conversion.poses)."""
+    arm = ArmKinematics.from_model()
+    out: dict[str, npt.NDArray[Any]] = {}
+    actual, action = [], []
+    for name, side in zip(ARMS, SIDES, strict=True):
+        measured, commanded = lowdim[f"{name}_joint_pos_7d"], lowdim[f"{name}_joint_cmd"]
+        out[layout.POSE_PREFIX + side] = arm.grasp_poses(measured[:, :6])
+        out[layout.POSE_CMD_PREFIX + side] = arm.grasp_poses(commanded[:, :6])
+        actual.append(pose_vectors(out[layout.POSE_PREFIX + side], measured[:, 6]))
+        action.append(pose_vectors(out[layout.POSE_CMD_PREFIX + side], commanded[:, 6]))
+    out[layout.ACTUAL_POSES_KEY] = np.concatenate(actual, axis=1)
+    out[layout.ACTION_KEY] = np.concatenate(action, axis=1)
+    return out
+
+
 def episode_data(n_frames: int = 20) -> EpisodeData:
     grid = T0_NS + 100_000_000 + np.arange(n_frames, dtype=np.int64) * PERIOD_NS
     camera_ns = {"scene": grid.copy(), "left_wrist": grid + WRIST_OFFSET_NS}
@@ -82,6 +101,7 @@ def episode_data(n_frames: int = 20) -> EpisodeData:
     lowdim: dict[str, npt.NDArray[Any]] = {layout.GRID_KEY: grid, **resampled}
     lowdim[layout.JOINTS_KEY] = np.hstack([resampled[f"{a}_joint_pos_7d"] for a in ARMS])
     lowdim[layout.JOINTS_CMD_KEY] = np.hstack([resampled[f"{a}_joint_cmd"] for a in ARMS])
+    lowdim |= _poses(lowdim)
     stats = {}
     for camera, times in camera_ns.items():
         error = times - grid
@@ -99,6 +119,10 @@ def episode_data(n_frames: int = 20) -> EpisodeData:
         "clocks": {camera: {"offset_ns": 0.0, "drift_ppm": 0.0, "samples": 1,
                             "max_residual_ns": 0.0} for camera in CAMERAS},
         "joint_limits": {arm: {"lower": LOWER, "upper": UPPER} for arm in ARMS},
+        "kinematics": {arm: {"side": side, "model": "yam_4310_linear", "site": "grasp_site"}
+                       for arm, side in zip(ARMS, SIDES, strict=True)},
+        "calibration": {"calibrated": False, "problem": "the episode has no calibration snapshot",
+                        "calibrated_at": None, "age_days": None, "T_left_from_right": None},
     }  # fmt: skip
     return EpisodeData(grid, camera_ns, robot, lowdim, metadata)
 

@@ -12,6 +12,7 @@ import pytest
 
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.clocks import fit_clock
+from raiden_platform.conversion.inputs import load_raw_episode, load_robot_data
 from raiden_platform.conversion.pipeline import (
     ConversionOptions,
     convert_episode,
@@ -21,6 +22,9 @@ from raiden_platform.conversion.pipeline import (
 from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames
 from raiden_platform.devices.timecode import read_timecode
 from raiden_platform.episode import Manifest
+from raiden_platform.kinematics.model import ArmKinematics
+from raiden_platform.kinematics.poses import ROT_Z_180
+from tests.conversion.calibration_fixture import HAND_EYE, LEFT_FROM_RIGHT, SCENE, calibrate_raw
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
 
 DRIFTS_PPM = (50.0, -50.0, 30.0)
@@ -301,3 +305,100 @@ def test_stored_pngs_are_written_as_they_are_unless_turned(
             encoded = again / kind / "scene" / name
             assert kept_png.read_bytes() != encoded.read_bytes()
             np.testing.assert_array_equal(_load_png(kept_png), _load_png(encoded))
+
+
+def _lowdim(out: Path) -> dict[str, np.ndarray]:
+    with np.load(out / layout.LOWDIM_FILE, allow_pickle=False) as lowdim:
+        return {key: lowdim[key] for key in lowdim.files}
+
+
+def test_poses_are_the_fk_of_the_joints_in_upstreams_layout(converted: tuple[Path, Path]) -> None:
+    _, out = converted
+    metadata = json.loads((out / layout.METADATA_FILE).read_text())
+    lowdim = _lowdim(out)
+    arm = ArmKinematics.from_model("yam_4310_linear")
+    arms = sorted(metadata["kinematics"].items(), key=lambda item: item[1]["side"] != "left")
+    assert [spec["side"] for _, spec in arms] == ["left", "right"]
+    for block, (_name, spec) in enumerate(arms):
+        assert spec == {"side": spec["side"], "model": "yam_4310_linear", "site": "grasp_site"}
+        for key, joints_key, layout_key in (
+            (layout.POSE_PREFIX, layout.JOINTS_KEY, layout.ACTUAL_POSES_KEY),
+            (layout.POSE_CMD_PREFIX, layout.JOINTS_CMD_KEY, layout.ACTION_KEY),
+        ):
+            joints = lowdim[joints_key][:, block * 7 : block * 7 + 7]
+            poses = lowdim[key + spec["side"]]
+            assert np.allclose(poses, arm.grasp_poses(joints[:, :6]), atol=1e-12)
+            vector = lowdim[layout_key][:, block * 13 : block * 13 + 13]  # [pos3, rot9, grip]
+            assert lowdim[layout_key].shape == (len(joints), 26)
+            assert np.array_equal(vector[:, :3], poses[:, :3, 3])
+            assert np.array_equal(vector[:, 3:12], poses[:, :3, :3].reshape(-1, 9))
+            assert np.array_equal(vector[:, 12], joints[:, 6])
+
+
+def test_without_a_calibration_every_camera_says_so(converted: tuple[Path, Path]) -> None:
+    _, out = converted
+    cameras = json.loads((out / layout.CAMERAS_FILE).read_text())
+    assert cameras["calibration"]["calibrated"] is False
+    for entry in cameras["cameras"]:
+        assert entry["extrinsics"] == {
+            "calibrated": False,
+            "reason": "the episode has no calibration snapshot",
+        }
+    assert layout.T_LEFT_FROM_RIGHT_KEY not in _lowdim(out)
+    assert not (out / layout.EXTRINSICS_DIR).exists()
+    metadata = json.loads((out / layout.METADATA_FILE).read_text())
+    assert metadata["calibration"]["calibrated"] is False
+    assert metadata["converter_version"] == "1.3"
+
+
+def _project(K: np.ndarray, camera_from_base: np.ndarray, point: np.ndarray) -> np.ndarray:
+    p = camera_from_base @ np.append(point, 1.0)
+    return (K @ (p[:3] / p[2]))[:2]
+
+
+def test_a_calibrated_episode_gets_extrinsics_that_agree_with_the_turned_image(
+    recorded: RecordedEpisodes, tmp_path: Path
+) -> None:
+    raw = recorded.copy_to(tmp_path)[0]
+    calibrate_raw(raw)
+    out = tmp_path / "processed" / raw.parent.name / raw.name
+    convert_episode(raw, out)
+    lowdim, metadata = _lowdim(out), json.loads((out / layout.METADATA_FILE).read_text())
+    assert np.allclose(lowdim[layout.T_LEFT_FROM_RIGHT_KEY], LEFT_FROM_RIGHT)
+    assert metadata["calibration"]["calibrated"] and 2.9 < metadata["calibration"]["age_days"] < 3.1
+    cameras = {c["name"]: c for c in json.loads((out / layout.CAMERAS_FILE).read_text())["cameras"]}
+    assert cameras["scene"]["extrinsics"]["T_base_from_camera"] == SCENE.tolist()
+    arm = ArmKinematics.from_model()
+    followers = {s["side"]: n for n, s in metadata["kinematics"].items()}
+    robot = load_robot_data(load_raw_episode(raw))  # keyed by arm name
+    robot_times = robot["timestamps"]
+    measured = {side: robot[f"{name}_joint_pos_7d"] for side, name in followers.items()}
+    for camera, side in (("left_wrist", "left"), ("right_wrist", "right")):
+        entry = cameras[camera]
+        assert entry["extrinsics"]["calibrated"] and entry["extrinsics"]["per_frame"]
+        extrinsics = np.load(out / entry["extrinsics"]["file"])
+        frame_ns = np.load(out / layout.TIMESTAMPS_DIR / f"{camera}.npy")
+        assert extrinsics.shape == (metadata["frame_count"], 4, 4)
+        turned = entry["rotation_deg"] == 180
+        assert turned == (camera == "right_wrist")
+        for i in (0, len(frame_ns) // 2, len(frame_ns) - 1):
+            # The joints where the frame was taken, not at the grid time.
+            q = [np.interp(frame_ns[i] - robot_times[0], robot_times - robot_times[0],
+                           measured[side][:, j].astype(float)) for j in range(6)]  # fmt: skip
+            base = (LEFT_FROM_RIGHT if side == "right" else np.eye(4)) @ arm.grasp_poses(
+                np.array([q]))[0]  # fmt: skip
+            raw_pose = base @ HAND_EYE
+            assert np.allclose(extrinsics[i], raw_pose @ (ROT_Z_180 if turned else np.eye(4)),
+                               atol=1e-9)  # fmt: skip
+            # A point 0.4 m in front of the lens lands, in the turned image with the turned
+            # intrinsics, exactly where the raw image's pixel turns to.
+            point = (raw_pose @ [0.03, -0.02, 0.4, 1.0])[:3]
+            K = np.array(entry["K"])
+            width, height = entry["width"], entry["height"]
+            K_raw = K.copy()
+            if turned:
+                K_raw[0, 2], K_raw[1, 2] = width - 1 - K[0, 2], height - 1 - K[1, 2]
+            u_raw = _project(K_raw, np.linalg.inv(raw_pose), point)
+            u = _project(K, np.linalg.inv(extrinsics[i]), point)
+            expected = np.array([width - 1, height - 1]) - u_raw if turned else u_raw
+            assert np.allclose(u, expected, atol=1e-6)

@@ -55,7 +55,7 @@ def test_a_clean_episode_passes_every_check(tmp_path: Path) -> None:
     assert [check.name for check in report.checks] == list(CHECK_NAMES)
     assert _failed(report) == set(), report.summary()
     assert report.passed and report.blocking == [] and report.warnings == []
-    assert report.summary() == "validation passed: 14 checks, 0 blocking, 0 warnings"
+    assert report.summary() == "validation passed: 17 checks, 0 blocking, 0 warnings"
     sync = report.result("sync_error_p99_ms")
     assert sync.measured_value == pytest.approx(1.0) and sync.threshold == 5.0
     assert report.result("sync_error_max_ms").threshold == pytest.approx(16.667, abs=1e-3)
@@ -311,7 +311,7 @@ def test_missing_lowdim_fails_the_checks_that_need_it(tmp_path: Path) -> None:
     report = _validate(paths)
     needs_lowdim = {"frame_counts_equal", "sync_error_p99_ms", "sync_error_max_ms",
                     "robot_rate_hz", "joint_coverage", "finite_values", "joint_limits",
-                    "timestamps_monotonic"}  # fmt: skip
+                    "timestamps_monotonic", "fk_valid"}  # fmt: skip
     assert _failed(report) == needs_lowdim | {"processed_manifest"}
     for name in needs_lowdim:
         check = report.result(name)
@@ -348,7 +348,7 @@ def test_severity_overrides_change_what_blocks(tmp_path: Path) -> None:
     assert [c.name for c in overridden.blocking] == ["depth_valid_ratio"]
     assert [c.name for c in overridden.warnings] == ["sync_error_p99_ms"]
     assert overridden.summary() == (
-        "validation failed: 14 checks, 1 blocking "
+        "validation failed: 17 checks, 1 blocking "
         "(depth_valid_ratio), 1 warning (sync_error_p99_ms)"
     )
     relaxed = ValidationThresholds(sync_error_p99_ms=15.0)

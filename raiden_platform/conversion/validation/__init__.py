@@ -8,8 +8,8 @@ Each check gives passed/failed, the measured value, the threshold and a message 
 the `validation_checks` table). A failed `error` check blocks upload; a `warning` does not.
 Severities default per check (`DEFAULT_SEVERITY`) and can be overridden by name. A check whose
 input is missing or corrupt fails as an `error` naming the file: validation never raises for
-bad data. The checks live in `checks` (data) and `integrity` (files); what they
-expect on disk is in `inputs`.
+bad data. The checks live in `checks` (data), `pose_checks` (poses, calibration) and
+`integrity` (files); what they expect on disk is in `inputs`.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from raiden_platform.conversion.validation import checks as data
 from raiden_platform.conversion.validation import integrity as files
+from raiden_platform.conversion.validation import pose_checks as poses
 from raiden_platform.conversion.validation.checks import Finding, JointLimits, Severity
 from raiden_platform.conversion.validation.inputs import EpisodeInputs, InputError
 
@@ -40,6 +41,9 @@ DEFAULT_SEVERITY: dict[str, Severity] = {
     "joint_coverage": "error",
     "finite_values": "error",
     "joint_limits": "error",
+    "fk_valid": "error",
+    "calibration_present": "warning",
+    "calibration_age_days": "warning",
     "depth_valid_ratio": "warning",
     "timestamps_monotonic": "error",
     "raw_manifest": "error",
@@ -67,6 +71,13 @@ class ValidationThresholds(BaseModel):
     max_robot_gap_ms: float = Field(default=50.0, gt=0)
     #: How far a measured joint may stray beyond its limit (encoder noise, overshoot).
     joint_limit_margin_rad: float = Field(default=0.05, ge=0)
+    #: How far outside its MuJoCo model's range a joint may be before its pose is an error.
+    fk_joint_tolerance_rad: float = Field(default=0.15, ge=0)
+    #: Cameras whose extrinsics must be calibrated ("*": all). An episode that carries a
+    #: calibration asks for all of its cameras.
+    extrinsics_cameras: tuple[str, ...] = ()
+    #: A calibration older than this when the episode was recorded is a warning.
+    max_calibration_age_days: float = Field(default=30.0, gt=0)
     min_depth_valid_ratio: float = Field(default=0.5, ge=0, le=1)
     depth_samples_per_camera: int = Field(default=5, ge=1)
     #: Check name -> "error" | "warning", replacing DEFAULT_SEVERITY for that check.
@@ -202,6 +213,11 @@ def validate_episode(
             inputs, t.min_joint_coverage, round(t.max_robot_gap_ms * 1e6)),
         "finite_values": lambda: data.check_finite(inputs),
         "joint_limits": lambda: data.check_joint_limits(inputs, limits(), margin),
+        "fk_valid": lambda: poses.check_kinematics(inputs, t.fk_joint_tolerance_rad),
+        "calibration_present": lambda: poses.check_calibration_present(
+            inputs, t.extrinsics_cameras),
+        "calibration_age_days": lambda: poses.check_calibration_age(
+            inputs, t.max_calibration_age_days),
         "depth_valid_ratio": lambda: data.check_depth_valid(
             inputs, t.min_depth_valid_ratio, t.depth_samples_per_camera),
         "timestamps_monotonic": lambda: data.check_monotonic(inputs),

@@ -48,7 +48,7 @@ def check_frame_counts(inputs: EpisodeInputs) -> Finding:
     grid = inputs.lowdim_array(layout.GRID_KEY)
     counts = {f"{layout.LOWDIM_FILE} {layout.GRID_KEY}": len(grid)}
     for key, array in inputs.lowdim_arrays().items():
-        if array.ndim >= 1 and len(array) != len(grid):
+        if array.ndim >= 1 and len(array) != len(grid) and key not in layout.EPISODE_KEYS:
             counts[f"{layout.LOWDIM_FILE} {key}"] = len(array)
     if inputs.metadata.problem is None and "frame_count" in inputs.metadata.value:
         counts[f"{layout.METADATA_FILE} frame_count"] = int(
