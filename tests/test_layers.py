@@ -15,7 +15,7 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.devices": {"raiden_platform.episode", "raiden_platform.kinematics"},
     "raiden_platform.recording": {
         "raiden_platform.devices", "raiden_platform.episode", "raiden_platform.rig",
-        "raiden_platform.db", "raiden_platform.upstream_episode",
+        "raiden_platform.db", "raiden_platform.upstream_episode", "raiden_platform.kinematics",
     },
     "raiden_platform.conversion": {
         "raiden_platform.episode", "raiden_platform.upstream_episode",

@@ -32,6 +32,7 @@ from raiden_platform.devices.camera import RecordingSummary
 from raiden_platform.devices.camera_capture import CameraCapture
 from raiden_platform.episode import RawMetadata
 from raiden_platform.errors import ConfigError, EmergencyStop, RaidenError
+from raiden_platform.kinematics.calibration import parse_calibration
 from raiden_platform.recording import registration
 from raiden_platform.recording.after_commit import CommittedEpisode
 from raiden_platform.recording.controls import EpisodeControls
@@ -59,7 +60,9 @@ class EpisodeOutcome:
 
 
 def load_calibration(path: Path | None) -> dict[str, Any] | None:
-    """The calibration snapshot for this session, or None when the rig names no file."""
+    """The calibration snapshot for this session, or None when the rig names no file. A file
+    that is not a usable calibration (kinematics.calibration) stops the session before it
+    records: one line naming the file and the field."""
     if path is None:
         return None
     try:
@@ -68,6 +71,7 @@ def load_calibration(path: Path | None) -> dict[str, Any] | None:
         raise ConfigError(f"calibration file {path}: cannot read it ({exc})") from None
     if not isinstance(value, dict):
         raise ConfigError(f"calibration file {path}: expected a JSON object")
+    parse_calibration(value, str(path))
     return value
 
 

@@ -24,7 +24,7 @@ from raiden_platform.devices.timecode import read_timecode
 from raiden_platform.episode import Manifest
 from raiden_platform.kinematics.model import ArmKinematics
 from raiden_platform.kinematics.poses import ROT_Z_180
-from tests.conversion.calibration_fixture import HAND_EYE, LEFT_FROM_RIGHT, SCENE, calibrate_raw
+from tests.fixtures.calibration_files import HAND_EYE, LEFT_FROM_RIGHT, SCENE, calibrate_raw
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
 
 DRIFTS_PPM = (50.0, -50.0, 30.0)

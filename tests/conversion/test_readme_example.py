@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from raiden_platform.conversion.pipeline import convert_episode
-from tests.conversion.calibration_fixture import SCENE, calibrate_raw
+from tests.fixtures.calibration_files import SCENE, calibrate_raw
 from tests.fixtures.episodes import record_episodes
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -20,14 +20,16 @@ from raiden_platform.db.models import EpisodeFile
 from raiden_platform.db.states import RecordingState, Verdict
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.sim.motors import MotorFaults
-from raiden_platform.errors import CameraError, DeviceError
+from raiden_platform.errors import CameraError, ConfigError, DeviceError
+from raiden_platform.kinematics.calibration import write_calibration
 from raiden_platform.pacing import host_steal_s
 from raiden_platform.recording import registration
 from raiden_platform.recording.controls import OperatorControls, ScriptedControls
 from raiden_platform.recording.episode_writer import verify_manifest
 from raiden_platform.recording.recovery import find_incomplete
-from raiden_platform.recording.session import RecordingSession, next_free_index
+from raiden_platform.recording.session import RecordingSession, load_calibration, next_free_index
 from raiden_platform.rig_devices import RigDevices, open_rig
+from tests.fixtures.calibration_files import known_calibration
 from tests.fixtures.rows import seed_catalog
 from tests.fixtures.sim_rig_config import small_sim_rig
 
@@ -137,7 +139,7 @@ def test_the_calibration_is_snapshotted_into_each_episode(
     catalog_sessions: sessionmaker[Session], tmp_path: Path
 ) -> None:
     calibration = tmp_path / "calibration.json"
-    calibration.write_text('{"scene": {"T_base_camera": [[1, 0, 0, 0.5]]}, "method": "test"}')
+    write_calibration(calibration, known_calibration())
     config = small_sim_rig().model_copy(update={"calibration_file": calibration})
     with open_rig(config) as devices:
         session = RecordingSession(devices, tmp_path / "data", catalog_sessions,
@@ -149,6 +151,15 @@ def test_the_calibration_is_snapshotted_into_each_episode(
         rows = [db_episodes.resolve_episode(db, str(o.episode_id)) for o in outcomes]
         assert rows[0].calibration_id is not None
         assert rows[0].calibration_id == rows[1].calibration_id  # stored once
+
+
+def test_a_calibration_file_that_is_not_one_stops_before_recording(tmp_path: Path) -> None:
+    calibration = tmp_path / "calibration.json"
+    calibration.write_text('{"scene": {"T_base_camera": [[1, 0, 0, 0.5]]}, "method": "test"}')
+    with pytest.raises(ConfigError, match=rf"^calibration file {calibration}: version: missing$"):
+        load_calibration(calibration)
+    write_calibration(calibration, known_calibration())
+    assert load_calibration(calibration) == json.loads(calibration.read_text())
 
 
 def test_without_a_database_episodes_are_saved_for_later(tmp_path: Path) -> None:
