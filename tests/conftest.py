@@ -9,6 +9,15 @@ from pathlib import Path
 
 import pytest
 
+if "PYTEST_XDIST_WORKER" in os.environ and "PREFECT_HOME" not in os.environ:
+    # Each xdist worker gets its own Prefect home: the temporary Prefect APIs that the CLI
+    # starts keep a SQLite database there, and two workers migrating one file at once collide.
+    import tempfile
+
+    os.environ["PREFECT_HOME"] = tempfile.mkdtemp(
+        prefix=f"prefect-{os.environ['PYTEST_XDIST_WORKER']}-"
+    )
+
 pytest_plugins = [
     "tests.fixtures.database",
     "tests.fixtures.s3",
