@@ -314,14 +314,19 @@ def imported_row(raw: Path, work: Path, max_gap_ms: float, repeats: int) -> dict
     return best
 
 
-def kinematics_row(processed: Path, repeats: int) -> float:
-    """Seconds of the FK a conversion of `processed`'s episode does (best of `repeats`)."""
+def kinematics_row(raw: Path, repeats: int, fps: float = 30.0) -> tuple[float, int]:
+    """Seconds of the FK a conversion of `raw` does at `fps` over the whole robot recording
+    (both arms measured and commanded, a wrist camera per arm), best of `repeats`; rows."""
+    from raiden_platform.conversion.align import align
+    from raiden_platform.conversion.inputs import joint_keys, load_raw_episode, load_robot_data
     from raiden_platform.kinematics.model import ArmKinematics
 
-    metadata = json.loads((processed / "metadata.json").read_text())
-    with np.load(processed / "lowdim.npz") as lowdim:
-        joints = [lowdim[f"{arm}_{kind}"][:, :6] for arm in metadata["kinematics"]
-                  for kind in ("joint_pos_7d", "joint_cmd")]  # fmt: skip
+    episode = load_raw_episode(raw)
+    robot = load_robot_data(episode)
+    times = robot["timestamps"].astype(np.int64)
+    grid = np.arange(times[0], times[-1], round(1e9 / fps), dtype=np.int64)
+    resampled = align(robot, grid)
+    joints = [resampled[k][:, :6] for f in episode.followers for k in joint_keys(f)]
     joints += joints[::2]  # a wrist camera per arm, at its own frame times: as many rows
     best = float("inf")
     for _ in range(repeats):
@@ -330,7 +335,7 @@ def kinematics_row(processed: Path, repeats: int) -> float:
         for q in joints:
             arm.grasp_poses(q)
         best = min(best, time.perf_counter() - started)
-    return best
+    return best, len(grid)
 
 
 def main() -> None:
@@ -355,13 +360,13 @@ def main() -> None:
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
         if args.only_kinematics:
-            out = work / "processed-kept" / "0000"
-            run = end_to_end(raw, out, args.max_gap_ms, "kept")
-            fk_s = kinematics_row(out, args.repeats)
+            run = end_to_end(raw, work / "processed-kept" / "0000", args.max_gap_ms, "kept")
+            fk_s, rows = kinematics_row(raw, args.repeats)
             ratio = fk_s / run["seconds"]
-            print(f"kinematics: FK {fk_s * 1e3:.0f} ms for {run['grid_frames']:.0f} grid frames "
-                  f"(2 arms measured + commanded, 2 wrist cameras) / conversion "
-                  f"{run['seconds']:.1f} s = {ratio:.2%} (target <= 2 %)")  # fmt: skip
+            print(f"kinematics: FK {fk_s * 1e3:.0f} ms for {rows} frames at 30 fps (2 arms "
+                  f"measured + commanded, 2 wrist cameras) / conversion {run['seconds']:.1f} s "
+                  f"({frames} frame pairs, {run['grid_frames']:.0f} grid frames) = {ratio:.2%} "
+                  "(target <= 2 %)")  # fmt: skip
             return
         best = imported_row(raw, work, args.max_gap_ms, args.repeats)
         native, imported = frames / best["native"], frames / best["imported"]

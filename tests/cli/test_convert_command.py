@@ -29,7 +29,7 @@ def test_convert_all_reports_checks_and_goes_on_past_a_bad_episode(
     assert result.exit_code == 1, result.output
     assert "left_wrist.db3: missing" in result.stdout
     assert "2 of 3 episodes converted and valid" in result.stdout
-    assert "14/14 passed" in result.stdout
+    assert "17/17 passed" in result.stdout
     processed = data / "processed" / "pick_cube"
     assert sorted(p.name for p in processed.iterdir()) == [raws[0].name, raws[2].name]
     again = runner.invoke(app, ["convert", "pick_cube/0", str(raws[2])], catch_exceptions=False)

@@ -145,7 +145,7 @@ class ValidationReport:
         raise KeyError(name)
 
     def summary(self) -> str:
-        """One line: "validation failed: 14 checks, 1 blocking (sync_error_p99_ms), 0 warnings"."""
+        """One line: "validation failed: 17 checks, 1 blocking (sync_error_p99_ms), 0 warnings"."""
         blocking, warnings = self.blocking, self.warnings
         parts = [f"validation {'passed' if self.passed else 'failed'}: {len(self.checks)} checks",
                  _names(blocking, "blocking"),
