@@ -36,6 +36,7 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 Float64Array = npt.NDArray[np.float64]
 WRIST_ROLES = {"left_wrist": "left", "right_wrist": "right"}
+NO_SNAPSHOT = "the episode has no calibration snapshot"
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,7 +57,7 @@ def load_episode_calibration(raw: RawEpisode) -> tuple[RigCalibration | None, st
     data: Any = raw.metadata.calibration
     if data is None:
         if not path.is_file():
-            return None, "the episode has no calibration snapshot"
+            return None, NO_SNAPSHOT
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
@@ -122,6 +123,7 @@ def episode_poses(
 
     calibration, problem = load_episode_calibration(raw)
     summary: dict[str, Any] = {"calibrated": calibration is not None, "problem": problem,
+                               "snapshot": problem != NO_SNAPSHOT,
                                "calibrated_at": None, "age_days": None,
                                "T_left_from_right": None}  # fmt: skip
     if calibration is None:

@@ -121,7 +121,8 @@ def episode_data(n_frames: int = 20) -> EpisodeData:
         "joint_limits": {arm: {"lower": LOWER, "upper": UPPER} for arm in ARMS},
         "kinematics": {arm: {"side": side, "model": "yam_4310_linear", "site": "grasp_site"}
                        for arm, side in zip(ARMS, SIDES, strict=True)},
-        "calibration": {"calibrated": False, "problem": "the episode has no calibration snapshot",
+        "calibration": {"calibrated": False, "snapshot": False,
+                        "problem": "the episode has no calibration snapshot",
                         "calibrated_at": None, "age_days": None, "T_left_from_right": None},
     }  # fmt: skip
     return EpisodeData(grid, camera_ns, robot, lowdim, metadata)

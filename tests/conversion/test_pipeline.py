@@ -20,10 +20,12 @@ from raiden_platform.conversion.pipeline import (
     prepare,
 )
 from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames
+from raiden_platform.conversion.validation import ValidationThresholds, validate_episode
 from raiden_platform.devices.timecode import read_timecode
 from raiden_platform.episode import Manifest
 from raiden_platform.kinematics.model import ArmKinematics
 from raiden_platform.kinematics.poses import ROT_Z_180
+from raiden_platform.recording.episode_writer import build_manifest
 from tests.fixtures.calibration_files import HAND_EYE, LEFT_FROM_RIGHT, SCENE, calibrate_raw
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
 
@@ -402,3 +404,29 @@ def test_a_calibrated_episode_gets_extrinsics_that_agree_with_the_turned_image(
             u = _project(K, np.linalg.inv(extrinsics[i]), point)
             expected = np.array([width - 1, height - 1]) - u_raw if turned else u_raw
             assert np.allclose(u, expected, atol=1e-6)
+
+
+def test_a_broken_calibration_snapshot_converts_uncalibrated_and_warns(
+    recorded: RecordedEpisodes, tmp_path: Path
+) -> None:
+    raw = recorded.copy_to(tmp_path)[0]
+    calibrate_raw(raw)
+    metadata = json.loads((raw / "metadata.json").read_text())
+    metadata["calibration"]["cameras"]["scene"]["extrinsics"]["translation_vector"][0] = None
+    (raw / "metadata.json").write_text(json.dumps(metadata))
+    (raw / layout.MANIFEST_FILE).write_text(
+        build_manifest(raw, metadata["episode_id"], complete=True).model_dump_json()
+    )
+    out = tmp_path / "processed" / raw.parent.name / raw.name
+    convert_episode(raw, out)
+    problem = json.loads((out / layout.METADATA_FILE).read_text())["calibration"]["problem"]
+    field = "cameras.scene.extrinsics.translation_vector"
+    assert problem == (f"calibration file {raw / 'calibration_results.json'}: {field}: "
+                       "not finite (NaN or infinity)")  # fmt: skip
+    cameras = json.loads((out / layout.CAMERAS_FILE).read_text())["cameras"]
+    assert {c["extrinsics"]["reason"] for c in cameras} == {problem}
+    assert not (out / layout.EXTRINSICS_DIR).exists()
+    report = validate_episode(raw, out, ValidationThresholds())
+    check = report.result("calibration_present")
+    assert not check.passed and check.severity == "warning" and report.passed
+    assert check.message.startswith("3 of 3 cameras uncalibrated (scene: calibration file ")

@@ -32,11 +32,11 @@ def _calibration(inputs: EpisodeInputs) -> dict[str, Any] | None:
 
 def check_calibration_present(inputs: EpisodeInputs, asked: Sequence[str]) -> Finding:
     """Every camera in `asked` ("*": all), and every camera at all when the episode carries a
-    calibration, has calibrated extrinsics in cameras.json."""
+    calibration (usable or not), has calibrated extrinsics in cameras.json."""
     summary = _calibration(inputs)
     wanted = list(inputs.cameras) if ALL_CAMERAS in asked else [c for c in asked]
-    if summary is not None and summary.get("calibrated"):
-        wanted = list(inputs.cameras)
+    if summary is not None and (summary.get("calibrated") or summary.get("snapshot")):
+        wanted = list(inputs.cameras)  # the rig has a calibration: it covers every camera
     if not wanted:
         return Finding(True, 0.0, 0.0, "no camera's extrinsics asked for, and the episode "
                        "carries no calibration")  # fmt: skip
