@@ -26,15 +26,23 @@ def _validate(tmp_path: Path, data: EpisodeData) -> ValidationReport:
     return validate_episode(paths.raw, paths.processed, ValidationThresholds())
 
 
-def test_joints_outside_the_model_make_fk_an_error(tmp_path: Path) -> None:
+def test_joints_outside_model_and_rig_limits_make_fk_an_error(tmp_path: Path) -> None:
     data = episode_data()
-    data.lowdim["follower_right_joint_cmd"][7, 2] = 3.6  # the driver allows it, the model not
-    report = _validate(tmp_path, data)
+    data.lowdim["follower_right_joint_cmd"][7, 2] = 4.0  # a wrapped or mis-zeroed encoder
+    report = _validate(tmp_path / "a", data)
     check = report.result("fk_valid")
     assert not check.passed and check.severity == "error" and not report.passed
-    assert "follower_right_joint_cmd joint 3 = 3.600 rad at frame 7" in check.message
-    assert "yam_4310_linear's [0.000, 3.130]" in check.message
-    assert check.measured_value is not None and abs(check.measured_value - 0.47) < 1e-6
+    assert "follower_right_joint_cmd joint 3 = 4.000 rad at frame 7" in check.message
+    # The rig allows joint 3 up to 3.6 rad where the MJCF says 3.13: the wider counts.
+    assert "outside [-0.100, 3.600] (yam_4310_linear's range and the rig's limits)" in (
+        check.message
+    )
+    assert check.measured_value is not None and abs(check.measured_value - 0.4) < 1e-6
+    data.lowdim["follower_right_joint_cmd"][7, 2] = 3.5  # past the model, inside the rig
+    assert _validate(tmp_path / "b", data).result("fk_valid").passed
+    del data.metadata["joint_limits"]  # the model alone: 3.5 is 0.37 past its 3.13
+    alone = _validate(tmp_path / "c", data).result("fk_valid")
+    assert not alone.passed and "(yam_4310_linear's range)" in alone.message
 
 
 def test_a_nan_pose_is_an_fk_error(tmp_path: Path) -> None:

@@ -71,7 +71,8 @@ class ValidationThresholds(BaseModel):
     max_robot_gap_ms: float = Field(default=50.0, gt=0)
     #: How far a measured joint may stray beyond its limit (encoder noise, overshoot).
     joint_limit_margin_rad: float = Field(default=0.05, ge=0)
-    #: How far outside its MuJoCo model's range a joint may be before its pose is an error.
+    #: How far outside its bounds (the wider of its MuJoCo model's range and the rig's
+    #: limits) a joint may be before its pose is an error.
     fk_joint_tolerance_rad: float = Field(default=0.15, ge=0)
     #: Cameras whose extrinsics must be calibrated ("*": all). An episode that carries a
     #: calibration asks for all of its cameras.

@@ -73,6 +73,11 @@ def check_calibration_age(inputs: EpisodeInputs, max_days: float) -> Finding:
                    f"{max_days:g} days)")  # fmt: skip
 
 
+def _nested_limits(inputs: EpisodeInputs, arm: str) -> Any:
+    limits = inputs.metadata.get().get("joint_limits")
+    return limits.get(arm) if isinstance(limits, dict) else None
+
+
 def _arrays(inputs: EpisodeInputs, keys: Sequence[str]) -> dict[str, npt.NDArray[Any]]:
     arrays = inputs.lowdim_arrays()
     missing = [key for key in keys if key not in arrays]
@@ -81,8 +86,24 @@ def _arrays(inputs: EpisodeInputs, keys: Sequence[str]) -> dict[str, npt.NDArray
     return {key: inputs.lowdim_array(key).astype(np.float64) for key in keys}
 
 
+def _bounds(model_ranges: npt.NDArray[np.float64], configured: Any) -> npt.NDArray[np.float64]:
+    """The wider of the model's ranges and the rig's configured limits (where a real arm may
+    legitimately go past the MJCF's range, its pose is still the model's geometry)."""
+    try:
+        low = np.array(configured["lower"][:6], dtype=np.float64)
+        high = np.array(configured["upper"][:6], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        return model_ranges
+    if low.shape != (6,) or high.shape != (6,):
+        return model_ranges
+    return np.column_stack([np.minimum(model_ranges[:, 0], low),
+                            np.maximum(model_ranges[:, 1], high)])  # fmt: skip
+
+
 def check_kinematics(inputs: EpisodeInputs, tolerance_rad: float) -> Finding:
-    """Poses and extrinsics finite, from joints inside the model's ranges (+ tolerance)."""
+    """Poses and extrinsics finite, from joints inside the arm's bounds (+ tolerance): the
+    wider of its model's ranges and the rig's configured limits. A joint past both (a wrapped
+    encoder, a wrong zero) gives a pose that is not the arm's."""
     from raiden_platform.kinematics.model import ArmKinematics  # MuJoCo only when checking
 
     kinematics = inputs.metadata.get().get("kinematics")
@@ -98,9 +119,12 @@ def check_kinematics(inputs: EpisodeInputs, tolerance_rad: float) -> Finding:
         if not isinstance(side, str) or not isinstance(model, str):
             raise InputError(inputs.metadata.path, f"kinematics.{arm} lacks side or model")
         try:
-            ranges = ArmKinematics.from_model(model).joint_ranges
+            model_ranges = ArmKinematics.from_model(model).joint_ranges
         except ConfigError as exc:
             raise InputError(inputs.metadata.path, f"kinematics.{arm}: {exc}") from None
+        configured = _nested_limits(inputs, arm)
+        ranges = _bounds(model_ranges, configured)
+        whose = f"{model}'s range" + (" and the rig's limits" if configured else "")
         pose_keys += [layout.POSE_PREFIX + side, layout.POSE_CMD_PREFIX + side]
         for key, joints in _arrays(inputs, [f"{arm}_joint_pos_7d", f"{arm}_joint_cmd"]).items():
             q = joints[:, :6]
@@ -109,8 +133,8 @@ def check_kinematics(inputs: EpisodeInputs, tolerance_rad: float) -> Finding:
             if excess.size and float(excess.max()) > tolerance_rad:
                 row, joint = np.unravel_index(int(np.argmax(excess)), excess.shape)
                 bad.append(f"{key} joint {joint + 1} = {q[row, joint]:.3f} rad at frame {row}, "
-                           f"outside {model}'s [{ranges[joint, 0]:.3f}, "
-                           f"{ranges[joint, 1]:.3f}]")  # fmt: skip
+                           f"outside [{ranges[joint, 0]:.3f}, {ranges[joint, 1]:.3f}] "
+                           f"({whose})")  # fmt: skip
             worst = max(worst, float(excess.max()) if excess.size else 0.0)
     arrays = _arrays(inputs, pose_keys)
     for camera in inputs.cameras:
@@ -124,4 +148,4 @@ def check_kinematics(inputs: EpisodeInputs, tolerance_rad: float) -> Finding:
         return Finding(False, worst, tolerance_rad, "; ".join(bad))
     return Finding(True, max(worst, 0.0), tolerance_rad,
                    f"poses of {', '.join(kinematics)} finite ({len(arrays)} arrays), joints "
-                   f"inside the models' ranges within {tolerance_rad:g} rad")  # fmt: skip
+                   f"inside their bounds within {tolerance_rad:g} rad")  # fmt: skip
