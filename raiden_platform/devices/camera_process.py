@@ -7,7 +7,8 @@ control messages are JSON over a pipe (`pipe_child`: no pickled data), the child
 counts frames itself, and a simulated camera's follower pose comes in through shared memory.
 
 `timestamp_ns()` is local: host time plus the camera-minus-host offset that the child reports
-about once a second, which is how a RealSense reference clock is read (never a 30 Hz step).
+about once a second, which is how a RealSense reference clock is read (never a 30 Hz step);
+a new offset that would step it back is slewed in (`clock_estimate`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.devices.camera_capture import CameraCapture
+from raiden_platform.devices.clock_estimate import ClockEstimate
 from raiden_platform.devices.config import (
     CameraConfig,
     RealSenseCameraConfig,
@@ -165,7 +167,7 @@ class CameraProcess(Camera):
         self._memory: SharedMemory | None = None
         self._child = PipeChild(f"camera-{self.name}", self._error, _ERRORS)
         self._intrinsics: Intrinsics | None = None
-        self._offset: tuple[int, int] = (0, 0)  # (host_ns, camera_ns) of the latest reading
+        self._clock = ClockEstimate()  # from the child's (host_ns, camera_ns) readings
         self._stop = threading.Event()
         self._helper: threading.Thread | None = None
 
@@ -194,6 +196,7 @@ class CameraProcess(Camera):
         self.recording_extension = opened["extension"]
         fields = opened["intrinsics"]
         self._intrinsics = Intrinsics(**{**fields, "coeffs": tuple(fields["coeffs"])})
+        self._clock = ClockEstimate()  # a camera opened again may restart its clock
         self._refresh_offset()
         self._helper = threading.Thread(target=self._background, daemon=True,
                                         name=f"camera-proxy-{self.name}")  # fmt: skip
@@ -201,7 +204,7 @@ class CameraProcess(Camera):
 
     def _refresh_offset(self) -> None:
         host_ns, camera_ns = self._call("clock")
-        self._offset = (host_ns, camera_ns)
+        self._clock.update(host_ns, camera_ns)
 
     def _background(self) -> None:
         """Publish the follower pose for a simulated camera; refresh the clock offset."""
@@ -250,8 +253,7 @@ class CameraProcess(Camera):
                           "counted there", device=self.name)  # fmt: skip
 
     def timestamp_ns(self) -> int:
-        host_ns, camera_ns = self._offset
-        return camera_ns + (time.time_ns() - host_ns)
+        return self._clock.now()
 
     def intrinsics(self) -> Intrinsics:
         if self._intrinsics is None:

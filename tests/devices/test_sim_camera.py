@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,6 +18,7 @@ from raiden_platform.conversion.readers.realsense_reader import (
     count_container_frames,
     read_realsense_frames,
 )
+from raiden_platform.conversion.readers.rosbag_frames import read_container_frames
 from raiden_platform.devices.camera import CameraFrame, RecordingSummary
 from raiden_platform.devices.recording_file import partial_path_for
 from raiden_platform.devices.sim.camera import SimCamera
@@ -293,3 +295,62 @@ def test_a_failing_pose_source_is_counted_and_logged_once(
     assert summary.frames == 0 and summary.grab_errors >= 5
     failures = [r for r in caplog.records if r.levelname == "ERROR"]
     assert len(failures) == 1 and "failed to produce a frame" in failures[0].getMessage()
+
+
+class StarvedClock:
+    """The host clocks as a starved camera thread sees them: after every `every`-th reading
+    of either clock the thread loses `pause_ns` (both clocks jump ahead together, as when it
+    is preempted between two readings). Deterministic: no real waiting."""
+
+    def __init__(self, every: int, pause_ns: int) -> None:
+        self.every, self.pause_ns = every, pause_ns
+        self.shift_ns = 0
+        self.readings = 0
+        self.pauses = 0
+
+    def _read(self, now_ns: int) -> int:
+        value = now_ns + self.shift_ns
+        if threading.current_thread().name.startswith("sim-camera-"):
+            self.readings += 1
+            if self.readings % self.every == 0:
+                self.shift_ns += self.pause_ns
+                self.pauses += 1
+        return value
+
+    def time_ns(self) -> int:
+        return self._read(time.time_ns())
+
+    def monotonic_ns(self) -> int:
+        return self._read(time.monotonic_ns())
+
+
+def test_a_starved_thread_never_stamps_a_frame_before_the_previous(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A thread preempted between reading the host and the monotonic clock used to date its
+    frame early by the pause: a recording whose timestamps went back."""
+    clock = StarvedClock(every=7, pause_ns=50_000_000)
+    monkeypatch.setattr("raiden_platform.devices.sim.camera.time", clock)
+    path = tmp_path / "starved.db3"
+    with SimCamera("starved", width=160, height=120, queue_size=64) as camera:
+        camera.start_recording(path)
+        time.sleep(1.0)
+        summary = camera.stop_recording()
+    assert clock.pauses >= 5 and summary.frames >= 20
+    for stream in ("color", "depth"):
+        stamps = [f.timestamp_ms for f in read_container_frames(path, stream)]
+        assert len(stamps) == summary.frames
+        assert all(b > a for a, b in itertools.pairwise(stamps)), stream
+
+
+def test_jitter_never_reorders_frames(tmp_path: Path) -> None:
+    path = tmp_path / "jittery.db3"
+    with SimCamera("jittery", width=160, height=120, seed=3, timestamp_jitter_ns=20_000_000,
+                   queue_size=64) as camera:  # fmt: skip
+        camera.start_recording(path)
+        time.sleep(1.0)
+        summary = camera.stop_recording()
+    stamps = [f.timestamp_ms for f in read_container_frames(path, "color")]
+    assert len(stamps) == summary.frames >= 20
+    assert all(b > a for a, b in itertools.pairwise(stamps))
+    assert np.diff(stamps).std() > 5  # the jitter is still there, only bounded

@@ -74,7 +74,8 @@ class SimCamera(Camera):
 
     `pose_source()` gives the joint positions of the simulated follower arms (7 per arm) for
     each frame. Its hardware clock is `clock_offset_ns + elapsed * (1 + clock_drift_ppm *
-    1e-6)` plus gaussian jitter per frame, with `elapsed` the host time since open. Each
+    1e-6)` plus gaussian jitter per frame (clipped below half a period, so stamps keep
+    increasing), with `elapsed` the host time since open. Each
     frame's true host capture time (its deadline) is drawn into the colour image as a
     timecode (devices/timecode.py). With `drop_rate` > 0, frames are lost at random but frame
     numbers advance as a real camera's would. Frame numbers (and `CameraFrame.index`) restart
@@ -271,9 +272,15 @@ class SimCamera(Camera):
         camera's transfer buffer would hold."""
         rng = np.random.default_rng(self._seed)
         period_ns = round(1e9 / self._fps)
+        # Capture times are deadlines put on host time with one offset read at the start:
+        # reading both clocks per frame would date a frame early by however long the thread
+        # was preempted between the two reads, which a starved host turns into a step back.
         deadline_ns = time.monotonic_ns()
+        wall_minus_monotonic_ns = time.time_ns() - deadline_ns
         if self._trigger_sync:  # the next multiple of the period on host time: a shared trigger
-            deadline_ns += -time.time_ns() % period_ns
+            deadline_ns += -(deadline_ns + wall_minus_monotonic_ns) % period_ns
+        # Jitter under half a period keeps every stream's stamps increasing, by construction.
+        max_jitter_ns = period_ns // 2 - 1
         failures = 0
         while True:
             wait_s = (deadline_ns - time.monotonic_ns()) / 1e9
@@ -284,10 +291,11 @@ class SimCamera(Camera):
                 lost = overdue - TRANSFER_BUFFER_FRAMES
                 self._skip_frames(lost)
                 deadline_ns += lost * period_ns
-            capture_host_ns = time.time_ns() - (time.monotonic_ns() - deadline_ns)
+            capture_host_ns = deadline_ns + wall_minus_monotonic_ns
             deadline_ns += period_ns
             dropped = bool(rng.random() < self._drop_rate)
             jitter_ns = round(rng.normal(0.0, self._jitter_ns)) if self._jitter_ns else 0
+            jitter_ns = max(-max_jitter_ns, min(max_jitter_ns, jitter_ns))
             try:
                 self._produce(capture_host_ns, dropped, jitter_ns)
             except Exception:  # the thread is an edge: count, tell once, keep the clock going
