@@ -16,6 +16,7 @@ from starlette.requests import Request
 from starlette.responses import HTMLResponse, Response
 
 from raiden_platform.web.guard import CSRF_COOKIE, Csrf
+from raiden_platform.web.prefect_links import flow_run_url
 from raiden_platform.web.processed import ProcessedFiles
 
 STATIC_DIR = Path(__file__).with_name("static")
@@ -29,7 +30,8 @@ class WebConfig:
     files: ProcessedFiles
     reviewer: str
     token: str | None = None
-    prefect_ui_url: str | None = None  # e.g. http://127.0.0.1:4200, for flow-run links
+    # The Prefect UI's base (http://127.0.0.1:4200): flow-run links go to its V2 UI.
+    prefect_ui_url: str | None = None
     csrf: Csrf = field(default_factory=Csrf)
     # name -> (monotonic time, value): slow aggregates the list shows (see pages.cached).
     cache: dict[str, tuple[float, Any]] = field(default_factory=dict)
@@ -63,6 +65,7 @@ def make_templates() -> Environment:
     env.filters["when"] = _when
     env.filters["number"] = _number
     env.globals["static_version"] = _static_version()
+    env.globals["flow_run_url"] = flow_run_url
     return env
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ipaddress
 import logging
-import os
 import tempfile
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from raiden_platform.web import DEFAULT_HOST
 from raiden_platform.web.app import create_app
 from raiden_platform.web.config import WebConfig
 from raiden_platform.web.guard import Guard
+from raiden_platform.web.prefect_links import ui_base_url
 from raiden_platform.web.processed import ProcessedFiles
 
 logger = logging.getLogger(__name__)
@@ -48,15 +48,6 @@ def check_bind(host: str, token: str | None) -> None:
         )
 
 
-def prefect_ui_url() -> str | None:
-    """Where flow-run links point: PREFECT_UI_URL, else PREFECT_API_URL without its /api."""
-    ui = os.environ.get("PREFECT_UI_URL")
-    if ui:
-        return ui.rstrip("/")
-    api = os.environ.get("PREFECT_API_URL", "").rstrip("/")
-    return api.removesuffix("/api") if api.endswith("/api") else None
-
-
 def build_app(settings: Settings, sessions: sessionmaker[Session], cache_dir: Path) -> Guard:
     token = settings.web_token.get_secret_value() if settings.web_token else None
     config = WebConfig(
@@ -64,7 +55,7 @@ def build_app(settings: Settings, sessions: sessionmaker[Session], cache_dir: Pa
         files=ProcessedFiles(settings.data_dir, lambda: store_for(settings), cache_dir),
         reviewer=settings.reviewer,
         token=token,
-        prefect_ui_url=prefect_ui_url(),
+        prefect_ui_url=ui_base_url(),
     )
     return create_app(config)
 

@@ -23,6 +23,7 @@ from sqlalchemy import select
 
 from raiden_platform.db.engine import make_engine, make_session_factory, session_scope
 from raiden_platform.db.models import ProcessingRun, ValidationCheck
+from raiden_platform.web.prefect_links import flow_run_url
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.processing_episodes import register_copies
 from tests.flows.test_work_pool import LAB_SETTINGS
@@ -130,8 +131,8 @@ def test_the_prefect_ui_shows_the_run_and_its_artifacts(
     page = browser.new_page()
     page.set_default_timeout(30_000)
     try:
-        # The V2 UI (Prefect 3.9's default) lives under /v2; a deep link without it is V1's.
-        page.goto(f"{url}/v2/runs/flow-run/{flow_run_id}")
+        # The link the console makes (the V2 UI, Prefect 3.9's default, is under /v2).
+        page.goto(flow_run_url(url, flow_run_id))
         expect(page.get_by_role("main").get_by_text("Completed").first).to_be_visible()
         page.get_by_role("tab", name="Artifacts").click()
         panel = page.get_by_role("tabpanel", name="Artifacts")

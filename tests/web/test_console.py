@@ -102,7 +102,9 @@ def test_the_episode_page_shows_frames_depth_plots_checks_runs_and_places(consol
     assert "sync error: mean 1.00 ms" in html  # left_wrist lands 1 ms after the grid
     assert "sync_error_p99_ms" in html and ">1.25<" in html and ">5<" in html
     assert "depth_valid_ratio" in html and "FAILED" in html and "0.42" in html
-    assert 'href="http://127.0.0.1:4200/runs/flow-run/5e1f7b2a-0000-4000-8000-00000000abcd"' in html
+    assert (
+        'href="http://127.0.0.1:4200/v2/runs/flow-run/5e1f7b2a-0000-4000-8000-00000000abcd"' in html
+    )
     assert "processed/pick_cube/0000</code> (read from the data dir)" in html
     assert "raw/pick_cube/0000" in html
 
