@@ -7,6 +7,7 @@ through the processing flow, which also records states in the database and uploa
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import dataclass
@@ -111,13 +112,33 @@ def processed_dir_for(data_dir: Path, raw_dir: Path) -> Path:
 
 
 def _expected_frames(raw_dir: Path) -> int:
-    import json
+    """The frames the cameras will deliver, for the progress bar: what the recorder counted
+    (in the metadata), else (an episode imported from upstream, whose metadata counts none)
+    each RealSense container's own count, or the camera's rate over the episode's duration.
+    Read through the conversion's own adapter, so both layouts are one path."""
+    from raiden_platform.conversion.inputs import load_raw_episode
+    from raiden_platform.conversion.readers.realsense_reader import (
+        COUNTED_SUFFIXES,
+        count_container_frames,
+    )
 
     try:
-        counts = json.loads((raw_dir / METADATA_FILE).read_text()).get("camera_frames", {})
-        return int(sum(counts.values())) or 1
-    except (OSError, ValueError, AttributeError):
-        return 1
+        raw = load_raw_episode(raw_dir)
+    except (EpisodeDataError, OSError):
+        return 1  # the conversion says what is wrong with it
+    metadata = raw.metadata
+    if metadata.camera_frames:
+        return sum(metadata.camera_frames.values()) or 1
+    total = 0
+    for camera, path in raw.camera_files.items():
+        fps = metadata.camera_fps_by_camera.get(camera, metadata.camera_fps)
+        estimate = round(metadata.duration_s * fps)
+        if path.suffix in COUNTED_SUFFIXES:
+            # An unindexed bag keeps the estimate; the conversion reports the damage.
+            with contextlib.suppress(EpisodeDataError):
+                estimate = count_container_frames(path).get("color", estimate)
+        total += estimate
+    return total or 1
 
 
 def _convert_one(

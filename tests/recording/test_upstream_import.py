@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -213,6 +214,8 @@ def test_import_and_convert_through_the_cli(
     by_task = runner.invoke(app, ["convert", "--task", "pour_tea"])
     assert by_task.exit_code == 0, by_task.output
     assert "2 of 2 episodes converted and valid" in by_task.stdout
+    bars = re.findall(r"pour_tea/000\d\b.*?(\d+)/(\d+)", by_task.stderr)
+    assert len(bars) == 2 and all(done == total and int(total) > 30 for done, total in bars)
     one = runner.invoke(app, ["convert", "pour_tea/1"])
     assert one.exit_code == 0 and "up to date" in one.stdout
     every = runner.invoke(app, ["convert", "--all"])  # the refused one fails, in one line
@@ -269,3 +272,22 @@ def test_upstream_episodes_copied_into_the_data_dir_are_imported_in_place(
     assert report.passed, report.summary()
     again = import_directory(sessions, data / "raw", data, "imported", "lab-rig")
     assert [i.outcome for i in again] == ["already"]
+
+
+def test_convert_progress_counts_an_imported_episodes_frames(
+    fixture_episodes: RecordedEpisodes, sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """Upstream metadata counts no frames: the bar's total comes from the recordings (it was
+    1, so the bar read 1/1 while hundreds of frames were converted)."""
+    from raiden_platform.cli.convert_command import _expected_frames
+    from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+
+    native = fixture_episodes.raw_dirs[0]
+    make_upstream_episode(native, tmp_path / "up", "pour_tea", 0)
+    (result,) = import_directory(sessions, tmp_path / "up", tmp_path / "data", "imported", "r")
+    assert result.outcome == "imported", result.reason
+    frames = sum(count_container_frames(p)["color"] for p in (native / "cameras").iterdir())
+    assert frames > 3 * 10
+    assert _expected_frames(tmp_path / "data" / "raw" / "pour_tea" / "0000") == frames
+    recorded = json.loads((native / "metadata.json").read_text())["camera_frames"]
+    assert _expected_frames(native) == sum(recorded.values())
