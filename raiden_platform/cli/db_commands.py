@@ -45,10 +45,14 @@ def current(ctx: typer.Context) -> None:
     info(f"database {describe(engine)}: revision {revision or '-'} (latest {head}, {status})")
 
 
-@app.command("downgrade")
+# A relative revision (`-1`, `-2`) starts with a dash: without this, Click reads it as an
+# unknown option ("No such option: -1"), although the help and the README show that form.
+@app.command("downgrade", context_settings={"ignore_unknown_options": True})
 def downgrade(
     ctx: typer.Context,
-    revision: Annotated[str, typer.Argument(help="Target revision, e.g. -1 or base.")],
+    revision: Annotated[
+        str, typer.Argument(help="Target revision: -1 (one back), -2, base, or a revision id.")
+    ],
     yes: Annotated[bool, typer.Option("--yes", "-y", help="Do not ask for confirmation.")] = False,
 ) -> None:
     """Migrate the schema back to REVISION. Dropped tables lose their rows."""
