@@ -17,7 +17,7 @@ import uuid
 from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
 from prefect import flow, get_run_logger
@@ -83,6 +83,10 @@ def run_all(
             results += [future.result() for future in done]
 
 
+def _episodes(count: int) -> str:
+    return f"{count} episode{'' if count == 1 else 's'}"
+
+
 def _report(results: list[dict[str, Any]]) -> dict[str, int]:
     logger = get_run_logger()
     for result in results:
@@ -95,8 +99,8 @@ def _report(results: list[dict[str, Any]]) -> dict[str, int]:
             )
     counts = dict(Counter(str(r["outcome"]) for r in results))
     logger.info(
-        "processed %d episodes: %s",
-        len(results),
+        "processed %s: %s",
+        _episodes(len(results)),
         ", ".join(f"{n} {outcome}" for outcome, n in sorted(counts.items())) or "none",
     )
     return counts
@@ -147,12 +151,22 @@ def sweep(limit: int | None = None, concurrency: int | None = None) -> dict[str,
     return _report(results)
 
 
+def as_utc(since: datetime | None) -> datetime | None:
+    """A time a person gave (`-p since=2026-12-01`, `2026-12-01T08:00`) without a zone is UTC,
+    as every time the platform stores; one with a zone is converted to UTC."""
+    if since is None:
+        return None
+    return since.replace(tzinfo=UTC) if since.tzinfo is None else since.astimezone(UTC)
+
+
 @flow(name="reprocess", persist_result=False)
 def reprocess(
     task: str | None = None, since: datetime | None = None, concurrency: int | None = None
 ) -> dict[str, int]:
     """Convert, validate and upload again every successful episode of `task` (all tasks when
-    not given) recorded since `since`, even if it is up to date or failed before."""
+    not given) recorded since `since` (UTC when it has no zone: a date means its midnight
+    UTC), even if it is up to date or failed before."""
+    since = as_utc(since)
     settings = load_settings()
     options = db_retry_options(settings.db_retries, settings.db_retry_delay_s)
     with flow_context(settings) as ctx:
@@ -160,8 +174,8 @@ def reprocess(
             ctx.sessions, task_name=task, since=since, stale_after_s=settings.claim_ttl_s
         )
         get_run_logger().info(
-            "reprocessing %d episodes%s%s",
-            len(found),
+            "reprocessing %s%s%s",
+            _episodes(len(found)),
             f" of task {task}" if task else "",
             f" since {since.isoformat()}" if since else "",
         )

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from datetime import timedelta
 from pathlib import Path
 
 import pytest
+from prefect.client.schemas.objects import State
 from prefect.client.schemas.responses import DeploymentResponse
 from prefect.deployments import run_deployment
 from prefect.events import emit_event
@@ -120,11 +122,40 @@ def test_serve_processes_on_the_recorded_event_and_sweeps_the_rest(
         run_deployment(name="sweep/sweep", timeout=0)
         for episode_id in processing.episodes:
             _wait(lambda e=episode_id: _uploaded(processing, e), serve, 120)
+        reprocessed = _run_documented_reprocess(prefect_api, serve)
     finally:
         os.kill(serve.pid, signal.SIGTERM)
         output, _ = serve.communicate(timeout=60)
     assert latency < 30, output[-3000:]
     assert "serving process-episode" in output
+    assert reprocessed.is_completed(), reprocessed.message
+    assert "reprocessing 3 episodes of task pick_cube since 2026-12-01T00:00:00+00:00" in output
+
+
+def _run_documented_reprocess(prefect_api: str, serve: subprocess.Popen[str]) -> State:
+    """docs/processing.md's `prefect deployment run reprocess/reprocess -p task=pick_cube -p
+    since=2026-12-01`, exactly as written (a date without a zone: UTC), and its run's end."""
+    from prefect.client.orchestration import get_client
+
+    text = (REPO / "docs" / "processing.md").read_text()
+    (command,) = re.findall(r"`(prefect deployment run reprocess/reprocess [^`]*)`", text)
+    argv = shlex.split(command)
+    argv[0] = str(Path(sys.executable).with_name("prefect"))
+    done = subprocess.run(argv, env={**os.environ, "PREFECT_API_URL": prefect_api},
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    (run_id,) = re.findall(r"UUID: ([0-9a-f-]{36})", done.stdout)
+    final: list[State] = []
+
+    def finished() -> bool:
+        with get_client(sync_client=True) as client:
+            state = client.read_flow_run(uuid.UUID(run_id)).state
+        if state is not None and state.is_final():
+            final.append(state)
+        return bool(final)
+
+    _wait(finished, serve, 180)
+    return final[0]
 
 
 def _uploaded(processing: Processing, episode_id: uuid.UUID) -> bool:
