@@ -30,6 +30,7 @@ from flows.conversion_tasks import gpu_limit_name
 from flows.limits import EPISODE_LIMIT, SWEEP_LIMIT, ensure_gpu_limit, ensure_limit
 from flows.process_episode import process_episode
 from flows.sweep import reprocess, sweep
+from raiden_platform.errors import PrefectUnavailableError
 from raiden_platform.recording.after_commit import RECORDED_EVENT
 from raiden_platform.settings import Settings
 
@@ -93,10 +94,26 @@ def serve_here(settings: Settings, *, poll_s: float = 2.0) -> None:
           query_seconds=poll_s)  # fmt: skip
 
 
+def require_pool(pool: str) -> None:
+    """One line saying how to create a missing work pool (Prefect's own error is a page)."""
+    from prefect.client.orchestration import get_client
+    from prefect.exceptions import ObjectNotFound
+
+    with get_client(sync_client=True) as client:
+        try:
+            client.read_work_pool(pool)
+        except ObjectNotFound:
+            raise PrefectUnavailableError(
+                f"no work pool {pool!r} at the Prefect API {client.api_url}: create it with "
+                f"`prefect work-pool create --type process {pool}`, then run this again"
+            ) from None
+
+
 def deploy_to_pool(settings: Settings, pool: str) -> list[str]:
     """Register the deployments with the process work pool `pool`; workers started with
     `prefect worker start --pool POOL` import the flows from their installed package (no
     pull step, no source directory). Returns the deployment names."""
+    require_pool(pool)
     ensure_lab_limits(settings)
     names = []
     triggers: dict[str, list[DeploymentTriggerTypes | TriggerTypes]] = {

@@ -11,11 +11,12 @@ run while the run holds a slot of `raiden-episodes` (flows/limits.py): at most
 from __future__ import annotations
 
 import uuid
-from typing import Any
+from typing import Any, cast
 
 from prefect import flow, get_run_logger
 from prefect.client.orchestration import get_client
 from prefect.runtime import flow_run
+from prefect.states import Completed
 
 from flows import bookkeeping as db
 from flows.context import flow_context, worker_name
@@ -34,6 +35,19 @@ def _rename_run(flow_run_id: str | None, name: str) -> None:
         return
     with get_client(sync_client=True) as client:
         client.update_flow_run(uuid.UUID(flow_run_id), name=name)
+
+
+def skipped_run_name(episode_id: uuid.UUID, label: str) -> str:
+    """`skipped-<task>-<index>-<uuid8>` (like a processed run's name, said to be a no-op)."""
+    return (
+        f"skipped-{label.replace('/', '-')}-{str(episode_id)[:8]}"
+        if label
+        else (f"skipped-{episode_id}")
+    )
+
+
+def skipped(reason: str, result: dict[str, Any]) -> Any:
+    return Completed(name="Skipped", message=f"left as it is: {reason}", data=result)
 
 
 @flow(name="process-episode", flow_run_name="process-{episode_uuid}", persist_result=False)
@@ -66,7 +80,11 @@ def process_episode(
         if outcome.work is None:
             logger.info("episode %s left as it is: %s", episode_id, outcome.reason)
             progress().episode_finished(str(episode_id)[:8], "skipped", outcome.reason)
-            return {"episode": str(episode_id), "outcome": "skipped", "reason": outcome.reason}
+            _rename_run(run_id, skipped_run_name(episode_id, outcome.label))
+            result = {"episode": str(episode_id), "outcome": "skipped", "reason": outcome.reason}
+            # Completed, but named Skipped with the reason as its message: the UI does not
+            # show an episode left as it is as processed. Callers still get the dict.
+            return cast(dict[str, Any], skipped(outcome.reason, result))
         work = outcome.work
         _rename_run(run_id, run_name(work))
         logger.info(

@@ -8,6 +8,7 @@
     │   ├── AlreadyExistsError    a duplicate name
     │   ├── InvalidNameError      a name that is not a valid slug
     │   ├── DatabaseUnavailableError   the database URL cannot be reached
+    │   ├── PrefectUnavailableError    the Prefect API (or its work pool) cannot be reached
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
     │   ├── StaleReviewError      a review form older than the episode's last review change
@@ -90,6 +91,11 @@ class UpstreamChangedError(UserError):
 
 class DatabaseUnavailableError(UserError):
     """The database cannot be reached. The message never carries a password."""
+
+
+class PrefectUnavailableError(UserError):
+    """The Prefect API does not answer at its URL, or lacks what a command needs (a work
+    pool). One line: what was tried, where, and what to do."""
 
 
 class SchemaOutOfDateError(UserError):

@@ -4,12 +4,14 @@ runs the flows in this process, the Rich progress they draw, and the table they 
 from __future__ import annotations
 
 import os
+import re
 import threading
 import uuid
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
+import typer
 from rich.progress import (
     BarColumn,
     Progress,
@@ -20,6 +22,7 @@ from rich.progress import (
 )
 from sqlalchemy.orm import Session, sessionmaker
 
+from raiden_platform import prefect_api
 from raiden_platform.cli.output import info, stderr, stdout, table
 from raiden_platform.db import status
 from raiden_platform.db.engine import session_scope
@@ -27,19 +30,31 @@ from raiden_platform.db.engine import session_scope
 
 def prefect_api_url() -> str | None:
     """The Prefect API this process would use (None: Prefect starts a temporary one)."""
-    if os.environ.get("PREFECT_API_URL"):
-        return os.environ["PREFECT_API_URL"]
-    from prefect.settings import get_current_settings
+    return prefect_api.configured_url()
 
-    return get_current_settings().api.url
+
+def require_reachable_api(wait_s: float = 0.0) -> None:
+    """With a Prefect API configured, one line (PrefectUnavailableError) unless it answers,
+    waiting up to `wait_s` for one that is starting. Without one, nothing to check."""
+    url = prefect_api_url()
+    if url is not None:
+        prefect_api.wait_until_up(url, wait_s, on_wait=info)
+
+
+def console_detail(ctx: typer.Context) -> bool:
+    """`raiden -v` or `--debug`: Prefect's own console lines (tracebacks included) are shown."""
+    params = ctx.find_root().params
+    return bool(params.get("verbose") or params.get("debug"))
 
 
 def prepare_prefect_environment(config_file: Path | None, *, quiet_console: bool) -> None:
     """Before Prefect is imported: flows (and their worker processes) read the same settings
     file; `raiden_platform` log lines go to the run logs; in a terminal command, Prefect's
-    own console lines are limited to warnings (the progress bars say the rest)."""
+    own console lines are hidden (the progress bars and one line per episode say what
+    happened; the run logs keep every traceback), unless `-v`/`--debug`."""
     if config_file is not None:
         os.environ["RAIDEN_CONFIG_FILE"] = str(config_file.absolute())
+    quiet_prefect_client()
     os.environ.setdefault("PREFECT_LOGGING_EXTRA_LOGGERS", "raiden_platform")
     os.environ.setdefault("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
     # A temporary API's telemetry cannot reach the internet from a lab's network: no noise.
@@ -47,15 +62,64 @@ def prepare_prefect_environment(config_file: Path | None, *, quiet_console: bool
     # A temporary API on a new database migrates it first: ~20 s on a quiet 2-core machine,
     # which is Prefect's whole default wait (the demo timed out on a busy one).
     os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
-    if quiet_console:
-        os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "WARNING")
+    os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL",
+                          "CRITICAL" if quiet_console else "WARNING")  # fmt: skip
 
 
 def describe_api() -> str:
     url = prefect_api_url()
     if url is None:
-        return "a temporary Prefect API in this process (no PREFECT_API_URL; ~15 s to start)"
+        return (
+            "a temporary Prefect API in this process (no PREFECT_API_URL; ~15 s to start; "
+            f"its runs are kept in {temporary_api_database()})"
+        )
     return f"the Prefect API at {url}"
+
+
+def temporary_api_database() -> str:
+    """Where a temporary API keeps its runs: Prefect's server database, by default
+    $PREFECT_HOME/prefect.db (~/.prefect/prefect.db), which `prefect server start` on the same
+    PREFECT_HOME also shows."""
+    from prefect.settings import get_current_settings
+
+    settings = get_current_settings()
+    url = settings.server.database.connection_url
+    if url is None:
+        return str(settings.home / "prefect.db")
+    shown = url.get_secret_value() if hasattr(url, "get_secret_value") else str(url)
+    return shown.split("///", 1)[-1] if shown.startswith("sqlite") else "its server database"
+
+
+def episodes(count: int) -> str:
+    return f"{count} episode{'' if count == 1 else 's'}"
+
+
+_URL = re.compile(r"\b[a-z][a-z0-9+.-]*://[^\s'\"<>]+", re.I)
+_LONG_ID = re.compile(r"(?i)\b(upload_?id|x-amz-[a-z-]+|signature|credential)=([^&\s'\"]{12,})")
+
+
+def short(message: str, limit: int = 240) -> str:
+    """A one-line message with its long values shortened: a URL keeps its scheme, host and
+    path head, not its query (presigned signatures, upload ids); an upload id its first 8
+    characters. The whole stays under `limit` characters; the run logs keep it in full."""
+
+    def url(match: re.Match[str]) -> str:
+        text = match.group(0)
+        base, _, query = text.partition("?")
+        if len(base) > 80:
+            base = base[:60] + "…" + base[-12:]
+        return base + ("?…" if query else "")
+
+    text = " ".join(_LONG_ID.sub(lambda m: f"{m.group(1)}={m.group(2)[:8]}…", message).split())
+    text = _URL.sub(url, text)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def quiet_prefect_client() -> None:
+    """Prefect's first-run telemetry notice would land in the middle of a command's output
+    (`raiden record` opening the rig): a raiden command opts its Prefect client out unless
+    DO_NOT_TRACK is set already (the docs say so)."""
+    os.environ.setdefault("DO_NOT_TRACK", "1")
 
 
 class RichProgress:
@@ -123,4 +187,4 @@ def print_outcome(sessions: sessionmaker[Session], episode_ids: Sequence[uuid.UU
     stdout.print(table(None, headers, body))
     for row in rows:
         if row.processing_error or row.s3_uri:
-            info(f"{row.task}/{row.episode_index:04d}: {row.processing_error or row.s3_uri}")
+            info(short(f"{row.task}/{row.episode_index:04d}: {row.processing_error or row.s3_uri}"))

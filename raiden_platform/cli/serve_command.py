@@ -8,7 +8,11 @@ from typing import Annotated
 import typer
 
 from raiden_platform.cli.output import info
-from raiden_platform.cli.processing_view import prefect_api_url, prepare_prefect_environment
+from raiden_platform.cli.processing_view import (
+    prefect_api_url,
+    prepare_prefect_environment,
+    require_reachable_api,
+)
 from raiden_platform.cli.state import CliState
 from raiden_platform.errors import UserError
 
@@ -24,6 +28,14 @@ def serve_command(
             "raiden-platform: no checkout needed.",
         ),
     ] = None,
+    wait: Annotated[
+        float,
+        typer.Option(
+            "--wait",
+            min=0,
+            help="Seconds to wait for a Prefect server that is still starting.",
+        ),
+    ] = 60.0,
 ) -> None:
     """Process episodes as they are recorded: `process-episode` on each raiden.episode.recorded
     event, `sweep` every sweep_interval_s for anything missed, `reprocess` on demand.
@@ -38,6 +50,7 @@ def serve_command(
             "PREFECT_API_URL=http://127.0.0.1:4200/api (see docs/processing.md)"
         )
     cli.sessions()  # the database must be reachable and current before anything is served
+    require_reachable_api(wait)  # one line, not Prefect's traceback, if nothing answers there
     settings = cli.settings
     from flows.deployments import deploy_to_pool, serve_here
 

@@ -49,6 +49,7 @@ class EpisodeWork:
 class ClaimOutcome:
     work: EpisodeWork | None  # None: not claimed, `reason` says why
     reason: str
+    label: str = ""  # task/NNNN of the episode
 
 
 def _work(episode: Episode) -> EpisodeWork:
@@ -69,6 +70,10 @@ def _get(session: Session, episode_id: uuid.UUID) -> Episode:
     if episode is None:
         raise NotFoundError("episode", str(episode_id), "see `raiden status`")
     return episode
+
+
+def _label(episode: Episode) -> str:
+    return f"{episode.task.name}/{episode.episode_index:04d}"
 
 
 def _reprocessable(now: datetime, stale_after_s: float) -> Any:
@@ -142,9 +147,39 @@ def claim_episode(
     )
     episode = _get(session, episode_id)
     if result.rowcount != 1:  # type: ignore[attr-defined]
-        return ClaimOutcome(None, why_not_ready(episode, converter_version))
+        return ClaimOutcome(None, why_not_ready(episode, converter_version), _label(episode))
     abandon_runs(session, episode_id, f"taken over by {worker}")
-    return ClaimOutcome(_work(episode), "claimed")
+    return ClaimOutcome(_work(episode), "claimed", _label(episode))
+
+
+def not_ready(
+    session: Session,
+    episode_ids: list[uuid.UUID],
+    *,
+    stale_after_s: float,
+    converter_version: str,
+    force: bool = False,
+) -> dict[uuid.UUID, str]:
+    """Of the given episodes, those a claim would not take now (the rule of `claim_episode`),
+    each with the reason: what `raiden process` can say without starting any flow."""
+    now = utcnow()
+    ready = (
+        _reprocessable(now, stale_after_s)
+        if force
+        else ready_for_processing(now, stale_after_s, converter_version)
+    )
+    taken = set(session.scalars(select(Episode.id).where(Episode.id.in_(episode_ids), ready)))
+    return {
+        episode_id: why_not_ready(_get(session, episode_id), converter_version)
+        for episode_id in episode_ids
+        if episode_id not in taken
+    }
+
+
+def any_ready(session: Session, *, stale_after_s: float, converter_version: str) -> bool:
+    """Whether a sweep would find anything to claim now."""
+    ready = ready_for_processing(utcnow(), stale_after_s, converter_version)
+    return session.scalar(select(Episode.id).where(ready).limit(1)) is not None
 
 
 def adopt_claim(session: Session, episode_id: uuid.UUID, worker: str) -> ClaimOutcome:
@@ -156,9 +191,10 @@ def adopt_claim(session: Session, episode_id: uuid.UUID, worker: str) -> ClaimOu
             None,
             f"the claim of {worker} is gone ({episode.claimed_by} holds "
             f"it, {episode.processing_state.value})",
+            _label(episode),
         )
     abandon_runs(session, episode_id, f"taken over by {worker}")
-    return ClaimOutcome(_work(episode), "claimed")
+    return ClaimOutcome(_work(episode), "claimed", _label(episode))
 
 
 def touch_claim(

@@ -70,7 +70,7 @@ def prefect_api() -> Iterator[str]:
 #: What the CLI commands set in os.environ for the flows they run: undone after each test.
 CLI_ENVIRONMENT = ("RAIDEN_CONFIG_FILE", "PREFECT_LOGGING_EXTRA_LOGGERS",
                    "PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW",
-                   "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL")  # fmt: skip
+                   "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "DO_NOT_TRACK")  # fmt: skip
 
 
 @pytest.fixture(autouse=True)

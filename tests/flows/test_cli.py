@@ -240,3 +240,36 @@ def test_demo_records_processes_and_says_where_everything_is(
     for episode in retaken:  # said on the console, kept on disk, never processed
         assert f"demo_pick_place/{episode['episode_index']:04d}: " in said
         assert episode["processing_state"] == "none", episode
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # Prefect's part
+def test_serve_and_process_with_no_server_at_prefect_api_url_are_one_line(
+    processing: Processing, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """PREFECT_API_URL set, nothing there (a server not started yet, a wrong port): one line
+    naming the URL and what to do, not Prefect's 200-400-line traceback."""
+    from tests.test_prefect_api import closed_port
+
+    url = f"http://127.0.0.1:{closed_port()}/api"
+    monkeypatch.setenv("PREFECT_API_URL", url)
+    served = run("serve", "--wait", "0.5")
+    _one_line_error(served, f"the Prefect API at {url} does not answer after 0.5 s")
+    assert "prefect server start" in served.stderr
+    assert f"waiting up to 0.5 s for the Prefect API at {url}" in served.stdout
+    processed = run("process", "pick_cube/0")
+    _one_line_error(processed, f"the Prefect API at {url} does not answer: connection refused")
+    assert processing.episode(processing.episodes[0]).processing_state is ProcessingState.NONE
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # Prefect's part
+def test_serve_to_a_missing_pool_says_how_to_create_it(
+    processing: Processing, prefect_api: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("PREFECT_API_URL", prefect_api)
+    _one_line_error(
+        run("serve", "--pool", "nosuchpool"),
+        "no work pool 'nosuchpool' at the Prefect API "
+        "http://127.0.0.1:",  # the session's API
+    )
+    result = run("serve", "--pool", "nosuchpool")
+    assert "`prefect work-pool create --type process nosuchpool`" in result.stderr

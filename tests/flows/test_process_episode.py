@@ -204,6 +204,15 @@ def test_an_episode_that_is_not_ready_is_left_alone(processing: Processing) -> N
     assert result["outcome"] == "skipped" and "verdict is failure" in result["reason"]
     assert _runs(processing, episode_id) == []
     assert processing.episode(episode_id).processing_state is ProcessingState.NONE
+    # In the UI: Completed, named Skipped, with the reason; the run's name says so too.
+    state = process_episode(str(episode_id), return_state=True)
+    assert state.is_completed() and state.name == "Skipped"
+    assert state.message == "left as it is: its verdict is failure, not success"
+    assert state.result()["outcome"] == "skipped"
+    with get_client(sync_client=True) as client:
+        run = client.read_flow_run(state.state_details.flow_run_id)  # type: ignore[arg-type]
+    assert run.name == f"skipped-pick_cube-0000-{str(episode_id)[:8]}"
+    assert run.state is not None and run.state.name == "Skipped"
 
 
 def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
