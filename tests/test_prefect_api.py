@@ -64,13 +64,13 @@ def test_nothing_listening_is_one_line_that_says_what_to_do() -> None:
 def test_a_server_that_is_starting_is_waited_for(late_server: str) -> None:
     said: list[str] = []
     prefect_api.wait_until_up(late_server, 60, on_wait=said.append, poll_s=0.1)
-    assert len(said) == 1 and said[0].startswith(f"waiting up to 60 s for the Prefect API at")
+    assert len(said) == 1 and said[0].startswith("waiting up to 60 s for the Prefect API at")
     assert prefect_api.problem(late_server) is None
 
 
 def test_the_wait_is_bounded() -> None:
     said: list[str] = []
     url = f"http://127.0.0.1:{closed_port()}/api"
-    with pytest.raises(PrefectUnavailableError, match="does not answer after 0.5 s"):
+    with pytest.raises(PrefectUnavailableError, match=r"does not answer after 0\.5 s"):
         prefect_api.wait_until_up(url, 0.5, on_wait=said.append, poll_s=0.1)
     assert len(said) == 1

@@ -268,8 +268,7 @@ def test_serve_to_a_missing_pool_says_how_to_create_it(
     monkeypatch.setenv("PREFECT_API_URL", prefect_api)
     _one_line_error(
         run("serve", "--pool", "nosuchpool"),
-        "no work pool 'nosuchpool' at the Prefect API "
-        "http://127.0.0.1:",  # the session's API
+        "no work pool 'nosuchpool' at the Prefect API http://127.0.0.1:",  # the session's API
     )
     result = run("serve", "--pool", "nosuchpool")
     assert "`prefect work-pool create --type process nosuchpool`" in result.stderr
