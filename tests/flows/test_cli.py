@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from datetime import timedelta
 from pathlib import Path
 
 import pytest
+from prefect.client.schemas.objects import State
 from prefect.client.schemas.responses import DeploymentResponse
 from prefect.deployments import run_deployment
 from prefect.events import emit_event
@@ -120,11 +122,40 @@ def test_serve_processes_on_the_recorded_event_and_sweeps_the_rest(
         run_deployment(name="sweep/sweep", timeout=0)
         for episode_id in processing.episodes:
             _wait(lambda e=episode_id: _uploaded(processing, e), serve, 120)
+        reprocessed = _run_documented_reprocess(prefect_api, serve)
     finally:
         os.kill(serve.pid, signal.SIGTERM)
         output, _ = serve.communicate(timeout=60)
     assert latency < 30, output[-3000:]
     assert "serving process-episode" in output
+    assert reprocessed.is_completed(), reprocessed.message
+    assert "reprocessing 3 episodes of task pick_cube since 2026-12-01T00:00:00+00:00" in output
+
+
+def _run_documented_reprocess(prefect_api: str, serve: subprocess.Popen[str]) -> State:
+    """docs/processing.md's `prefect deployment run reprocess/reprocess -p task=pick_cube -p
+    since=2026-12-01`, exactly as written (a date without a zone: UTC), and its run's end."""
+    from prefect.client.orchestration import get_client
+
+    text = (REPO / "docs" / "processing.md").read_text()
+    (command,) = re.findall(r"`(prefect deployment run reprocess/reprocess [^`]*)`", text)
+    argv = shlex.split(command)
+    argv[0] = str(Path(sys.executable).with_name("prefect"))
+    done = subprocess.run(argv, env={**os.environ, "PREFECT_API_URL": prefect_api},
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    (run_id,) = re.findall(r"UUID: ([0-9a-f-]{36})", done.stdout)
+    final: list[State] = []
+
+    def finished() -> bool:
+        with get_client(sync_client=True) as client:
+            state = client.read_flow_run(uuid.UUID(run_id)).state
+        if state is not None and state.is_final():
+            final.append(state)
+        return bool(final)
+
+    _wait(finished, serve, 180)
+    return final[0]
 
 
 def _uploaded(processing: Processing, episode_id: uuid.UUID) -> bool:
@@ -209,3 +240,35 @@ def test_demo_records_processes_and_says_where_everything_is(
     for episode in retaken:  # said on the console, kept on disk, never processed
         assert f"demo_pick_place/{episode['episode_index']:04d}: " in said
         assert episode["processing_state"] == "none", episode
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # Prefect's part
+def test_serve_and_process_with_no_server_at_prefect_api_url_are_one_line(
+    processing: Processing, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """PREFECT_API_URL set, nothing there (a server not started yet, a wrong port): one line
+    naming the URL and what to do, not Prefect's 200-400-line traceback."""
+    from tests.test_prefect_api import closed_port
+
+    url = f"http://127.0.0.1:{closed_port()}/api"
+    monkeypatch.setenv("PREFECT_API_URL", url)
+    served = run("serve", "--wait", "0.5")
+    _one_line_error(served, f"the Prefect API at {url} does not answer after 0.5 s")
+    assert "prefect server start" in served.stderr
+    assert f"waiting up to 0.5 s for the Prefect API at {url}" in served.stdout
+    processed = run("process", "pick_cube/0")
+    _one_line_error(processed, f"the Prefect API at {url} does not answer: connection refused")
+    assert processing.episode(processing.episodes[0]).processing_state is ProcessingState.NONE
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # Prefect's part
+def test_serve_to_a_missing_pool_says_how_to_create_it(
+    processing: Processing, prefect_api: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("PREFECT_API_URL", prefect_api)
+    _one_line_error(
+        run("serve", "--pool", "nosuchpool"),
+        "no work pool 'nosuchpool' at the Prefect API http://127.0.0.1:",  # the session's API
+    )
+    result = run("serve", "--pool", "nosuchpool")
+    assert "`prefect work-pool create --type process nosuchpool`" in result.stderr
