@@ -16,6 +16,7 @@
     │                             RawEpisodeUnavailableError (not in this data dir nor the store)
     ├── EpisodeDataError          a raw episode file cannot be read at all (missing, corrupt)
     ├── ConcurrentUpdateError     another worker changed the row first (retry)
+    ├── Interrupted               Ctrl-C or SIGTERM; says what was kept (CLI: exit 130)
     └── DeviceError               hardware failing at run time
         ├── CanBusError           the CAN interface itself failed (send, receive, open)
         ├── DeviceTimeoutError    a motor, handle or camera did not answer in time
@@ -115,6 +116,11 @@ class StaleReviewError(UserError):
 
 class ConcurrentUpdateError(RaidenError):
     """The row changed between read and write; the caller may retry."""
+
+
+class Interrupted(RaidenError):
+    """The operator pressed Ctrl-C (or a supervisor sent SIGTERM). The message says what
+    was kept; the CLI prints it as one line and exits 130."""
 
 
 class DeviceNotFoundError(UserError):

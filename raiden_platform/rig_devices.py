@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Collection, Iterator
+import time
+from collections.abc import Callable, Collection, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 
@@ -14,7 +16,7 @@ import numpy.typing as npt
 
 from raiden_platform.devices.camera import Camera
 from raiden_platform.devices.camera_process import CameraProcess
-from raiden_platform.devices.config import ArmRole, Side
+from raiden_platform.devices.config import ArmRole, CameraConfig, Side
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
 from raiden_platform.devices.sim import motor_process as sim_motor_process
@@ -116,14 +118,39 @@ def start_motor_simulator(config: RigConfig) -> MotorSimulator | None:
     return None
 
 
+def _timed(what: str, began: float) -> str:
+    return f"{what} ({time.monotonic() - began:.1f} s)"
+
+
 @contextmanager
-def open_rig(config: RigConfig, *, arms: bool = True, cameras: bool = True) -> Iterator[RigDevices]:
-    """Everything the config names, started; closed on exit even after an error."""
+def open_rig(
+    config: RigConfig,
+    *,
+    arms: bool = True,
+    cameras: bool = True,
+    on_ready: Callable[[str], None] = lambda message: None,
+) -> Iterator[RigDevices]:
+    """Everything the config names, started; closed on exit even after an error. Cameras in
+    their own processes start in parallel, while the motors come up (their child processes
+    spend most of a second importing); `on_ready` hears of each device as it answers."""
+    began = time.monotonic()
     with ExitStack() as stack:
+        devices = RigDevices(config=config, simulator=None)
+        pending: dict[str, Future[Camera]] = {}
+        if cameras and config.cameras_in_own_process:
+            pool = ThreadPoolExecutor(max_workers=len(config.cameras) or 1,
+                                      thread_name_prefix="open-camera")  # fmt: skip
+            stack.callback(_close_cameras, devices, pending, pool)
+            pose_source = devices.follower_joint_positions if arms else None
+            for camera_config in config.cameras:
+                pending[camera_config.name] = pool.submit(
+                    _open_camera_process, camera_config, config.simulation.seed, pose_source
+                )
         simulator = start_motor_simulator(config)
         if simulator is not None:
             stack.callback(simulator.stop)
-        devices = RigDevices(config=config, simulator=simulator)
+            on_ready(_timed("motor simulator up", began))
+        devices.simulator = simulator
         if arms:
             for arm_config in sorted(config.arms, key=lambda a: a.role is not ArmRole.LEADER):
                 bus = DmMotorBus(
@@ -137,17 +164,36 @@ def open_rig(config: RigConfig, *, arms: bool = True, cameras: bool = True) -> I
                 arm.start()
                 stack.callback(arm.stop)
                 devices.arms[arm.name] = arm
-        if cameras:
+                on_ready(_timed(f"arm {arm.name} up", began))
+        if pending:
+            for name, future in pending.items():
+                devices.cameras[name] = future.result()  # the first failure is raised
+                on_ready(_timed(f"camera {name} up", began))
+        elif cameras:
             pose_source = devices.follower_joint_positions if arms else None
             for camera_config in config.cameras:
-                camera: Camera
-                if config.cameras_in_own_process:
-                    camera = CameraProcess(camera_config, seed=config.simulation.seed,
-                                           pose_source=pose_source)  # fmt: skip
-                else:
-                    camera = make_camera(camera_config, seed=config.simulation.seed,
-                                         pose_source=pose_source)  # fmt: skip
+                camera = make_camera(camera_config, seed=config.simulation.seed,
+                                     pose_source=pose_source)  # fmt: skip
                 camera.open()
                 stack.callback(camera.close)
                 devices.cameras[camera.name] = camera
+                on_ready(_timed(f"camera {camera.name} up", began))
         yield devices
+
+
+def _open_camera_process(
+    config: CameraConfig, seed: int, pose_source: Callable[[], npt.NDArray[np.float64]] | None
+) -> Camera:
+    # Until the followers are up the pose source fails; the camera's proxy keeps the last pose.
+    camera = CameraProcess(config, seed=seed, pose_source=pose_source)
+    camera.open()  # closes itself if it fails
+    return camera
+
+
+def _close_cameras(devices: RigDevices, pending: dict[str, Future[Camera]],
+                   pool: ThreadPoolExecutor) -> None:  # fmt: skip
+    """Close every camera that opened (also those a failure elsewhere left unclaimed), in
+    parallel: each waits for its child process to finish its file."""
+    opened = [f.result() for f in pending.values() if not f.exception()]
+    list(pool.map(lambda camera: camera.close(), opened))
+    pool.shutdown()

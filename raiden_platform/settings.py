@@ -20,7 +20,7 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
-from raiden_platform.conversion.validation import ValidationThresholds
+from raiden_platform.conversion.thresholds import ValidationThresholds
 
 if TYPE_CHECKING:  # the converter (and OpenCV) loads only when converting
     from raiden_platform.conversion.pipeline import ConversionOptions

@@ -32,7 +32,7 @@ ALLOWED: dict[str, set[str]] = {
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
     "raiden_platform.pacing", "raiden_platform.atomic_files", "raiden_platform.optics",
-    "raiden_platform.zed_sdk", "raiden_platform.manifest_paths",
+    "raiden_platform.zed_sdk", "raiden_platform.manifest_paths", "raiden_platform.episode_ref",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
 FORBIDDEN_EXTERNAL = {

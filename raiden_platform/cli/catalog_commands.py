@@ -13,8 +13,10 @@ from raiden_platform.db import catalog
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode
 
-task_app = typer.Typer(help="Add and list tasks (what is demonstrated).", no_args_is_help=True)
-teacher_app = typer.Typer(help="Add and list teachers (who demonstrates).", no_args_is_help=True)
+task_app = typer.Typer(help="Add, list, rename, edit or remove tasks (what is demonstrated).",
+                       no_args_is_help=True)  # fmt: skip
+teacher_app = typer.Typer(help="Add, list, rename or remove teachers (who demonstrates).",
+                          no_args_is_help=True)  # fmt: skip
 
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")]
 
@@ -29,9 +31,57 @@ def task_add(
 ) -> None:
     """Add a task."""
     state: CliState = ctx.obj
+    instruction = catalog.validate_instruction(instruction)
     with session_scope(state.sessions()) as session:
         task = catalog.add_task(session, name, instruction)
         info(f"added task {task.name!r}: {task.instruction}")
+
+
+@task_app.command("edit")
+def task_edit(
+    ctx: typer.Context,
+    name: Annotated[str, typer.Argument(help="The task.")],
+    instruction: Annotated[
+        str, typer.Option("--instruction", "-i", help="The new language instruction.")
+    ],
+) -> None:
+    """Change a task's instruction (episodes recorded before keep theirs in metadata.json)."""
+    state: CliState = ctx.obj
+    with session_scope(state.sessions()) as session:
+        before = catalog.get_task(session, name).instruction
+        task = catalog.set_instruction(session, name, instruction)
+        info(f"task {task.name!r}: instruction {before!r} -> {task.instruction!r}")
+
+
+@task_app.command("rename")
+def task_rename(
+    ctx: typer.Context,
+    old: Annotated[str, typer.Argument(help="The task's name.")],
+    new: Annotated[str, typer.Argument(help="Its new name.")],
+) -> None:
+    """Rename a task that has no episodes."""
+    _rename(ctx, "task", old, new)
+
+
+@task_app.command("remove")
+def task_remove(ctx: typer.Context,
+                name: Annotated[str, typer.Argument(help="The task.")]) -> None:  # fmt: skip
+    """Remove a task that has no episodes."""
+    _remove(ctx, "task", name)
+
+
+def _rename(ctx: typer.Context, kind: str, old: str, new: str) -> None:
+    state: CliState = ctx.obj
+    with session_scope(state.sessions()) as session:
+        catalog.rename(session, kind, old, new)
+        info(f"renamed {kind} {old!r} to {new!r}")
+
+
+def _remove(ctx: typer.Context, kind: str, name: str) -> None:
+    state: CliState = ctx.obj
+    with session_scope(state.sessions()) as session:
+        catalog.remove(session, kind, name)
+        info(f"removed {kind} {name!r}")
 
 
 @task_app.command("list")
@@ -78,6 +128,23 @@ def teacher_add(
     with session_scope(state.sessions()) as session:
         teacher = catalog.add_teacher(session, name)
         info(f"added teacher {teacher.name!r}")
+
+
+@teacher_app.command("rename")
+def teacher_rename(
+    ctx: typer.Context,
+    old: Annotated[str, typer.Argument(help="The teacher's name.")],
+    new: Annotated[str, typer.Argument(help="Their new name.")],
+) -> None:
+    """Rename a teacher who has no episodes."""
+    _rename(ctx, "teacher", old, new)
+
+
+@teacher_app.command("remove")
+def teacher_remove(ctx: typer.Context,
+                   name: Annotated[str, typer.Argument(help="The teacher.")]) -> None:  # fmt: skip
+    """Remove a teacher who has no episodes."""
+    _remove(ctx, "teacher", name)
 
 
 @teacher_app.command("list")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from datetime import datetime
 from typing import Any
 
@@ -55,14 +55,16 @@ def _cell(value: Any) -> str:
     return f" {'-' if value is None else value} "
 
 
-def table(title: str | None, headers: Sequence[str], rows: Iterable[Sequence[Any]]) -> Table:
-    """A Rich table. Cells carry their own one-space padding. Without free-text columns, each
-    column is one multi-line cell: it renders the same (rows have no rules between them and
-    nothing wraps) at a tenth of Rich's per-cell cost, which keeps `raiden status` fast."""
+def table(title: str | None, headers: Sequence[str], rows: Iterable[Sequence[Any]],
+          wrap: Collection[str] = ()) -> Table:  # fmt: skip
+    """A Rich table. Cells carry their own one-space padding. Without free-text columns (and
+    `wrap`, more columns that may wrap in a narrow terminal), each column is one multi-line
+    cell: it renders the same (rows have no rules between them and nothing wraps) at a tenth
+    of Rich's per-cell cost, which keeps `raiden status` fast."""
     out = Table(title=title, title_justify="left", header_style="bold", padding=0)
-    wraps = [header in WRAPPING for header in headers]
-    for header, wrap in zip(headers, wraps, strict=True):
-        out.add_column(f" {header} ", overflow="fold", no_wrap=not wrap)
+    wraps = [header in WRAPPING or header in wrap for header in headers]
+    for header, wraps_here in zip(headers, wraps, strict=True):
+        out.add_column(f" {header} ", overflow="fold", no_wrap=not wraps_here)
     cells = [[_cell(value) for value in row] for row in rows]
     if any(wraps) or not cells:
         for row in cells:

@@ -1,33 +1,31 @@
-"""`raiden record`, `raiden recover`, `raiden register`: recording on the rig, and catching up
-after a crash or a database outage."""
+"""`raiden record`: recording on the rig (interactive or unattended). `raiden recover` and
+`raiden register` are in register_commands."""
 
 from __future__ import annotations
 
+import difflib
 import logging
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.prompt import Prompt
 from sqlalchemy.orm import Session, sessionmaker
 
-from raiden_platform import __version__
 from raiden_platform.cli.devices_commands import RigOption
 from raiden_platform.cli.output import info, stdout, table
+from raiden_platform.cli.register_commands import catch_up, sessions_or_none
 from raiden_platform.cli.state import CliState
 from raiden_platform.cli.terminal_keys import key_reader
 from raiden_platform.db import catalog
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import Verdict
-from raiden_platform.errors import EmergencyStop, RaidenError, UserError
+from raiden_platform.errors import EmergencyStop, Interrupted, UserError
 from raiden_platform.pacing import prepare_for_control_loops
-from raiden_platform.recording import registration
 from raiden_platform.recording.after_commit import (
-    CommittedEpisode,
     RawUploader,
     RecordedEvents,
     not_uploaded,
@@ -40,58 +38,46 @@ from raiden_platform.recording.controls import (
     attach_pedal,
 )
 from raiden_platform.recording.lock import data_dir_lock
-from raiden_platform.recording.recovery import recover_all
-from raiden_platform.recording.session import RecordingSession
-from raiden_platform.recording.upstream_db import UpstreamDatabase
-from raiden_platform.recording.upstream_import import import_directory
-from raiden_platform.rig import DEFAULT_RIG_FILE, load_rig, resolve_rig_file
+from raiden_platform.recording.session import EpisodeOutcome, RecordingSession
+from raiden_platform.rig import DEFAULT_RIG_FILE, RigConfig, load_rig, resolve_rig_file
 from raiden_platform.rig_devices import RigDevices, open_rig
 from raiden_platform.storage.configured import store_for
 
 logger = logging.getLogger(__name__)
 
 
-def _sessions_or_none(cli: CliState) -> sessionmaker[Session] | None:
-    try:
-        return cli.sessions()
-    except RaidenError as exc:
-        logger.warning(
-            "database unavailable (%s): episodes are saved on disk and can be "
-            "registered later with `raiden register`",
-            exc,
-        )
-        return None
+def _ask(prompt: str) -> str:
+    return Prompt.ask(prompt, console=stdout).strip()
 
 
-def _catch_up(cli: CliState, sessions: sessionmaker[Session] | None) -> None:
-    data_dir = cli.settings.data_dir
-    for recovered in recover_all(data_dir, __version__):
-        info(
-            f"recovered incomplete episode {recovered.task}/{recovered.index:04d} "
-            f"({recovered.robot_seconds:.1f} s of joints) -> {recovered.quarantine_dir}"
-        )
-        if sessions is not None:
-            registration.record_recovered(sessions, data_dir, recovered)
-    if sessions is not None:
-        for directory, state in registration.unregistered_episodes(sessions, data_dir):
-            registration.register_found(sessions, data_dir, directory, state)
-            info(f"registered {directory.relative_to(data_dir)} (saved while the DB was away)")
+def _is_terminal() -> bool:
+    return sys.stdin.isatty()
 
 
-def _pick(kind: str, names: list[str], given: str | None) -> str:
-    if given is not None:
-        return given
-    if not sys.stdin.isatty():
-        raise UserError(f"no --{kind} given and no terminal to ask on")
+def _pick(kind: str, names: list[str], ask: Callable[[str], str] = _ask) -> tuple[str, bool]:
+    """Ask for a task or teacher until the answer names one (its number or its name) or is a
+    new one after `+ new`; a typo is asked again, with the closest names. (name, is new)."""
     choices = [*names, "+ new"]
     for number, name in enumerate(choices, 1):
         stdout.print(f"  {number}. {name}", markup=False)
-    answer = Prompt.ask(f"{kind} (number or name)", console=stdout)
-    if answer.isdigit() and 1 <= int(answer) <= len(choices):
-        answer = choices[int(answer) - 1]
-    if answer == "+ new":
-        answer = Prompt.ask(f"new {kind} name", console=stdout)
-    return answer
+    while True:
+        answer = ask(f"{kind} (number or name)")
+        if answer.isdigit() and 1 <= int(answer) <= len(choices):
+            answer = choices[int(answer) - 1]
+        if answer in names:
+            return answer, False
+        if answer in ("+ new", "+", "new"):
+            new = ask(f"new {kind} name")
+            try:
+                validate = catalog.validate_slug if kind == "task" else catalog.validate_person_name
+                validate(new)
+            except UserError as exc:
+                info(str(exc))
+                continue
+            return new, new not in names
+        close = difflib.get_close_matches(answer, names, n=3, cutoff=0.6)
+        info(f"no {kind} {answer!r}" + (f": did you mean {' or '.join(close)}?" if close else "")
+             + f" (give its number or name, or {len(choices)} for a new one)")  # fmt: skip
 
 
 def _resolve_task_teacher(sessions: sessionmaker[Session] | None, task: str | None,
@@ -99,19 +85,33 @@ def _resolve_task_teacher(sessions: sessionmaker[Session] | None, task: str | No
     if sessions is None:
         if task is None or teacher is None:
             raise UserError("the database is unavailable: give --task and --teacher")
+        logger.warning("the database is unavailable, so task %r and teacher %r are not checked:"
+                       " `raiden register` adds the episodes once it is back and names any it "
+                       "does not know", task, teacher)  # fmt: skip
         return task, "", teacher
     with session_scope(sessions) as session:
-        task = _pick("task", [t.name for t in catalog.list_tasks(session)], task)
-        teacher = _pick("teacher", [t.name for t in catalog.list_teachers(session)], teacher)
-        known_tasks = {t.name: t for t in catalog.list_tasks(session)}
-        if task not in known_tasks and sys.stdin.isatty() and typer.confirm(f"add task {task!r}?"):
-            catalog.add_task(session, task, Prompt.ask("instruction", console=stdout))
-        found = catalog.get_task(session, task)
-        if teacher not in {t.name for t in catalog.list_teachers(session)} and (
-            sys.stdin.isatty() and typer.confirm(f"add teacher {teacher!r}?")
-        ):
-            catalog.add_teacher(session, teacher)
-        catalog.get_teacher(session, teacher)
+        if (task is None or teacher is None) and not _is_terminal():
+            raise UserError(f"no --{'task' if task is None else 'teacher'} given and no "
+                            "terminal to ask on")  # fmt: skip
+        if task is not None:
+            found = catalog.get_task(session, task)  # a given name must exist
+        else:
+            name, new = _pick("task", [t.name for t in catalog.list_tasks(session)])
+            if new:
+                instruction = _ask("instruction (what the robot does)")
+                while not instruction:
+                    instruction = _ask("instruction (it cannot be empty)")
+                found = catalog.add_task(session, name, instruction)
+                info(f"added task {name!r}")
+            else:
+                found = catalog.get_task(session, name)
+        if teacher is not None:
+            catalog.get_teacher(session, teacher)
+        else:
+            teacher, new = _pick("teacher", [t.name for t in catalog.list_teachers(session)])
+            if new:
+                catalog.add_teacher(session, teacher)
+                info(f"added teacher {teacher!r}")
         return found.name, found.instruction, teacher
 
 
@@ -159,44 +159,30 @@ def record_command(
     cli: CliState = ctx.obj
     config = load_rig(resolve_rig_file(rig))
     data_dir = cli.settings.data_dir
-    with data_dir_lock(data_dir):
-        sessions = _sessions_or_none(cli)
-        task_name, instruction, teacher_name = _resolve_task_teacher(sessions, task, teacher)
-        _catch_up(cli, sessions)
+    with data_dir_lock(data_dir), _sigterm_as_ctrl_c():
+        sessions = sessions_or_none(cli)
+        try:
+            task_name, instruction, teacher_name = _resolve_task_teacher(sessions, task, teacher)
+        except KeyboardInterrupt as exc:
+            raise Interrupted(f"{_why(exc)} before recording: nothing was recorded") from None
+        catch_up(cli, sessions)
         info(
             f"opening rig {config.name!r} ({len(config.arms)} arms, "
             f"{len(config.cameras)} cameras)..."
         )
-        with _sigterm_as_ctrl_c(), open_rig(config) as devices, key_reader() as keys, \
-                ExitStack() as inputs:  # fmt: skip
-            prepare_for_control_loops()
-            session = RecordingSession(devices, data_dir, sessions, task=task_name,
-                                       instruction=instruction, teacher=teacher_name,
-                                       on_event=info)  # fmt: skip
-            controls: EpisodeControls
-            if episodes is not None:
-                controls = ScriptedControls(episodes, duration, verdict)
-            else:
-                controls = OperatorControls(
-                    devices.handle_buttons, _with_sim_buttons(keys, devices), on_prompt=info
-                )
-                inputs.enter_context(attach_pedal(controls, config.pedal))
-            events = RecordedEvents()
-            uploader = _raw_uploader(cli, sessions, events, upload)
-            session.after_commit.append(uploader.submit if uploader else events.submit)
-            if uploader is not None and sessions is not None:
-                left = not_uploaded(sessions, data_dir)
-                if left:
-                    info(f"uploading {len(left)} raw episode(s) an earlier session did not")
-                for item in left:
-                    uploader.submit(item)
-            try:
-                outcomes = session.run(controls)
-            except KeyboardInterrupt:
-                info("interrupted: an episode being recorded is kept as incomplete")
-                outcomes = session.outcomes
-            finally:
-                _finish(uploader, events)
+        started: list[RecordingSession] = []
+        try:
+            _record(cli, config, sessions, task_name, instruction, teacher_name, episodes,
+                    duration, verdict, upload, started)  # fmt: skip
+        except KeyboardInterrupt as exc:
+            if not started:
+                raise Interrupted(f"{_why(exc)} while the rig was opening: nothing was "
+                                  "recorded") from None  # fmt: skip
+            started[0].interrupted_by = started[0].interrupted_by or (
+                f"{_why(exc)} while the rig was closing (the followers may not be home)"
+            )
+        session = started[0]
+    outcomes = session.outcomes
     rows = [(f"{o.task}/{o.index:04d}", str(o.episode_id)[:8], o.verdict.value,
              "yes" if o.complete else "NO", o.robot_samples,
              " ".join(f"{k}:{v}" for k, v in o.camera_frames.items()),
@@ -205,12 +191,69 @@ def record_command(
     stdout.print(table(f"Recorded into {data_dir}", ["episode", "id", "verdict", "complete",
                                                      "robot samples", "camera frames",
                                                      "in database"], rows))  # fmt: skip
+    if session.interrupted_by is not None:
+        raise Interrupted(f"{session.interrupted_by}: {_kept(outcomes)}")
     if isinstance(session.failure, EmergencyStop):
         # Not a fault, but not a normal end either: a script running the session should know.
         info("session ended by the soft e-stop: the followers held, then went home")
         raise typer.Exit(1)
     if session.failure is not None:
         raise UserError(f"recording stopped: {session.failure}")
+
+
+def _why(exc: BaseException) -> str:
+    """Ctrl-C's KeyboardInterrupt carries no message; SIGTERM's says so."""
+    return str(exc) or "interrupted by Ctrl-C"
+
+
+def _kept(outcomes: list[EpisodeOutcome]) -> str:
+    """What an interrupted session kept, in one clause."""
+    saved = [o for o in outcomes if o.complete]
+    parts = [f"{o.task}/{o.index:04d} kept as incomplete in {o.directory}"
+             for o in outcomes if not o.complete]  # fmt: skip
+    if saved:
+        parts.append(f"{len(saved)} episode{'s' * (len(saved) != 1)} saved "
+                     f"({', '.join(f'{o.task}/{o.index:04d}' for o in saved)})")  # fmt: skip
+    return "; ".join(parts) if parts else "nothing was recorded"
+
+
+def _record(cli: CliState, config: RigConfig, sessions: sessionmaker[Session] | None,
+            task: str, instruction: str, teacher: str, episodes: int | None, duration: float,
+            verdict: Verdict, upload: bool | None,
+            started: list[RecordingSession]) -> None:  # fmt: skip
+    """Open the rig, record, close the rig. The session goes into `started` once the rig is
+    open; an interruption at the ready prompt is in its `interrupted_by`."""
+    data_dir = cli.settings.data_dir
+    with open_rig(config, on_ready=lambda message: info(f"  {message}")) as devices, \
+            key_reader() as keys, ExitStack() as inputs:  # fmt: skip
+        prepare_for_control_loops()
+        session = RecordingSession(devices, data_dir, sessions, task=task,
+                                   instruction=instruction, teacher=teacher,
+                                   on_event=info)  # fmt: skip
+        started.append(session)
+        controls: EpisodeControls
+        if episodes is not None:
+            controls = ScriptedControls(episodes, duration, verdict)
+        else:
+            controls = OperatorControls(
+                devices.handle_buttons, _with_sim_buttons(keys, devices), on_prompt=info
+            )
+            inputs.enter_context(attach_pedal(controls, config.pedal))
+        events = RecordedEvents()
+        uploader = _raw_uploader(cli, sessions, events, upload)
+        session.after_commit.append(uploader.submit if uploader else events.submit)
+        if uploader is not None and sessions is not None:
+            left = not_uploaded(sessions, data_dir)
+            if left:
+                info(f"uploading {len(left)} raw episode(s) an earlier session did not")
+            for item in left:
+                uploader.submit(item)
+        try:
+            session.run(controls)
+        except KeyboardInterrupt as exc:  # at the ready prompt: nothing was being recorded
+            session.interrupted_by = session.interrupted_by or f"{_why(exc)} at the ready prompt"
+        finally:
+            _finish(uploader, events)
 
 
 def _raw_uploader(cli: CliState, sessions: sessionmaker[Session] | None, events: RecordedEvents,
@@ -249,85 +292,5 @@ def _sigterm_as_ctrl_c() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def recover_command(ctx: typer.Context) -> None:
-    """Find episodes a crash left incomplete, keep what they hold, move them to quarantine."""
-    cli: CliState = ctx.obj
-    data_dir = cli.settings.data_dir
-    with data_dir_lock(data_dir):
-        sessions = _sessions_or_none(cli)
-        recovered = recover_all(data_dir, __version__)
-        for item in recovered:
-            if sessions is not None:
-                registration.record_recovered(sessions, data_dir, item)
-    if not recovered:
-        info(f"no incomplete episodes under {data_dir / 'raw'}")
-        return
-    stdout.print(table("Recovered", ["episode", "id", "joint seconds", "reason", "kept in"], [
-        (f"{r.task}/{r.index:04d}", str(r.episode_id)[:8], f"{r.robot_seconds:.1f}", r.reason,
-         str(r.quarantine_dir)) for r in recovered]))  # fmt: skip
-
-
-def register_command(
-    ctx: typer.Context,
-    import_dir: Annotated[Path | None, typer.Option("--import", help="Register episodes "
-                          "recorded by the upstream toolkit under DIR/<task>/<NNNN>/, "
-                          "without modifying their files.")] = None,
-    teacher: Annotated[str, typer.Option("--teacher", help="Teacher for imported episodes "
-                       "(upstream metadata does not name one).")] = "imported",
-    upstream_db: Annotated[Path | None, typer.Option("--upstream-db", help="The upstream "
-                           "toolkit's database directory (~/.config/raiden/db): verdict, "
-                           "teacher and task instruction of each imported episode.")] = None,
-    reference_camera: Annotated[str | None, typer.Option("--reference-camera", help="The "
-                                "camera whose clock the imported robot data is on (default: "
-                                "upstream's rule, the first ZED, else the first bag).")] = None,
-) -> None:  # fmt: skip
-    """Register committed episodes that were saved while the database was unreachable, or
-    (with --import) episodes recorded by the upstream toolkit."""
-    cli: CliState = ctx.obj
-    data_dir = cli.settings.data_dir
-    sessions = cli.sessions()
-    if import_dir is not None:
-        database = UpstreamDatabase(upstream_db) if upstream_db is not None else None
-        _import_upstream(sessions, import_dir, data_dir, teacher, cli.settings.rig, database,
-                         reference_camera)  # fmt: skip
-        return
-    pending = registration.unregistered_episodes(sessions, data_dir)
-    for directory, state in pending:
-        registration.register_found(sessions, data_dir, directory, state)
-        info(f"registered {directory.relative_to(data_dir)}")
-    if not pending:
-        info("every committed episode is already registered")
-
-
-def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path,
-                     teacher: str, rig: str, database: UpstreamDatabase | None,
-                     reference_camera: str | None) -> None:  # fmt: skip
-    if not root.is_dir():
-        raise UserError(f"{root} is not a directory of upstream episodes (<task>/<NNNN>/)")
-    imported = import_directory(sessions, root, data_dir, teacher, rig, upstream_db=database,
-                                reference_camera=reference_camera)  # fmt: skip
-    # Wakes the served processing flow, as a recording does. Not uploaded: an imported
-    # episode's files stay in its source directory (after_commit.imported).
-    events = RecordedEvents()
-    for i in imported:
-        if i.outcome == "imported" and i.episode_id is not None:
-            events.submit(CommittedEpisode(i.episode_id, i.task, i.index, rig, i.directory))
-    events.close()
-    if not imported:
-        info(f"no upstream episodes (<task>/<NNNN>/metadata.json) under {root}")
-        return
-    shown = {"imported": "yes", "already": "already", "failed": "failed", "refused": "refused"}
-    rows = [(f"{i.task}/{i.index:04d}", str(i.episode_id)[:8] if i.episode_id else "-",
-             shown[i.outcome], i.reason or "; ".join(i.warnings) or "-")
-            for i in imported]  # fmt: skip
-    stdout.print(table(f"Imported from {root}", ["episode", "id", "new", "reason"],
-                       rows))  # fmt: skip
-    refused = [i for i in imported if i.outcome == "refused"]
-    if refused:
-        raise UserError(f"{len(refused)} of {len(imported)} episodes refused: {refused[0].reason}")
-
-
 def register(app: typer.Typer) -> None:
     app.command("record")(record_command)
-    app.command("recover")(recover_command)
-    app.command("register")(register_command)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from raiden_platform import episode_ref
 from raiden_platform.cli.output import info, print_json, stdout, table, when
 from raiden_platform.cli.state import CliState
-from raiden_platform.db import catalog, episodes, reviews, status
+from raiden_platform.db import catalog, episodes, reviews, states, status
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.errors import UserError
@@ -65,25 +66,8 @@ def status_command(
     if total == 0:
         info("no episodes match" if task or verdict or state else "no episodes recorded yet")
     else:
-        stdout.print(
-            table(
-                f"Episodes: newest {len(rows)} of {total}",
-                EPISODE_COLUMNS,
-                [
-                    (
-                        str(r.episode_id)[:8],
-                        f"{r.task}/{r.episode_index:04d}",
-                        r.teacher,
-                        r.verdict,
-                        _state(r),
-                        r.frames,
-                        r.failed_checks,
-                        when(r.started_at or r.created_at, seconds=False),
-                    )
-                    for r in rows
-                ],
-            )
-        )
+        headers, cells = fit_columns([_row(r) for r in rows], stdout.width)
+        stdout.print(table(f"Episodes: newest {len(rows)} of {total}", headers, cells))
     if summaries:
         summary = table(
             "Tasks",
@@ -103,15 +87,65 @@ def status_command(
                 )
                 for s in summaries
             ],
+            wrap={"task"},  # in a narrow terminal the name folds; counts are never cut
         )
-        summary.caption = SUMMARY_CAPTION
-        summary.caption_justify = "left"
         stdout.print(summary)
+        # Printed apart, so it wraps between words at any width.
+        stdout.print(SUMMARY_CAPTION, markup=False, soft_wrap=False, style="dim")
 
 
 EPISODE_COLUMNS = [
     "episode", "task/index", "teacher", "verdict", "state", "frames", "fails", "started (UTC)",
+    "error",
 ]  # fmt: skip
+#: Identity columns are never cut; these go first, in this order, when the terminal is narrow.
+DROPPED_FIRST = ["started (UTC)", "frames", "teacher", "fails"]
+ERROR_WIDTH = (16, 60)  # the error column: at least, and shortened to at most
+
+
+def _row(r: status.EpisodeStatus) -> dict[str, Any]:
+    return {
+        "episode": str(r.episode_id)[:8],
+        "task/index": f"{r.task}/{r.episode_index:04d}",
+        "teacher": r.teacher,
+        "verdict": r.verdict,
+        "state": _state(r),
+        "frames": r.frames,
+        "fails": r.failed_checks,
+        "started (UTC)": when(r.started_at or r.created_at, seconds=False),
+        "error": shorten(r.processing_error, ERROR_WIDTH[1]),
+    }
+
+
+def shorten(text: str | None, limit: int) -> str | None:
+    """One line of at most `limit` characters, the reason first: `path/to/file: detail: reason`
+    becomes `file: reason` (`raiden show` has the whole text)."""
+    if not text:
+        return None
+    line = " ".join(text.split())
+    parts = line.split(": ")
+    if len(parts) > 2 and "/" in parts[0]:
+        line = f"{parts[0].rsplit('/', 1)[-1]}: {parts[-1]}"
+    return line if len(line) <= limit else line[: limit - 1].rstrip() + "…"
+
+
+def fit_columns(rows: list[dict[str, Any]], width: int) -> tuple[list[str], list[list[Any]]]:
+    """The columns that fit `width`: identity columns whole, the error column (which wraps)
+    at its minimum, and optional columns dropped in DROPPED_FIRST order until the rest fit."""
+    headers = [h for h in EPISODE_COLUMNS if h != "error" or any(r["error"] for r in rows)]
+
+    def needed(header: str) -> int:
+        if header == "error":
+            return ERROR_WIDTH[0] + 2
+        return max(len(header), *(len("-" if r[header] is None else str(r[header]))
+                                  for r in rows)) + 2  # fmt: skip
+
+    for optional in [None, *DROPPED_FIRST]:
+        if optional is not None:
+            headers.remove(optional)
+        if sum(needed(h) for h in headers) + len(headers) + 1 <= width:
+            break
+    return headers, [[r[h] for h in headers] for r in rows]
 
 
 def _state(row: status.EpisodeStatus) -> str:
@@ -133,15 +167,14 @@ SUMMARY_CAPTION = (
 
 def label_command(
     ctx: typer.Context,
-    episode: Annotated[
-        str, typer.Argument(help="Episode UUID, a unique UUID prefix, or TASK/INDEX.")
-    ],
+    episode: Annotated[str, typer.Argument(metavar="EPISODE", help=episode_ref.HELP)],
     verdict: Annotated[Verdict, typer.Argument(help="The new verdict.")],
 ) -> None:
     """Set an episode's verdict (success, failure or pending)."""
     cli: CliState = ctx.obj
     with session_scope(cli.sessions()) as session:
         found = episodes.resolve_episode(session, episode)
+        states.check_verdict(found.recording_state, str(found.id))  # not a discarded one
         before = found.verdict
         # Through the review history, so a verdict changed here is audited like one in the web.
         reviews.review(session, found.id, reviews.ReviewChange(verdict=verdict),

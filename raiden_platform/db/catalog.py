@@ -7,12 +7,12 @@ import json
 import re
 from typing import Any, TypeVar
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from raiden_platform.db.models import Calibration, CameraConfig, Rig, Task, Teacher
-from raiden_platform.errors import AlreadyExistsError, InvalidNameError, NotFoundError
+from raiden_platform.db.models import Calibration, CameraConfig, Episode, Rig, Task, Teacher
+from raiden_platform.errors import AlreadyExistsError, InvalidNameError, NotFoundError, UserError
 
 SLUG = re.compile(r"[A-Za-z0-9_-]{1,64}")
 # People's names may have spaces and accents; only control characters and edge spaces are out.
@@ -84,6 +84,50 @@ def get_teacher(session: Session, name: str) -> Teacher:
 
 def list_teachers(session: Session) -> list[Teacher]:
     return list(session.scalars(select(Teacher).order_by(Teacher.name)))
+
+
+def validate_instruction(text: str) -> str:
+    """A task's language instruction: what a policy is told to do, so never empty."""
+    if not text.strip():
+        raise InvalidNameError("a task needs an instruction: give -i TEXT (what the robot does)")
+    return text.strip()
+
+
+def set_instruction(session: Session, name: str, instruction: str) -> Task:
+    task = get_task(session, name)
+    task.instruction = validate_instruction(instruction)
+    session.flush()
+    return task
+
+
+def _unreferenced(session: Session, row: Task | Teacher, kind: str, action: str) -> None:
+    column = Episode.task_id if isinstance(row, Task) else Episode.teacher_id
+    count = session.scalar(select(func.count()).select_from(Episode).where(column == row.id))
+    if count:
+        episodes = f"{count} episode{'s' * (count != 1)}"
+        raise UserError(f"{kind} {row.name!r} has {episodes}: it cannot be {action} (episodes "
+                        "keep its name on disk and in datasets)")  # fmt: skip
+
+
+def rename(session: Session, kind: str, old: str, new: str) -> Task | Teacher:
+    """Rename a task or teacher that no episode references."""
+    row = get_task(session, old) if kind == "task" else get_teacher(session, old)
+    _unreferenced(session, row, kind, "renamed")
+    row.name = validate_slug(new) if kind == "task" else validate_person_name(new)
+    try:
+        with session.begin_nested():
+            session.flush()
+    except IntegrityError:
+        raise AlreadyExistsError(kind, new) from None
+    return row
+
+
+def remove(session: Session, kind: str, name: str) -> None:
+    """Remove a task or teacher that no episode references."""
+    row = get_task(session, name) if kind == "task" else get_teacher(session, name)
+    _unreferenced(session, row, kind, "removed")
+    session.delete(row)
+    session.flush()
 
 
 def ensure_rig(session: Session, name: str) -> Rig:

@@ -7,7 +7,6 @@ two workers can never both move one episode.
 
 from __future__ import annotations
 
-import re
 import uuid
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -16,11 +15,12 @@ from typing import Any
 from sqlalchemy import String, cast, func, select, update
 from sqlalchemy.orm import Session
 
+from raiden_platform import episode_ref
 from raiden_platform.db import catalog, states
 from raiden_platform.db.models import Episode, Task
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.db.types import utcnow
-from raiden_platform.errors import ConcurrentUpdateError, NotFoundError, UserError
+from raiden_platform.errors import ConcurrentUpdateError, NotFoundError
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,41 +83,35 @@ def register_episode(session: Session, new: NewEpisode) -> Episode:
     return episode
 
 
-_TASK_INDEX = re.compile(r"(?P<task>[A-Za-z0-9_-]{1,64})/(?P<index>\d{1,9})")
-_HEX_PREFIX = re.compile(r"[0-9a-fA-F-]{4,36}")
-
-
 def resolve_episode(session: Session, ref: str) -> Episode:
-    """Find an episode by UUID, by a unique UUID prefix (at least 4 hex digits), or by
-    `task/index` (the live episode with that index)."""
-    ref = ref.strip()
-    match = _TASK_INDEX.fullmatch(ref)
-    if match:
+    """Find an episode as a person names it (`raiden_platform.episode_ref`): by UUID, by a
+    unique UUID prefix, or by `task/index` (the newest episode with that index)."""
+    parsed = episode_ref.parse(ref)
+    if isinstance(parsed, episode_ref.TaskIndex):
         episode = session.scalar(
             select(Episode)
             .join(Task)
-            .where(Task.name == match["task"], Episode.episode_index == int(match["index"]))
+            .where(Task.name == parsed.task, Episode.episode_index == parsed.index)
             .order_by(Episode.created_at.desc())
         )
         if episode is None:
-            raise NotFoundError("episode", ref, "see `raiden status`")
+            raise episode_ref.unknown(ref)
         return episode
-    if not _HEX_PREFIX.fullmatch(ref):
-        raise NotFoundError("episode", ref, "give a UUID, a UUID prefix, or TASK/INDEX")
-    try:
-        return _get_episode(session, uuid.UUID(ref))
-    except ValueError:
-        pass
-    prefix = ref.lower().replace("-", "")
+    if parsed.whole is not None:
+        found = session.get(Episode, parsed.whole)
+        if found is None:
+            raise episode_ref.unknown(ref)
+        return found
     matches = session.scalars(
         select(Episode)
-        .where(func.replace(cast(Episode.id, String), "-", "").like(prefix + "%"))
-        .limit(2)
+        .where(func.replace(cast(Episode.id, String), "-", "").like(parsed.digits + "%"))
+        .limit(3)
     ).all()
     if not matches:
-        raise NotFoundError("episode", ref, "see `raiden status`")
+        raise episode_ref.unknown(ref)
     if len(matches) > 1:
-        raise UserError(f"episode prefix {ref!r} is ambiguous: give more characters")
+        labels = [f"{m.task.name}/{m.episode_index:04d}" for m in matches[:2]]
+        raise episode_ref.ambiguous(ref, labels + (["..."] if len(matches) > 2 else []))
     return matches[0]
 
 

@@ -1,17 +1,28 @@
-"""Schema migrations through Alembic, driven from code (the CLI and the tests use this)."""
+"""Schema migrations through Alembic, driven from code (the CLI and the tests use this).
+
+Checking that a database is current (what every command does) needs no Alembic: the
+revisions are read from the scripts' `revision`/`down_revision` lines and the database's
+from `alembic_version`. Alembic itself loads only to upgrade or downgrade."""
 
 from __future__ import annotations
 
+import re
+from functools import cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
-from alembic.util import CommandError
+from sqlalchemy import inspect, text
 from sqlalchemy.engine import Engine
 
 from raiden_platform.errors import SchemaOutOfDateError, UserError
+
+if TYPE_CHECKING:
+    from alembic.config import Config
+
+_REVISION_LINE = re.compile(
+    r"^(?P<key>revision|down_revision)\s*(?::[^=]+)?=\s*(?P<value>None|['\"][^'\"]*['\"])",
+    re.MULTILINE,
+)
 
 
 def migrations_dir() -> Path:
@@ -23,6 +34,8 @@ def migrations_dir() -> Path:
 
 
 def _config(engine: Engine | None = None) -> Config:
+    from alembic.config import Config
+
     config = Config()
     config.set_main_option("script_location", str(migrations_dir()))
     if engine is not None:
@@ -30,18 +43,37 @@ def _config(engine: Engine | None = None) -> Config:
     return config
 
 
+@cache
+def revisions() -> dict[str, str | None]:
+    """Every migration script's revision -> its down_revision."""
+    found: dict[str, str | None] = {}
+    for script in sorted((migrations_dir() / "versions").glob("*.py")):
+        values = {m["key"]: m["value"] for m in _REVISION_LINE.finditer(script.read_text())}
+        if "revision" in values:
+            down = values.get("down_revision", "None")
+            found[values["revision"].strip("'\"")] = None if down == "None" else down.strip("'\"")
+    return found
+
+
 def head_revision() -> str:
-    head = ScriptDirectory.from_config(_config()).get_current_head()
-    assert head is not None, "migrations/ has no revisions"
-    return head
+    known = revisions()
+    heads = set(known) - {down for down in known.values() if down is not None}
+    assert len(heads) == 1, f"migrations/ must have one head, not {sorted(heads)}"
+    return heads.pop()
 
 
 def current_revision(engine: Engine) -> str | None:
     with engine.connect() as connection:
-        return MigrationContext.configure(connection).get_current_revision()
+        if not inspect(connection).has_table("alembic_version"):
+            return None
+        value = connection.execute(text("SELECT version_num FROM alembic_version")).scalar()
+        return None if value is None else str(value)
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
+    from alembic import command
+    from alembic.util import CommandError
+
     try:
         command.upgrade(_config(engine), revision)
     except CommandError as exc:
@@ -49,6 +81,9 @@ def upgrade(engine: Engine, revision: str = "head") -> None:
 
 
 def downgrade(engine: Engine, revision: str) -> None:
+    from alembic import command
+    from alembic.util import CommandError
+
     try:
         command.downgrade(_config(engine), revision)
     except CommandError as exc:
@@ -63,8 +98,7 @@ def require_current(engine: Engine) -> None:
         return
     if current is None:
         raise SchemaOutOfDateError("the database has no schema yet: run `raiden db upgrade`")
-    known = {rev.revision for rev in ScriptDirectory.from_config(_config()).walk_revisions()}
-    if current not in known:
+    if current not in revisions():
         raise SchemaOutOfDateError(
             f"the database is at revision {current}, which this version of raiden does not "
             "know: upgrade raiden-platform"

@@ -117,9 +117,6 @@ def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | Non
            pose_size: int) -> None:  # fmt: skip
     from raiden_platform.devices.factory import make_camera
 
-    # Frames carry their own hardware timestamps and the SDK queues them, so a camera can wait
-    # a few milliseconds for a core; the control loops of the parent cannot.
-    os.nice(CAMERA_NICENESS)
     # Ctrl-C reaches the whole process group; the parent decides when a recording stops,
     # so the child must not die with its file half written.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -139,6 +136,11 @@ def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | Non
         except Exception as exc:  # e.g. the SDK is missing: the parent raises it
             report_started(conn, exc)
             return
+        # Frames carry their own hardware timestamps and the SDK queues them, so a camera can
+        # wait a few milliseconds for a core; the control loops of the parent cannot. Not
+        # before: starting up (imports, the camera) at full priority keeps the rig's opening
+        # short on a busy machine.
+        os.nice(CAMERA_NICENESS)
         report_started(conn)
         serve_requests(conn, server.handle, last="close")
     except OSError:

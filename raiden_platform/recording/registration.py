@@ -14,7 +14,7 @@ from raiden_platform import episode as layout
 from raiden_platform.db import episodes as db_episodes
 from raiden_platform.db.catalog import ensure_rig, get_task, get_teacher
 from raiden_platform.db.engine import session_scope
-from raiden_platform.db.models import Episode, EpisodeFile, Task
+from raiden_platform.db.models import Episode, EpisodeFile, Task, Teacher
 from raiden_platform.db.states import FileKind, RecordingState, Verdict
 from raiden_platform.episode import Manifest, RawMetadata
 from raiden_platform.errors import EpisodeIndexTakenError
@@ -140,3 +140,21 @@ def register_found(sessions: sessionmaker[Session], data_dir: Path, directory: P
                    state: RecordingState) -> Episode:  # fmt: skip
     with session_scope(sessions) as session:
         return register_directory(session, data_dir, directory, state)
+
+
+def unknown_names(sessions: sessionmaker[Session],
+                  pending: list[tuple[Path, RecordingState]]) -> dict[Path, list[str]]:  # fmt: skip
+    """For each episode directory, every task or teacher name its metadata gives that
+    the database does not know (`task 'pick_cube'`), so all can be reported at once."""
+    with session_scope(sessions) as session:
+        tasks = set(session.scalars(select(Task.name)))
+        teachers = set(session.scalars(select(Teacher.name)))
+    found: dict[Path, list[str]] = {}
+    for directory, _ in pending:
+        metadata = _read(directory)[0]
+        missing = [f"task {metadata.task_name!r}"] if metadata.task_name not in tasks else []
+        if metadata.teacher not in teachers:
+            missing.append(f"teacher {metadata.teacher!r}")
+        if missing:
+            found[directory] = missing
+    return found

@@ -98,6 +98,8 @@ class RecordingSession:
         self.teacher = teacher
         self.on_event = on_event
         self.failure: BaseException | None = None
+        #: Set when Ctrl-C (or SIGTERM) ended the session: what, and where.
+        self.interrupted_by: str | None = None
         self._abort = threading.Event()
         self.outcomes: list[EpisodeOutcome] = []
         #: Called with each committed episode (events, background upload); never blocks.
@@ -189,6 +191,7 @@ class RecordingSession:
             if self.failure is None:
                 controls.wait_stop(self._abort)
         except KeyboardInterrupt as exc:  # Ctrl-C: stop cleanly, keep the episode as incomplete
+            self.interrupted_by = f"{str(exc) or 'interrupted by Ctrl-C'} while recording"
             self._fail(KeyboardInterrupt(str(exc) or "interrupted by Ctrl-C"))
         except Exception as exc:  # e.g. a faulted leader's buttons: a fault like any other
             self._fail(exc)
@@ -220,6 +223,7 @@ class RecordingSession:
         except Exception as exc:  # disk full, or the joint stream failed: keep what exists
             self._fail(exc)
             complete, reason = False, f"fault: {exc}"
+        registered = False
         if not complete:
             try:
                 recovered = recover_episode(self.data_dir, directory, __version__)
@@ -227,11 +231,15 @@ class RecordingSession:
                 logger.error("episode %s left in %s for `raiden recover`: %s", episode_id,
                              directory, exc)  # fmt: skip
             else:
-                self._register(lambda s: registration.record_recovered(s, self.data_dir, recovered))
+                # Registered as incomplete: the summary says so (it is in the database).
+                registered = self._register(
+                    lambda s: registration.record_recovered(s, self.data_dir, recovered)
+                )
                 directory = recovered.quarantine_dir
-        registered = complete and self._register(
-            lambda s: registration.register_committed(s, self.data_dir, directory)
-        )
+        else:
+            registered = self._register(
+                lambda s: registration.register_committed(s, self.data_dir, directory)
+            )
         if complete:
             committed = CommittedEpisode(episode_id, self.task, index,
                                          self.devices.config.name, directory)  # fmt: skip
@@ -259,6 +267,10 @@ class RecordingSession:
             return controls.verdict()
         except EmergencyStop as exc:  # the take itself is whole: kept, its verdict pending
             self._fail(exc)
+            return Verdict.PENDING
+        except KeyboardInterrupt as exc:  # the same: kept whole, pending, and the session ends
+            self.interrupted_by = f"{str(exc) or 'interrupted by Ctrl-C'} at the verdict prompt"
+            self._abort.set()
             return Verdict.PENDING
 
     def _stop_reason(self) -> str:

@@ -109,18 +109,23 @@ def upstream_episodes(root: Path) -> list[Path]:
 
 def import_directory(sessions: sessionmaker[Session], root: Path, data_dir: Path, teacher: str,
                      rig: str, *, upstream_db: UpstreamDatabase | None = None,
-                     reference_camera: str | None = None) -> list[ImportedEpisode]:  # fmt: skip
+                     reference_camera: str | None = None,
+                     as_task: str | None = None) -> list[ImportedEpisode]:  # fmt: skip
     """Import every upstream episode under `root`, each in its own transaction; safe to
-    repeat. A refused episode is reported and the others go on."""
+    repeat. A refused episode is reported and the others go on. With `as_task`, every
+    episode is imported under that task name (its index kept), e.g. when its own is taken."""
     catalog.validate_person_name(teacher)
+    if as_task is not None:
+        catalog.validate_slug(as_task)
     results = []
     for directory in upstream_episodes(root):
         try:
             results.append(import_episode(sessions, directory, data_dir, teacher, rig,
                                           upstream_db=upstream_db,
-                                          reference_camera=reference_camera))  # fmt: skip
+                                          reference_camera=reference_camera,
+                                          as_task=as_task))  # fmt: skip
         except RaidenError as exc:
-            task, index = directory.parent.name, int(directory.name)
+            task, index = as_task or directory.parent.name, int(directory.name)
             logger.debug("%s/%04d refused: %s", task, index, exc)  # the caller reports it
             results.append(ImportedEpisode(None, task, index, directory, "refused", str(exc)))
     return results
@@ -203,10 +208,11 @@ def _problems(source: Path, metadata: UpstreamMetadata | None, reference: str | 
 
 def import_episode(sessions: sessionmaker[Session], source: Path, data_dir: Path, teacher: str,
                    rig: str, *, upstream_db: UpstreamDatabase | None = None,
-                   reference_camera: str | None = None) -> ImportedEpisode:  # fmt: skip
+                   reference_camera: str | None = None,
+                   as_task: str | None = None) -> ImportedEpisode:  # fmt: skip
     """Import one upstream episode (see the module doc). Raises EpisodeIndexTakenError,
     UpstreamChangedError, or InvalidNameError for a task directory that is not a slug."""
-    task, index = source.parent.name, int(source.name)
+    task, index = as_task or source.parent.name, int(source.name)
     label = f"{task}/{index:04d}"
     pointer = layout.episode_dir(data_dir, task, index)
     same_dir = pointer.resolve() == source.resolve()
@@ -236,7 +242,7 @@ def import_episode(sessions: sessionmaker[Session], source: Path, data_dir: Path
         problems.append(f"{source / layout.METADATA_FILE}: {exc}")
     more, warnings = _problems(source, metadata, reference_camera)
     problems += more
-    found = upstream_db.lookup(task, index) if upstream_db is not None else None
+    found = upstream_db.lookup(source.parent.name, index) if upstream_db is not None else None
     who = (found.teacher if found and found.teacher else None) or teacher
     instruction = (found.instruction if found else None) or (metadata.task_instruction
                                                              if metadata else "")  # fmt: skip
