@@ -7,7 +7,8 @@ import difflib
 import logging
 import signal
 import sys
-from collections.abc import Callable, Iterator
+import threading
+from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from typing import Annotated
 
@@ -29,6 +30,7 @@ from raiden_platform.recording.after_commit import (
     RawUploader,
     RecordedEvents,
     not_uploaded,
+    prefect_api_configured,
 )
 from raiden_platform.recording.controls import (
     EpisodeControls,
@@ -54,9 +56,10 @@ def _is_terminal() -> bool:
     return sys.stdin.isatty()
 
 
-def _pick(kind: str, names: list[str], ask: Callable[[str], str] = _ask) -> tuple[str, bool]:
+def _pick(kind: str, names: list[str]) -> tuple[str, bool]:
     """Ask for a task or teacher until the answer names one (its number or its name) or is a
     new one after `+ new`; a typo is asked again, with the closest names. (name, is new)."""
+    ask = _ask
     choices = [*names, "+ new"]
     for number, name in enumerate(choices, 1):
         stdout.print(f"  {number}. {name}", markup=False)
@@ -224,6 +227,9 @@ def _record(cli: CliState, config: RigConfig, sessions: sessionmaker[Session] | 
     """Open the rig, record, close the rig. The session goes into `started` once the rig is
     open; an interruption at the ready prompt is in its `interrupted_by`."""
     data_dir = cli.settings.data_dir
+    # Whether events can be sent loads Prefect's settings (seconds on a busy machine): found
+    # out while the rig opens, not after it.
+    threading.Thread(target=prefect_api_configured, name="load-prefect", daemon=True).start()
     with open_rig(config, on_ready=lambda message: info(f"  {message}")) as devices, \
             key_reader() as keys, ExitStack() as inputs:  # fmt: skip
         prepare_for_control_loops()

@@ -58,8 +58,9 @@ class _Terminal:
     """Reads a pseudo-terminal's output; `expect` consumes up to and including `text`, so text
     that arrived with an earlier read is not lost."""
 
-    def __init__(self, fd: int) -> None:
+    def __init__(self, fd: int, pid: int = 0) -> None:
         self.fd = fd
+        self.pid = pid
         self.buffer = ""
 
     def expect(self, text: str, timeout_s: float = 30.0) -> None:
@@ -93,7 +94,7 @@ def _interactive_record(rig: Path, exit_status: int = 0) -> Iterator[_Terminal]:
     )  # fmt: skip
     os.close(child_fd)
     try:
-        yield _Terminal(main_fd)
+        yield _Terminal(main_fd, process.pid)
         assert process.wait(timeout=30) == exit_status
     finally:
         if process.poll() is None:
@@ -206,8 +207,11 @@ def test_sigterm_stops_the_session_as_ctrl_c_does(tmp_path: Path) -> None:
     finally:
         if process.poll() is None:
             process.kill()
-    assert process.returncode == 2, output
+    assert process.returncode == 130, output  # as Ctrl-C
     assert "(incomplete: fault: stopped by SIGTERM)" in output
-    assert "recording stopped: stopped by SIGTERM" in output and "Traceback" not in output
+    assert (
+        "error: stopped by SIGTERM while recording: pick_cube/0000 kept as incomplete in" in output
+    )
+    assert "Traceback" not in output
     status = json.loads(runner.invoke(app, ["status", "--json"]).stdout)
     assert [e["recording_state"] for e in status["episodes"]] == ["incomplete"]
