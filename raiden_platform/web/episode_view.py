@@ -80,13 +80,19 @@ class EpisodeView:
 def latest_checks(
     session: Session, episode_id: uuid.UUID
 ) -> tuple[int | None, list[ValidationCheck]]:
-    """The checks of the episode's latest validation run (the run `failed_checks` counts)."""
-    run_id = session.scalar(
-        select(func.max(ValidationCheck.processing_run_id)).where(
-            ValidationCheck.episode_id == episode_id
-        )
+    """The checks of the episode's latest validation run (the run `failed_checks` counts).
+    Both queries name the episode, so both walk the (episode_id, processing_run_id) index:
+    selecting by run alone scanned every check (36 ms of CPU at 100,000 episodes)."""
+    of_episode = ValidationCheck.episode_id == episode_id
+    run_id = session.scalar(select(func.max(ValidationCheck.processing_run_id)).where(of_episode))
+    if run_id is None:
+        return None, []
+    checks = session.scalars(
+        select(ValidationCheck)
+        .where(of_episode, ValidationCheck.processing_run_id == run_id)
+        .order_by(ValidationCheck.id)
     )
-    return (run_id, runs.checks_of_run(session, run_id)) if run_id is not None else (None, [])
+    return run_id, list(checks)
 
 
 def load(

@@ -37,13 +37,18 @@ class Panel:
     styles: Sequence[str]  # css classes: "measured", "commanded", "sync"
 
 
+#: "0" .. "3200": every coordinate a plot can have, in tenths of a pixel, as text.
+_NUMBERS = np.array([str(i) for i in range(10 * max(WIDTH, HEIGHT) + 1)], dtype=object)
+
+
 def _points(xs: npt.NDArray[np.float64], ys: npt.NDArray[np.float64]) -> str:
     """`x y x y ...` in tenths of a pixel as integers (the polyline is drawn at scale 0.1):
-    finer than the screen, and joining integers is several times faster than formatting
-    floats, which is most of a plot's cost."""
+    finer than the screen. The text of each integer is looked up, not formatted: turning
+    numbers into text was most of a plot's cost (str() of 25,000 integers for 14 plots)."""
     finite = np.isfinite(ys)
-    tenths = np.rint(np.column_stack([xs[finite], ys[finite]]) * 10).astype(np.int64)
-    return " ".join(map(str, tenths.ravel().tolist()))
+    tenths = np.rint(np.column_stack([xs[finite], ys[finite]]) * 10).astype(np.intp)
+    np.clip(tenths, 0, len(_NUMBERS) - 1, out=tenths)  # inside the viewBox already
+    return " ".join(_NUMBERS[tenths.ravel()].tolist())
 
 
 def _fmt(value: float) -> str:
