@@ -8,6 +8,7 @@
     │   ├── AlreadyExistsError    a duplicate name
     │   ├── InvalidNameError      a name that is not a valid slug
     │   ├── DatabaseUnavailableError   the database URL cannot be reached
+    │   ├── PrefectUnavailableError    the Prefect API (or its work pool) cannot be reached
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
     │   ├── StaleReviewError      a review form older than the episode's last review change
@@ -16,6 +17,7 @@
     │                             RawEpisodeUnavailableError (not in this data dir nor the store)
     ├── EpisodeDataError          a raw episode file cannot be read at all (missing, corrupt)
     ├── ConcurrentUpdateError     another worker changed the row first (retry)
+    ├── Interrupted               Ctrl-C or SIGTERM; says what was kept (CLI: exit 130)
     └── DeviceError               hardware failing at run time
         ├── CanBusError           the CAN interface itself failed (send, receive, open)
         ├── DeviceTimeoutError    a motor, handle or camera did not answer in time
@@ -92,6 +94,11 @@ class DatabaseUnavailableError(UserError):
     """The database cannot be reached. The message never carries a password."""
 
 
+class PrefectUnavailableError(UserError):
+    """The Prefect API does not answer at its URL, or lacks what a command needs (a work
+    pool). One line: what was tried, where, and what to do."""
+
+
 class SchemaOutOfDateError(UserError):
     """The database schema is older (or newer) than the code's migrations."""
 
@@ -115,6 +122,11 @@ class StaleReviewError(UserError):
 
 class ConcurrentUpdateError(RaidenError):
     """The row changed between read and write; the caller may retry."""
+
+
+class Interrupted(RaidenError):
+    """The operator pressed Ctrl-C (or a supervisor sent SIGTERM). The message says what
+    was kept; the CLI prints it as one line and exits 130."""
 
 
 class DeviceNotFoundError(UserError):
