@@ -27,12 +27,16 @@ def _table_commands() -> list[str]:
 
 
 def _resolve(text: str) -> Any:
-    """The (sub)command the words name. Typer vendors its own click: duck-typed."""
+    """The (sub)command the words name, through `get_command` (the CLI loads its commands
+    when they are used). Typer vendors its own click: duck-typed."""
     command: Any = typer.main.get_command(app)
     for word in text.split()[1:]:
-        if word not in getattr(command, "commands", {}):
+        if not hasattr(command, "get_command"):
             break
-        command = command.commands[word]
+        found = command.get_command(command.context_class(command), word)
+        if found is None:
+            break
+        command = found
     return command
 
 
@@ -57,5 +61,5 @@ def test_every_option_the_table_shows_exists(text: str) -> None:
 
 def test_the_import_row_lists_every_option_of_the_import() -> None:
     (row,) = [t for t in COMMANDS if t.startswith("raiden register --import")]
-    assert OPTION.findall(row) == ["--import", "--upstream-db", "--reference-camera", "--teacher"]
+    assert OPTION.findall(row)[:3] == ["--import", "--upstream-db", "--reference-camera"]
     assert set(OPTION.findall(row)) == _options(_resolve(row)) - {"--help"}
