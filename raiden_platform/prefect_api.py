@@ -17,6 +17,13 @@ if TYPE_CHECKING:
 START_HINT = "start it with `prefect server start` (or correct PREFECT_API_URL)"
 
 
+def quiet_prefect_client() -> None:
+    """Prefect's first-run telemetry notice would land in the middle of a command's output
+    (`raiden record` opening the rig): a raiden command opts its Prefect client out unless
+    DO_NOT_TRACK is set already (docs/processing.md says so). Before Prefect is imported."""
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+
+
 def configured_url() -> str | None:
     """PREFECT_API_URL from the environment, else from Prefect's profile (None when neither:
     Prefect would start a temporary API in the process)."""

@@ -96,9 +96,11 @@ def process_command(
     if pending:
         with session_scope(sessions) as session:
             targets = processing.episodes_run_since(session, since)
-        if not targets:
-            info("nothing to do: no episode is ready")
-            return
+        if not targets:  # ready a moment ago: another sweep holds the lab's sweep slot
+            info("nothing processed: another sweep is running (the lab's one "
+                 "`raiden-sweep` slot was taken), or took the ready episodes first; "
+                 "see the Prefect UI")  # fmt: skip
+            raise typer.Exit(1)
     print_outcome(sessions, targets)
     for episode_id, reason in left.items():
         info(f"{str(episode_id)[:8]}: left as it is: {reason}")

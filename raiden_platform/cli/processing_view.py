@@ -54,7 +54,7 @@ def prepare_prefect_environment(config_file: Path | None, *, quiet_console: bool
     happened; the run logs keep every traceback), unless `-v`/`--debug`."""
     if config_file is not None:
         os.environ["RAIDEN_CONFIG_FILE"] = str(config_file.absolute())
-    quiet_prefect_client()
+    prefect_api.quiet_prefect_client()
     os.environ.setdefault("PREFECT_LOGGING_EXTRA_LOGGERS", "raiden_platform")
     os.environ.setdefault("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
     # A temporary API's telemetry cannot reach the internet from a lab's network: no noise.
@@ -113,13 +113,6 @@ def short(message: str, limit: int = 240) -> str:
     text = " ".join(_LONG_ID.sub(lambda m: f"{m.group(1)}={m.group(2)[:8]}…", message).split())
     text = _URL.sub(url, text)
     return text if len(text) <= limit else text[: limit - 1] + "…"
-
-
-def quiet_prefect_client() -> None:
-    """Prefect's first-run telemetry notice would land in the middle of a command's output
-    (`raiden record` opening the rig): a raiden command opts its Prefect client out unless
-    DO_NOT_TRACK is set already (the docs say so)."""
-    os.environ.setdefault("DO_NOT_TRACK", "1")
 
 
 class RichProgress:

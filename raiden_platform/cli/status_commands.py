@@ -150,6 +150,16 @@ def label_command(
             f"episode {found.id} ({found.task.name}/{found.episode_index:04d}): "
             f"verdict {before.value} -> {verdict.value}"
         )
+        announce = (
+            verdict is Verdict.SUCCESS
+            and before is not Verdict.SUCCESS
+            and (found.recording_state is RecordingState.RECORDED)
+        )
+        episode_key = (found.id, found.task.name, found.episode_index, found.rig.name)
+    if announce:  # as a commit does: `raiden serve` processes it now, not at the next sweep
+        from raiden_platform.recording.after_commit import announce_recorded
+
+        announce_recorded(*episode_key)
 
 
 def register(app: typer.Typer) -> None:

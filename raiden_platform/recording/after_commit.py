@@ -21,6 +21,7 @@ from pathlib import Path
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
+from raiden_platform import prefect_api
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
 from raiden_platform.db.states import FileKind, RecordingState
@@ -72,6 +73,7 @@ def prefect_api_configured() -> bool:
     server in this process and block for ~20 s (prefect-notes §1)."""
     if os.environ.get("PREFECT_API_URL"):
         return True
+    prefect_api.quiet_prefect_client()
     try:
         from prefect.settings import get_current_settings
     except ImportError:
@@ -87,6 +89,18 @@ class RecordedEvents:
         self._worker = _Worker("prefect-events", self._emit) if self.enabled else None
 
     def _emit(self, item: CommittedEpisode) -> None:
+        # Asked first: a dead API would lose the event anyway, with Prefect's websocket
+        # warnings on the operator's console and ~9 s added to the recorder's exit.
+        url = prefect_api.configured_url()
+        found = prefect_api.problem(url) if url is not None else "no PREFECT_API_URL"
+        if found is not None:
+            logger.warning(
+                "%s/%04d: %s not sent (the Prefect API at %s: %s); the next sweep of "
+                "`raiden serve` picks the episode up", item.task, item.index, RECORDED_EVENT,
+                url, found,
+            )  # fmt: skip
+            return
+        prefect_api.quiet_prefect_client()
         from prefect.events import emit_event
 
         emit_event(
@@ -107,6 +121,18 @@ class RecordedEvents:
     def close(self, timeout_s: float = 10.0) -> None:
         if self._worker is not None:
             self._worker.close(timeout_s)
+
+
+def announce_recorded(episode_id: uuid.UUID, task: str, index: int, rig: str) -> bool:
+    """Send `raiden.episode.recorded` for an episode now (as a commit does), waiting for it
+    to go out: `raiden label EP success` on a recorded episode wakes processing at once, not
+    at the next sweep. False when no Prefect API is configured."""
+    events = RecordedEvents()
+    if not events.enabled:
+        return False
+    events.submit(CommittedEpisode(episode_id, task, index, rig, Path()))
+    events.close()
+    return True
 
 
 class RawUploader:

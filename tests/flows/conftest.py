@@ -61,7 +61,8 @@ def prefect_api() -> Iterator[str]:
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
         patch.setenv("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
-        with prefect_test_harness(server_startup_timeout=90):
+        # 240 s: a loaded 2-core VM took over 90 s to start it
+        with prefect_test_harness(server_startup_timeout=240):
             url = get_current_settings().api.url
             assert url is not None
             yield url

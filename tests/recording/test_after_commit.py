@@ -148,3 +148,32 @@ def test_an_imported_episode_is_announced_but_not_uploaded(tmp_path: Path) -> No
     uploader.submit(item)
     assert uploader.close(10)
     assert announced == [item] and uploader.uploaded == [] and store.list("") == []
+
+
+def test_a_dead_prefect_api_is_one_raiden_line_and_no_prefect_client(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, tmp_path: Path
+) -> None:
+    """PREFECT_API_URL set, nothing there: one raiden line that the event was not sent and the
+    sweep picks the episode up; Prefect's events client is never started (its websocket
+    warnings and its ~9 s at exit stay away)."""
+    import prefect.events
+
+    from tests.test_prefect_api import closed_port
+
+    def never(*args: object, **kwargs: object) -> None:
+        raise AssertionError("emit_event was called")
+
+    url = f"http://127.0.0.1:{closed_port()}/api"
+    monkeypatch.setenv("PREFECT_API_URL", url)
+    monkeypatch.setattr(prefect.events, "emit_event", never)
+    events = RecordedEvents()
+    assert events.enabled
+    with caplog.at_level("WARNING"):
+        events.submit(_committed(tmp_path))
+        events.close()
+    lines = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(lines) == 1, lines
+    assert lines[0] == (
+        f"pick_cube/0000: raiden.episode.recorded not sent (the Prefect API at {url}: "
+        "connection refused); the next sweep of `raiden serve` picks the episode up"
+    )
