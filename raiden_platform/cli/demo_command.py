@@ -4,10 +4,12 @@ them with the Prefect flow (in this process), and show where everything went."""
 from __future__ import annotations
 
 import contextlib
+import shlex
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from sqlalchemy.engine import URL
 
 from raiden_platform.cli.output import info
 from raiden_platform.cli.processing_view import (
@@ -95,7 +97,20 @@ def demo_command(
     info(f"processed episodes: {data_dir / 'processed' / DEMO_TASK}")
     info(f"object store:       {store}")
     info(f"database:           {describe(engine)}  (try: raiden status)")
-    info('query by hand: sqlite3 data/raiden.db "select * from episode_status"')
+    info(f"query by hand: {query_hint(engine.url)}")
+
+
+def query_hint(url: URL) -> str:
+    """The command that opens this very database on the `episode_status` view (no password:
+    psql asks for it, or reads ~/.pgpass)."""
+    query = '"select * from episode_status"'
+    if url.get_backend_name() == "sqlite":
+        return f"sqlite3 {shlex.quote(str(url.database))} {query}"
+    if url.get_backend_name() == "postgresql":
+        plain = URL.create("postgresql", username=url.username, host=url.host, port=url.port,
+                           database=url.database)  # fmt: skip
+        return f"psql {shlex.quote(plain.render_as_string(hide_password=False))} -c {query}"
+    return f"select * from episode_status  (on {url.render_as_string(hide_password=True)})"
 
 
 def object_store_description(bucket: str | None, prefix: str, data_dir: Path) -> str:
