@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.logging import RichHandler
 from typer.core import TyperGroup
 
 from raiden_platform import __version__
@@ -25,6 +24,7 @@ from raiden_platform.cli import (
     view_command,
     web_command,
 )
+from raiden_platform.cli.log_handler import ConsoleLogHandler
 from raiden_platform.cli.output import error_line, stderr
 from raiden_platform.cli.state import CliState
 from raiden_platform.errors import RaidenError, UserError
@@ -76,7 +76,7 @@ dataset_commands.register(app)
 
 
 def _setup_logging(level: str) -> None:
-    handler = RichHandler(console=stderr, show_path=False, rich_tracebacks=False)
+    handler = ConsoleLogHandler(console=stderr, show_path=False, rich_tracebacks=False)
     root = logging.getLogger("raiden_platform")
     root.handlers[:] = [handler]
     root.setLevel(level)

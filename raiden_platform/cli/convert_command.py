@@ -175,13 +175,33 @@ def _summary(outcomes: list[_Outcome], seconds: float) -> None:
                 "Checks that did not pass",
                 ["episode", "check", "severity", "measured", "threshold", "message"],
                 [
-                    [n, c.name, c.severity, c.measured_value, c.threshold, c.message]
+                    [
+                        n,
+                        c.name,
+                        c.severity,
+                        number(c.measured_value),
+                        number(c.threshold),
+                        c.message,
+                    ]
                     for n, c in failing
                 ],
             )
         )
-    converted = sum(1 for o in outcomes if o.ok)
-    info(f"{converted} of {len(outcomes)} episodes converted and valid in {seconds:.1f} s")
+    valid = sum(1 for o in outcomes if o.ok)
+    current = sum(1 for o in outcomes if o.ok and o.result is not None and o.result.skipped)
+    count = f"{len(outcomes)} episode{'' if len(outcomes) == 1 else 's'}"
+    if current:
+        info(f"{valid} of {count} valid ({valid - current} converted, {current} already up "
+             f"to date) in {seconds:.1f} s")  # fmt: skip
+    else:
+        info(f"{valid} of {count} converted and valid in {seconds:.1f} s")
+
+
+def number(value: object) -> object:
+    """A measured value or threshold as people read it: 0.6968, not 0.6968213200000014."""
+    if isinstance(value, float):
+        return f"{value:.0f}" if abs(value) >= 10_000 else f"{value:.4g}"
+    return value
 
 
 def convert(

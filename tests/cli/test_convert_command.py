@@ -34,7 +34,9 @@ def test_convert_all_reports_checks_and_goes_on_past_a_bad_episode(
     assert sorted(p.name for p in processed.iterdir()) == [raws[0].name, raws[2].name]
     again = runner.invoke(app, ["convert", "pick_cube/0", str(raws[2])], catch_exceptions=False)
     assert again.exit_code == 0, again.output
-    assert again.stdout.count("up to date") == 2
+    assert again.stdout.count("up to date") == 3  # each row, and the sum
+    assert "2 of 2 episodes valid (0 converted, 2 already up to date)" in again.stdout
+    assert "converted and valid" not in again.stdout
 
 
 def test_convert_needs_exactly_one_selection(
@@ -47,3 +49,11 @@ def test_convert_needs_exactly_one_selection(
     assert result.exit_code == 2 and "no committed raw episodes" in result.stderr
     result = runner.invoke(app, ["convert", "pick_cube/7"], catch_exceptions=False)
     assert result.exit_code == 2 and "no raw episode 'pick_cube/7'" in result.stderr
+
+
+def test_measured_values_are_shown_as_people_read_them() -> None:
+    from raiden_platform.cli.convert_command import number
+
+    assert number(0.6968213200000014) == "0.6968"
+    assert number(50.0) == "50" and number(123456.78) == "123457"
+    assert number(3) == 3 and number(None) is None

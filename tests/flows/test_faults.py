@@ -4,6 +4,8 @@ the store stopped mid-upload, the store unreachable or misconfigured, the databa
 from __future__ import annotations
 
 import logging
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -22,7 +24,7 @@ from raiden_platform.db.processing import claim_episode
 from raiden_platform.db.states import FileKind, ProcessingState
 from raiden_platform.storage import PutResult
 from raiden_platform.storage.s3 import S3ObjectStore
-from tests.fixtures.s3 import SECRET_ACCESS_KEY, MotoServer
+from tests.fixtures.s3 import SECRET_ACCESS_KEY, MotoServer, ResettingStore
 from tests.flows.conftest import Processing, process_each
 
 if TYPE_CHECKING:
@@ -251,3 +253,31 @@ def test_a_file_changed_on_disk_fails_the_episode(
     assert row.processing_error is not None and "changed on disk" in row.processing_error
     with session_scope(processing.sessions) as session:
         assert runs.runs_of(session, episode_id)[-1].outcome == "failed"
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # console output, not the DB
+def test_process_against_a_store_that_resets_connections_is_quiet(
+    processing: Processing, resetting_store: ResettingStore, prefect_api: str
+) -> None:
+    """A fault the flows handle (the upload retried, then left for a later sweep) is one line
+    per episode on the console: no traceback, no repeated URLs; the run logs keep them."""
+    processing.use_s3(resetting_store.endpoint, "raiden-lab")
+    processing.set(RAIDEN_S3_MAX_ATTEMPTS="2", RAIDEN_UPLOAD_RETRIES="1")
+    env = {**processing.subprocess_env(prefect_api), "COLUMNS": "120"}
+    done = subprocess.run(
+        [sys.executable, "-m", "raiden_platform.cli", "process", "pick_cube/0", "pick_cube/1"],
+        env=env, cwd=processing.data_dir, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    output = done.stdout + done.stderr
+    assert done.returncode == 1, output
+    assert "Traceback" not in output and resetting_store.resets > 0, output
+    lines = [line for line in output.splitlines() if line.strip()]
+    # The first line, two progress bars, the table (5 + 2 rows), a line per episode, the sum.
+    assert len(lines) <= 14, output
+    for label in ("pick_cube/0000", "pick_cube/0001"):
+        (said,) = [line for line in lines if line.startswith(f"{label}: ")]
+        assert "upload failed, will retry on a later sweep" in said, said
+        assert len(said) <= 240
+    assert "0 of 2 episodes uploaded" in output
+    for episode_id in processing.episodes[:2]:
+        assert processing.episode(episode_id).processing_state is ProcessingState.VALIDATED
