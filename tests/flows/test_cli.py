@@ -50,7 +50,7 @@ def test_process_given_episodes_then_nothing_left_pending(processing: Processing
     assert f"{str(first.id)[:8]}" in result.stdout and "uploaded" in result.stdout
     pending = run("process", "--pending")
     assert pending.exit_code == 0, pending.output
-    assert "1 of 1 episodes uploaded" in pending.stdout
+    assert "1 of 1 episode uploaded" in pending.stdout
     assert run("process", "--pending").stdout.strip().endswith("nothing to do: no episode is ready")
     for episode_id in processing.episodes:
         assert processing.episode(episode_id).processing_state is ProcessingState.UPLOADED
@@ -78,7 +78,7 @@ def test_process_reconvert_redoes_an_uploaded_episode(processing: Processing) ->
     assert again.exit_code == 0 and "left as it is: it is already uploaded" in again.stdout
     redo = run("process", "pick_cube/1", "--reconvert")
     assert redo.exit_code == 0, redo.output
-    assert "1 of 1 episodes uploaded" in redo.stdout
+    assert "1 of 1 episode uploaded" in redo.stdout
 
 
 def test_serve_without_a_prefect_api_says_how_to_get_one(processing: Processing) -> None:

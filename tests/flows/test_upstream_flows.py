@@ -71,7 +71,7 @@ def test_every_processing_path_takes_imported_episodes(
 ) -> None:
     first, second, _ = imported.episodes
     named = CliRunner().invoke(app, ["process", str(first)[:8]])  # `raiden process`
-    assert named.exit_code == 0 and "1 of 1 episodes uploaded" in named.stdout, named.output
+    assert named.exit_code == 0 and "1 of 1 episode uploaded" in named.stdout, named.output
     # What the `raiden.episode.recorded` trigger runs: process-episode with the event's UUID.
     assert process_episode(str(second))["outcome"] == "uploaded"
     assert sweep() == {"uploaded": 1}
