@@ -61,3 +61,18 @@ def test_nothing_to_do_starts_no_prefect_api(
         assert "Prefect" not in done.stdout + done.stderr, done.stdout
     assert not (tmp_path / "prefect" / "prefect.db").exists(), "a temporary API was started"
     print(f"raiden process --pending with nothing to do: {seconds:.2f} s (whole process)")
+
+
+def test_the_temporary_api_says_where_its_runs_are_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from prefect.settings import PREFECT_API_URL, PREFECT_HOME, temporary_settings
+
+    from raiden_platform.cli.processing_view import describe_api
+
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    home = tmp_path / "prefect-home"
+    with temporary_settings(updates={PREFECT_HOME: str(home)}, restore_defaults={PREFECT_API_URL}):
+        said = describe_api()
+    assert said.startswith("a temporary Prefect API in this process")
+    assert f"its runs are kept in {home / 'prefect.db'}" in said

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import os
 import time
 import uuid
 from pathlib import Path
@@ -177,3 +178,16 @@ def test_a_dead_prefect_api_is_one_raiden_line_and_no_prefect_client(
         f"pick_cube/0000: raiden.episode.recorded not sent (the Prefect API at {url}: "
         "connection refused); the next sweep of `raiden serve` picks the episode up"
     )
+
+
+def test_the_recorder_opts_prefect_out_of_its_telemetry_notice(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Prefect's first-run notice landed in the middle of `raiden record`'s "opening rig"."""
+    monkeypatch.delenv("DO_NOT_TRACK", raising=False)
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    after_commit.prefect_api_configured()
+    assert os.environ["DO_NOT_TRACK"] == "1"
+    monkeypatch.setenv("DO_NOT_TRACK", "0")  # someone's own choice is kept
+    after_commit.prefect_api_configured()
+    assert os.environ["DO_NOT_TRACK"] == "0"
