@@ -197,9 +197,9 @@ app = typer.Typer(
 
 
 def _setup_logging(level: str) -> None:
-    from rich.logging import RichHandler
+    from raiden_platform.cli.log_handler import ConsoleLogHandler
 
-    handler = RichHandler(console=stderr, show_path=False, rich_tracebacks=False)
+    handler = ConsoleLogHandler(console=stderr, show_path=False, rich_tracebacks=False)
     root = logging.getLogger("raiden_platform")
     root.handlers[:] = [handler]
     root.setLevel(level)
