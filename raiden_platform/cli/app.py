@@ -21,7 +21,6 @@ from typer._click.formatting import HelpFormatter
 from typer.core import TyperCommand, TyperGroup, TyperOption
 
 from raiden_platform import __version__
-from raiden_platform.cli.output import error_line, stderr
 from raiden_platform.errors import Interrupted, RaidenError, UserError
 
 USER_ERROR_EXIT = 2
@@ -34,11 +33,11 @@ COMMANDS: dict[str, tuple[str, str | None, str]] = {
     "status": ("raiden_platform.cli.status_commands", None,
                "The newest episodes (and why any failed) and a per-task summary."),
     "show": ("raiden_platform.cli.show_command", None,
-             "One episode in full: fields, files, checks, runs and where its data is."),
+             "One episode in full: fields, files, checks, runs, locations."),
     "label": ("raiden_platform.cli.status_commands", None,
               "Set an episode's verdict (success, failure or pending)."),
     "discard": ("raiden_platform.cli.discard_command", None,
-                "Discard a recorded episode: files kept, never processed or released."),
+                "Discard an episode: files kept, never processed or released."),
     "task": ("raiden_platform.cli.catalog_commands", "task_app",
              "Add, list, rename, edit or remove tasks (what is demonstrated)."),
     "teacher": ("raiden_platform.cli.catalog_commands", "teacher_app",
@@ -48,21 +47,21 @@ COMMANDS: dict[str, tuple[str, str | None, str]] = {
     "recover": ("raiden_platform.cli.register_commands", None,
                 "Keep what crashed episodes hold and move them to quarantine."),
     "register": ("raiden_platform.cli.register_commands", None,
-                 "Register episodes saved while the database was away, or upstream ones."),
+                 "Register episodes saved while the DB was away, or upstream ones."),
     "convert": ("raiden_platform.cli.convert_command", None,
                 "Convert and validate raw episodes here, files only (no database)."),
     "process": ("raiden_platform.cli.process_command", None,
-                "Process episodes now (convert, validate, upload), as `raiden serve` would."),
+                "Process episodes now: convert, validate, upload, record states."),
     "serve": ("raiden_platform.cli.serve_command", None,
-              "Serve the processing flows: on each recorded episode, a sweep, reprocess."),
+              "Serve the flows: on each recorded episode, a sweep, reprocess."),
     "demo": ("raiden_platform.cli.demo_command", None,
-             "Record on the simulated rig, process the episodes and show their status."),
+             "Record on the simulated rig, process, show the status."),
     "devices": ("raiden_platform.cli.devices_commands", None,
                 "The rig's arms, cameras and foot pedal, and whether each answers."),
     "teleop": ("raiden_platform.cli.devices_commands", None,
-               "Mirror leaders onto followers for a while, then report timing and tracking."),
+               "Mirror leaders onto followers, then report timing and tracking."),
     "web": ("raiden_platform.cli.web_command", None,
-            "The review console in a browser: verdicts, notes, exclusion, keep-ranges."),
+            "The review console in a browser: verdicts, notes, keep-ranges."),
     "view": ("raiden_platform.cli.view_command", None,
              "Open a processed episode in Rerun."),
     "dataset": ("raiden_platform.cli.dataset_commands", None,
@@ -143,6 +142,8 @@ class RaidenGroup(TyperGroup):
             self._listing = False
 
     def invoke(self, ctx: Context) -> Any:
+        from raiden_platform.cli.output import error_line
+
         try:
             return super().invoke(ctx)
         except RaidenError as exc:
@@ -170,11 +171,15 @@ class RaidenGroup(TyperGroup):
             result = super().main(args, prog_name, complete_var, standalone_mode=False,
                                   windows_expand_args=windows_expand_args, **extra)  # fmt: skip
         except ClickException as exc:
+            from raiden_platform.cli.output import error_line
+
             error_line(one_line(exc))
             if not standalone_mode:
                 raise
             sys.exit(exc.exit_code)
         except typer.Abort:  # Ctrl-C or end of input at a confirmation prompt
+            from raiden_platform.cli.output import error_line
+
             error_line("interrupted: nothing was changed")
             if not standalone_mode:
                 raise
@@ -190,7 +195,9 @@ app = typer.Typer(
     help="Record, convert, validate and upload robot demonstrations.",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
-    rich_markup_mode="rich",
+    # Plain help for the command list: Rich's help renderer (Markdown, syntax highlighting,
+    # tracebacks) costs more than the rest of `raiden --help`. Commands keep Rich help.
+    rich_markup_mode=None,
     context_settings={"help_option_names": ["-h", "--help"]},
     add_completion=False,
 )
@@ -198,6 +205,8 @@ app = typer.Typer(
 
 def _setup_logging(level: str) -> None:
     from rich.logging import RichHandler
+
+    from raiden_platform.cli.output import stderr
 
     handler = RichHandler(console=stderr, show_path=False, rich_tracebacks=False)
     root = logging.getLogger("raiden_platform")

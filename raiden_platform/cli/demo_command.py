@@ -38,10 +38,13 @@ DEMO_TEACHER = "sim-operator"
 
 def demo_command(
     ctx: typer.Context,
-    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 3,
-    duration: Annotated[float, typer.Option("--duration", "-d", min=0.5)] = 4.0,
-    rig: Annotated[Path, typer.Option("--rig", "-r")] = DEFAULT_RIG_FILE,
-) -> None:
+    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1,
+                        help="Episodes to record.")] = 3,
+    duration: Annotated[float, typer.Option("--duration", "-d", min=0.5,
+                        help="Seconds per episode.")] = 4.0,
+    rig: Annotated[Path, typer.Option("--rig", "-r", help="The simulated rig's config file.")
+                   ] = DEFAULT_RIG_FILE,
+) -> None:  # fmt: skip
     """Set up the database, record episodes on the simulated rig, process them (convert,
     align, validate, upload to the object store) and show their status."""
     cli: CliState = ctx.obj

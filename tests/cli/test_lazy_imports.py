@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from raiden_platform.cli.app import COMMANDS, app
@@ -49,6 +50,15 @@ def test_every_listed_command_loads(name: str) -> None:
     result = CliRunner().invoke(app, [name, "--help"])
     assert result.exit_code == 0, result.output
     assert "<bool>" not in result.output
+
+
+def test_every_option_of_the_demo_is_described() -> None:
+    from raiden_platform.cli.demo_command import demo_command
+
+    app_ = typer.Typer()
+    app_.command()(demo_command)
+    for param in typer.main.get_command(app_).params:
+        assert getattr(param, "help", None), param.name
 
 
 def test_the_top_level_help_lists_every_command_on_one_line_each() -> None:
