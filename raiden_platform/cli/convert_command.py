@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -26,9 +27,11 @@ from rich.progress import (
 )
 from rich.text import Text
 
+from raiden_platform import episode_ref
 from raiden_platform.cli.output import info, stderr, stdout, table
 from raiden_platform.cli.state import CliState
 from raiden_platform.episode import (
+    IMPORT_RECORD_FILE,
     MANIFEST_FILE,
     METADATA_FILE,
     PROCESSED_DIR,
@@ -77,19 +80,42 @@ def _tasks(data_dir: Path) -> list[str]:
 
 
 def _from_reference(data_dir: Path, reference: str) -> Path:
-    """`task/index` (e.g. pick_cube/3 or pick_cube/0003) or a raw episode directory."""
+    """A raw episode directory, or an episode as every command names it (`episode_ref`):
+    `task/index`, its UUID or a unique UUID prefix, found in the raw episodes' metadata (no
+    database: convert works on files only)."""
     as_path = Path(reference)
-    if (as_path / METADATA_FILE).is_file():
+    if (as_path / METADATA_FILE).is_file() or (as_path / IMPORT_RECORD_FILE).is_file():
         return as_path.resolve()
-    task, _, index = reference.partition("/")
-    if index.isdigit():
-        path = episode_dir(data_dir, task, int(index))
+    parsed = episode_ref.parse(reference)
+    if isinstance(parsed, episode_ref.TaskIndex):
+        path = episode_dir(data_dir, parsed.task, parsed.index)
         if path.is_dir():
             return path
-    raise UserError(
-        f"no raw episode {reference!r}: give task/index (see `raiden status`) or an episode "
-        f"directory under {data_dir / RAW_DIR}"
-    )
+        raise episode_ref.unknown(reference)
+    found = [d for d, episode_id in _raw_ids(data_dir) if parsed.matches(episode_id)]
+    if not found:
+        raise episode_ref.unknown(reference)
+    if len(found) > 1:
+        raise episode_ref.ambiguous(reference, [f"{d.parent.name}/{d.name}" for d in found[:2]])
+    return found[0]
+
+
+def _raw_ids(data_dir: Path) -> list[tuple[Path, uuid.UUID]]:
+    """Every raw episode directory with its UUID (from metadata.json, or an import record)."""
+    import json
+
+    found = []
+    for task in _tasks(data_dir):
+        for index in existing_indices(data_dir, task):
+            directory = episode_dir(data_dir, task, index)
+            for name in (IMPORT_RECORD_FILE, METADATA_FILE):
+                try:
+                    value = json.loads((directory / name).read_text())["episode_id"]
+                    found.append((directory, uuid.UUID(str(value))))
+                    break
+                except (OSError, ValueError, KeyError, TypeError):
+                    continue
+    return found
 
 
 def select_raw_episodes(
@@ -209,7 +235,10 @@ def convert(
     ctx: typer.Context,
     episodes: Annotated[
         list[str] | None,
-        typer.Argument(help="Episodes as task/index (pick_cube/3) or raw episode directories."),
+        typer.Argument(
+            help=f"Episodes ({episode_ref.HELP.removeprefix('Episode: ')}) or raw "
+            "episode directories."
+        ),
     ] = None,
     task: Annotated[
         str | None, typer.Option("--task", "-t", help="Every episode of a task.")

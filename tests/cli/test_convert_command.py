@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,10 @@ def test_convert_all_reports_checks_and_goes_on_past_a_bad_episode(
     again = runner.invoke(app, ["convert", "pick_cube/0", str(raws[2])], catch_exceptions=False)
     assert again.exit_code == 0, again.output
     assert again.stdout.count("up to date") == 2
+    # The id `raiden status` shows first names the episode here too (no database needed).
+    prefix = json.loads((raws[0] / "metadata.json").read_text())["episode_id"][:8]
+    by_id = runner.invoke(app, ["convert", prefix], catch_exceptions=False)
+    assert by_id.exit_code == 0 and "up to date" in by_id.stdout, by_id.output
 
 
 def test_convert_needs_exactly_one_selection(
@@ -46,4 +51,6 @@ def test_convert_needs_exactly_one_selection(
     result = runner.invoke(app, ["convert", "--task", "pick_cube"], catch_exceptions=False)
     assert result.exit_code == 2 and "no committed raw episodes" in result.stderr
     result = runner.invoke(app, ["convert", "pick_cube/7"], catch_exceptions=False)
-    assert result.exit_code == 2 and "no raw episode 'pick_cube/7'" in result.stderr
+    assert result.exit_code == 2 and "unknown episode 'pick_cube/7'" in result.stderr
+    result = runner.invoke(app, ["convert", "8"], catch_exceptions=False)
+    assert result.exit_code == 2 and "at least 4 hex digits" in result.stderr

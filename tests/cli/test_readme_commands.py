@@ -27,12 +27,14 @@ def _table_commands() -> list[str]:
 
 
 def _resolve(text: str) -> Any:
-    """The (sub)command the words name. Typer vendors its own click: duck-typed."""
+    """The (sub)command the words name. Typer vendors its own click: duck-typed. The top
+    level loads its commands on use (get_command), so it is asked, not its `commands`."""
     command: Any = typer.main.get_command(app)
     for word in text.split()[1:]:
-        if word not in getattr(command, "commands", {}):
+        found = command.get_command(None, word) if hasattr(command, "get_command") else None
+        if found is None:
             break
-        command = command.commands[word]
+        command = found
     return command
 
 
@@ -57,5 +59,7 @@ def test_every_option_the_table_shows_exists(text: str) -> None:
 
 def test_the_import_row_lists_every_option_of_the_import() -> None:
     (row,) = [t for t in COMMANDS if t.startswith("raiden register --import")]
-    assert OPTION.findall(row) == ["--import", "--upstream-db", "--reference-camera", "--teacher"]
+    assert OPTION.findall(row) == [
+        "--import", "--upstream-db", "--reference-camera", "--teacher", "--as-task",
+    ]  # fmt: skip
     assert set(OPTION.findall(row)) == _options(_resolve(row)) - {"--help"}
