@@ -17,6 +17,7 @@ from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
 from raiden_platform.db.states import ProcessingState, RecordingState
 from raiden_platform.errors import EpisodeDataError, EpisodeIndexTakenError
+from raiden_platform.kinematics.calibration import calibration_json
 from raiden_platform.recording import registration
 from raiden_platform.recording.upstream_db import UpstreamDatabase
 from raiden_platform.recording.upstream_import import (
@@ -24,6 +25,7 @@ from raiden_platform.recording.upstream_import import (
     import_episode,
     robot_clock_problem,
 )
+from tests.fixtures.calibration_files import HAND_EYE, LEFT_FROM_RIGHT, SCENE, known_calibration
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.upstream import make_upstream_episode, write_upstream_db
 
@@ -291,3 +293,32 @@ def test_convert_progress_counts_an_imported_episodes_frames(
     assert _expected_frames(tmp_path / "data" / "raw" / "pour_tea" / "0000") == frames
     recorded = json.loads((native / "metadata.json").read_text())["camera_frames"]
     assert _expected_frames(native) == sum(recorded.values())
+
+
+def test_an_imported_episode_uses_upstreams_calibration_file(
+    fixture_episodes: RecordedEpisodes, sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """Upstream copies calibration_results.json into each raw episode (§7.4); its
+    right_base_to_left_base holds left -> right (the trap), and its wrist cameras find their
+    arm by name."""
+    root, data = tmp_path / "upstream", tmp_path / "data"
+    source = make_upstream_episode(fixture_episodes.raw_dirs[0], root, "pour_tea", 0)
+    upstream = calibration_json(known_calibration())
+    stored = np.array(upstream["bimanual_transform"]["right_base_to_left_base"])
+    assert np.allclose(stored, np.linalg.inv(LEFT_FROM_RIGHT))  # as upstream writes it
+    for camera in upstream["cameras"].values():
+        camera.pop("arm", None)  # upstream's own keys only
+    (source / "calibration_results.json").write_text(json.dumps(upstream))
+    (result,) = import_directory(sessions, root, data, "imported", "lab-rig")
+    assert result.outcome == "imported", result.reason
+    out = tmp_path / "out"
+    convert_episode(data / "raw" / "pour_tea" / "0000", out)
+    with np.load(out / "lowdim.npz") as lowdim:
+        assert np.allclose(lowdim["T_left_from_right"], LEFT_FROM_RIGHT)
+        left = lowdim["ee_pose_left"]
+    cameras = {c["name"]: c for c in json.loads((out / "cameras.json").read_text())["cameras"]}
+    assert cameras["left_wrist"]["extrinsics"]["calibrated"]
+    assert cameras["scene"]["extrinsics"]["T_base_from_camera"] == SCENE.tolist()
+    wrist = np.load(out / "extrinsics" / "left_wrist.npy")
+    # At each frame's own time, not the grid's: within a few mm of the grid-time pose.
+    assert np.max(np.abs(wrist[:, :3, 3] - (left @ HAND_EYE)[:, :3, 3])) < 0.01
