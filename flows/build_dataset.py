@@ -1,5 +1,6 @@
 """`build-dataset`: plan the release in SQL, export each episode (a task per episode, tagged
-`dataset-export` for concurrency limits), write the release from the parts, verify it,
+`dataset-export` for concurrency limits, on the pool's workers when deployed: see
+`build_dataset_export`), write the release from the parts, verify it,
 upload it with its manifest last, check every stored object, and only then mark it
 published. A release is visible complete or not at all; a build that crashed is taken up
 again by the next one (same version), reusing every part already exported.
@@ -23,10 +24,16 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from flows import dataset_store as keys
 from flows.artifacts import _create as _artifact  # the house's client-closing writer
+from flows.build_dataset_export import (
+    BUILD_DIR,
+    export_on_workers,
+    export_task,
+    part_dir,
+    processed_dir,
+    spread_over_workers,
+)
 from flows.context import FlowContext, flow_context
-from flows.progress import progress
 from raiden_platform.datasets import WRITER_VERSION
-from raiden_platform.datasets.lerobot_episode import export_episode
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, WrittenRelease, write_release
 from raiden_platform.datasets.options import ExportOptions, parse_options
 from raiden_platform.datasets.parts import EpisodePart, load_part, manifest_sha256
@@ -35,13 +42,10 @@ from raiden_platform.datasets.verify import Report, verify_dataset
 from raiden_platform.datasets.verify_media import check_against_processed
 from raiden_platform.datasets.webdataset import ShardSet, verify_shards, write_shards
 from raiden_platform.db import releases
-from raiden_platform.db.datasets import SelectedEpisode, get_dataset
+from raiden_platform.db.datasets import get_dataset
 from raiden_platform.db.engine import session_scope
 from raiden_platform.errors import DatasetError
 from raiden_platform.settings import load_settings
-
-EXPORT_TAG = "dataset-export"
-BUILD_DIR = "datasets"  # under the data dir: parts/ (a cache) and the releases built here
 
 
 def artifact_key(*parts: str) -> str:
@@ -62,66 +66,6 @@ def plan(
         return releases.plan_release(
             session, name, options.format, options.parameters(), WRITER_VERSION
         )
-
-
-def processed_dir(ctx: FlowContext, episode: SelectedEpisode) -> Path:
-    """The episode's processed files here, fetched from the store when this worker does not
-    have them (no shared filesystem)."""
-    local = ctx.data_dir / episode.processed_path
-    if (local / "manifest.json").is_file():
-        return local
-    scratch = ctx.data_dir / BUILD_DIR / "processed" / str(episode.episode_id)
-    if (scratch / "manifest.json").is_file():
-        return scratch
-    prefix = (
-        f"{ctx.settings.s3_prefix.strip('/')}/{episode.rig}/{episode.task}/"
-        f"{episode.episode_id}/processed".lstrip("/")
-    )
-    if not keys.is_stored(ctx.store, prefix):
-        raise DatasetError(
-            f"{episode.label}: its processed files are neither at {local} nor "
-            f"in the store under {prefix}; reprocess it"
-        )
-    return keys.fetch(ctx.store, prefix, scratch)
-
-
-def part_dir(ctx: FlowContext, export_key: str) -> Path:
-    return ctx.data_dir / BUILD_DIR / "parts" / export_key
-
-
-@task(
-    name="export-episode", task_run_name="export-{label}", tags=[EXPORT_TAG], persist_result=False
-)
-def export_task(
-    ctx: FlowContext,
-    episode: SelectedEpisode,
-    export_key: str,
-    options: ExportOptions,
-    *,
-    label: str,
-) -> dict[str, Any]:
-    """Export one episode unless its part is stored already; the part goes to the store."""
-    prefix = keys.part_prefix(ctx.settings.s3_prefix, export_key)
-    target = part_dir(ctx, export_key)
-    sink = progress()
-    if keys.is_stored(ctx.store, prefix):
-        sink.episode_finished(label, "reused", "exported before")
-        return {"label": label, "encoded": False}
-    part = load_part(target)
-    encoded = part is None
-    if part is None:
-        source = load_processed(processed_dir(ctx, episode))
-        sink.episode_started(label, {"frames": 0})
-        part = export_episode(
-            source,
-            target,
-            options,
-            export_key,
-            progress=lambda done, total: sink.bytes_sent(label, done, total),
-        )
-    keys.upload(ctx.store, part.path, prefix)
-    sink.episode_finished(label, "encoded" if encoded else "uploaded", "")
-    return {"label": label, "encoded": encoded}
 
 
 def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
@@ -166,8 +110,14 @@ def verify(
     ctx: FlowContext, built: releases.ReleasePlan, target: Path, *, name: str, version: int
 ) -> Report:
     sources = {str(e.episode_id): e for e in built.episodes}
-    report = verify_dataset(target)
-    check_against_processed(report, target, lambda i: processed_dir(ctx, sources[i]))
+    # Incremental: the frames of exports a published release holds passed these checks
+    # already; they are counted by packet, and only the new ones are decoded and compared.
+    with session_scope(ctx.sessions) as session:
+        deep = releases.positions_to_check(session, built.export_keys)
+    report = verify_dataset(target, deep=set(deep))
+    check_against_processed(
+        report, target, lambda i: processed_dir(ctx, sources[i]), deep=set(deep)
+    )
     rows = [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks]
     _artifact(
         "table",
@@ -204,6 +154,7 @@ def shards(
         target,
         options,
         {"dataset": name, "version": version, "content_key": built.content_key},
+        [e.keep_ranges for e in built.episodes],
     )
     problems = verify_shards(target)
     rows = [
@@ -296,11 +247,14 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
         try:
             if options.format == "webdataset":
                 return _build_shards(ctx, built, options, target, name)
-            futures = [
-                export_task.submit(ctx, e, k, options, label=e.label)
-                for e, k in zip(built.episodes, built.export_keys, strict=True)
-            ]
-            exported = [f.result() for f in futures]
+            if spread_over_workers():
+                exported = export_on_workers(ctx, built.episodes, built.export_keys, options)
+            else:
+                futures = [
+                    export_task.submit(ctx, e, k, options, label=e.label)
+                    for e, k in zip(built.episodes, built.export_keys, strict=True)
+                ]
+                exported = [f.result() for f in futures]
             written = aggregate(ctx, built, options, target, name=name, version=built.version)
             report = verify(ctx, built, target, name=name, version=built.version)
             if not report.passed:

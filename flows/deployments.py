@@ -9,7 +9,9 @@ the settings, not a checkout at the same path as whoever deployed them.
   after it is recorded;
 - `sweep/sweep`: every `sweep_interval_s`, the safety net for anything the events missed;
 - `reprocess/reprocess`: on demand (UI, `prefect deployment run`), with task and since;
-- `build-dataset/build-dataset`: on demand, with a dataset name (`raiden dataset build`).
+- `build-dataset/build-dataset`: on demand, with a dataset name (`raiden dataset build`);
+- `export-episode/export-episode`: started by build-dataset, one run per episode to encode,
+  so a release's episodes are exported on whichever workers take them.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from prefect.events import DeploymentEventTrigger, DeploymentTriggerTypes, Trigg
 from prefect.types.entrypoint import EntrypointType
 
 from flows.build_dataset import build_dataset
+from flows.build_dataset_export import export_episode_flow
 from flows.context import worker_host
 from flows.conversion_tasks import gpu_limit_name
 from flows.limits import EPISODE_LIMIT, SWEEP_LIMIT, ensure_gpu_limit, ensure_limit
@@ -40,10 +43,12 @@ ENTRYPOINTS = {
     "sweep": "flows.sweep.sweep",
     "reprocess": "flows.sweep.reprocess",
     "build-dataset": "flows.build_dataset.build_dataset",
+    "export-episode": "flows.build_dataset_export.export_episode_flow",
 }
 FLOWS: dict[str, Flow[Any, Any]] = {"process-episode": process_episode, "sweep": sweep,
                                     "reprocess": reprocess,
-                                    "build-dataset": build_dataset}  # fmt: skip
+                                    "build-dataset": build_dataset,
+                                    "export-episode": export_episode_flow}  # fmt: skip
 
 
 T = TypeVar("T")
@@ -73,6 +78,7 @@ def build_deployments(settings: Settings) -> list[RunnerDeployment]:
                             parameters={"limit": settings.sweep_limit}, tags=TAGS),
         reprocess.to_deployment(name="reprocess", tags=TAGS),
         build_dataset.to_deployment(name="build-dataset", tags=TAGS),
+        export_episode_flow.to_deployment(name="export-episode", tags=TAGS),
     )]  # fmt: skip
 
 
@@ -104,7 +110,8 @@ def deploy_to_pool(settings: Settings, pool: str) -> list[str]:
     }
     schedules = {"sweep": timedelta(seconds=settings.sweep_interval_s)}
     deployment_names = {"process-episode": "on-recorded", "sweep": "sweep",
-                        "reprocess": "reprocess", "build-dataset": "build-dataset"}  # fmt: skip
+                        "reprocess": "reprocess", "build-dataset": "build-dataset",
+                        "export-episode": "export-episode"}  # fmt: skip
     for flow_name, flow in FLOWS.items():
         flow.deploy(
             name=deployment_names[flow_name], work_pool_name=pool, tags=TAGS,

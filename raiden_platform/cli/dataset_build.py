@@ -12,8 +12,11 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from raiden_platform.cli.output import info, stdout, table
+from sqlalchemy.exc import SQLAlchemyError
+
+from raiden_platform.cli.output import info, stdout
 from raiden_platform.cli.state import CliState
 from raiden_platform.datasets import WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions, parse_options
@@ -22,6 +25,9 @@ from raiden_platform.db.datasets import get_dataset
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode
 from raiden_platform.errors import DatasetError, RaidenError, UserError
+
+if TYPE_CHECKING:
+    from raiden_platform.datasets.verify import Check
 
 
 def _options(cli: CliState, name: str, fmt: str | None) -> ExportOptions:
@@ -135,6 +141,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
                         part_dir,
                         options,
                         key,
+                        keep_ranges=episode.keep_ranges,
                         progress=lambda d, t: bars.update(task, completed=d, total=t),
                     )
                 bars.advance(overall)
@@ -153,8 +160,10 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
             list(sources),
         )
         written = write_release(parts, target, release_info)  # type: ignore[arg-type]
-        report = verify_dataset(target)
-        check_against_processed(report, target, sources.get)
+        with session_scope(cli.sessions()) as session:
+            deep = set(releases.positions_to_check(session, plan.export_keys))
+        report = verify_dataset(target, deep=deep)
+        check_against_processed(report, target, sources.get, deep=deep)
         if not report.passed:
             failed = report.failed()[0]
             raise DatasetError(
@@ -186,6 +195,7 @@ def _build_shards_local(
             target,
             options,
             {"dataset": plan.dataset, "version": plan.version, "content_key": plan.content_key},
+            [e.keep_ranges for e in plan.episodes],
         )
         problems = verify_shards(target)
         if problems:
@@ -209,6 +219,24 @@ def _local_copy(cli: CliState, where: str, scratch: Path) -> Path:
     return dataset_store.fetch(store, prefix.rstrip("/"), scratch / "release")
 
 
+def _deep(cli: CliState, root: Path) -> set[int] | None:
+    """An incremental verify of our release: the positions whose exports no other published
+    release holds (None, every episode, when this is not our release or there is no
+    database)."""
+    raiden = root / "meta" / "raiden.json"
+    if not raiden.is_file():
+        return None
+    meta = json.loads(raiden.read_text())
+    keys = [str(e.get("export_key", "")) for e in meta.get("episodes", [])]
+    try:
+        with session_scope(cli.sessions()) as session:
+            return set(releases.positions_to_check(
+                session, keys, except_content_key=str(meta.get("content_key")))
+            )  # fmt: skip
+    except (UserError, SQLAlchemyError):
+        return None
+
+
 def _processed_dirs(cli: CliState, root: Path) -> dict[str, Path] | None:
     raiden = root / "meta" / "raiden.json"
     if not raiden.is_file():
@@ -228,7 +256,22 @@ def _processed_dirs(cli: CliState, root: Path) -> dict[str, Path] | None:
     return found
 
 
-def verify(cli: CliState, where: str, min_psnr: float) -> bool:
+def _checks_table(checks: list[Check]) -> Any:
+    """The verifier's checks: names whole, the details wrapped to the terminal."""
+    from rich.table import Table
+
+    out = Table(header_style="bold")
+    out.add_column("check", no_wrap=True)
+    out.add_column("result", no_wrap=True)
+    out.add_column("detail", overflow="fold")
+    for check in checks:
+        out.add_row(check.name, "ok" if check.passed else "FAILED", check.detail)
+    return out
+
+
+def verify(cli: CliState, where: str, min_psnr: float, *, full: bool = False) -> bool:
+    """Verify a release directory or URI: of our releases, only the episodes no other
+    published release holds are decoded and compared (`full`: every one)."""
     from raiden_platform.datasets.verify import verify_dataset
     from raiden_platform.datasets.verify_media import check_against_processed
 
@@ -236,17 +279,13 @@ def verify(cli: CliState, where: str, min_psnr: float) -> bool:
         root = _local_copy(cli, where, Path(scratch))
         if not root.is_dir():
             raise UserError(f"{where}: no such directory")
-        report = verify_dataset(root)
+        deep = None if full else _deep(cli, root)
+        report = verify_dataset(root, deep=deep)
         processed = _processed_dirs(cli, root)
         if processed:
-            check_against_processed(report, root, processed.get, min_psnr_db=min_psnr)
-    stdout.print(
-        table(
-            None,
-            ["check", "result", "detail"],
-            [[c.name, "ok" if c.passed else "FAILED", c.detail] for c in report.checks],
-        )
-    )
+            check_against_processed(report, root, processed.get, min_psnr_db=min_psnr,
+                                    deep=deep)  # fmt: skip
+    stdout.print(_checks_table(report.checks))
     if processed is None:
         info(
             "not one of our releases (or no database here): decoded frames were not "

@@ -306,13 +306,20 @@ def verify_command(
         ),
     ],
     min_psnr: Annotated[float, typer.Option(help="RGB PSNR floor (dB), our releases.")] = 28.0,
+    full: Annotated[
+        bool,
+        typer.Option(
+            "--full", help="Decode every episode, also those another published release holds."
+        ),
+    ] = False,
 ) -> None:
     """Check a LeRobot v3.0 dataset without lerobot or torch (see docs/datasets.md for the
-    list); for our own releases, also decoded depth and RGB against the processed episodes.
-    Exit 1 if any check fails."""
+    list); for our own releases, also decoded depth and RGB against the processed episodes,
+    of the episodes no other published release holds unless --full. Exit 1 if any check
+    fails."""
     from raiden_platform.cli import dataset_build
 
-    if not dataset_build.verify(ctx.obj, where, min_psnr):
+    if not dataset_build.verify(ctx.obj, where, min_psnr, full=full):
         raise typer.Exit(1)
 
 

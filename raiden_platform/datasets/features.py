@@ -1,8 +1,8 @@
 """The features of an export (LeRobot's `info.json` "features"), from a processed episode.
 
 Adding a feature: a lowdim.npz array becomes a column by one `LowdimFeature` in
-`LOWDIM_FEATURES` (for example the end-effector poses once kinematics writes them); it is
-exported when the episode has that array, and its stats are computed like every column's.
+`LOWDIM_FEATURES` (the end-effector poses kinematics writes are two); it is exported when the
+episode has that array, and its stats are computed like every column's.
 """
 
 from __future__ import annotations
@@ -43,7 +43,15 @@ class LowdimFeature:
     names: tuple[str, ...] = ()  # one per column; default `<array>_<i>`
 
 
-LOWDIM_FEATURES: tuple[LowdimFeature, ...] = ()
+#: The end-effector poses kinematics writes (upstream's 26-D layout: per follower the grasp
+#: site's position, its rotation matrix row-major and the gripper), measured and commanded.
+EE_POSE = "observation.ee_pose"
+EE_POSE_ACTION = "action.ee_pose"
+POSE_FIELDS = ("x", "y", "z", *(f"r{i}{j}" for i in range(3) for j in range(3)), "gripper")
+LOWDIM_FEATURES: tuple[LowdimFeature, ...] = (
+    LowdimFeature(EE_POSE, "actual_poses"),
+    LowdimFeature(EE_POSE_ACTION, "action"),
+)
 
 
 def image_key(camera: str) -> str:
@@ -54,13 +62,24 @@ def depth_key(camera: str) -> str:
     return IMAGE_PREFIX + camera + DEPTH_SUFFIX
 
 
+def _pose_names(episode: ProcessedEpisode) -> tuple[str, ...]:
+    """`<follower>.x` ... `<follower>.gripper`, 13 per follower in the joints' order."""
+    followers = dict.fromkeys(name.rpartition(".")[0] for name in episode.joint_names)
+    return tuple(f"{follower}.{field}" for follower in followers for field in POSE_FIELDS)
+
+
 def lowdim_features(episode: ProcessedEpisode) -> list[LowdimFeature]:
     names = tuple(episode.joint_names)
     found = [
         LowdimFeature(STATE, layout.JOINTS_KEY, names),
         LowdimFeature(ACTION, layout.JOINTS_CMD_KEY, names),
     ]
-    found += [f for f in LOWDIM_FEATURES if f.array in episode.lowdim]
+    poses = _pose_names(episode)
+    for feature in LOWDIM_FEATURES:
+        array = episode.lowdim.get(feature.array)
+        # Per-frame arrays only (one row per grid frame), not per-episode constants.
+        if array is not None and array.ndim >= 1 and len(array) == episode.frames:
+            found.append(LowdimFeature(feature.key, feature.array, feature.names or poses))
     return found
 
 

@@ -1,12 +1,15 @@
 """Export one processed episode as a part (`parts`): rows on the LeRobot time axis (the gap
 rule of `timeline`), one video per camera (RGB) and per depth camera, and the episode's
-stats. The part appears whole (staged, then renamed) or not at all."""
+stats; only the frames review keeps (`keep_ranges`), when it set any. The part appears whole
+(staged, then renamed) or not at all."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -29,12 +32,14 @@ from raiden_platform.datasets.parts import (
     write_manifest,
 )
 from raiden_platform.datasets.processed import ProcessedEpisode
-from raiden_platform.datasets.timeline import Timeline, build_timeline
+from raiden_platform.datasets.timeline import Timeline, build_kept_timeline
 from raiden_platform.datasets.video import StreamSettings, StreamWriter, depth_codes, probe
 from raiden_platform.errors import DatasetError
 
 #: Called with (frames encoded so far, frames to encode) across the episode's videos.
 FrameProgress = Callable[[int, int], None]
+#: PNGs decoded ahead of each encoder (a few frames: enough to ride out a slow decode).
+PREFETCH = 4
 
 
 def episode_fps(episode: ProcessedEpisode) -> int:
@@ -123,22 +128,21 @@ class _VideoJob:
         samples = []
         image: npt.NDArray[Any] | None = None
         current = -1
-        # PNGs are decoded one frame ahead on another thread (OpenCV releases the GIL), so
-        # decoding overlaps the encoder instead of stalling it.
+        # PNGs are decoded PREFETCH frames ahead on another thread (OpenCV releases the GIL),
+        # so decoding overlaps the encoder and a slow decode does not stall it.
         reader = ThreadPoolExecutor(1, thread_name_prefix=f"read-{self.key}")
         slots = self.rows.tolist()  # non-decreasing: each slot's rows are consecutive
-        distinct = list(dict.fromkeys(slots))
-        ahead = reader.submit(self._read, distinct[0]) if distinct else None
-        upcoming = 1
+        distinct = iter(dict.fromkeys(slots))
+        ahead: deque[Future[npt.NDArray[Any]]] = deque(
+            reader.submit(self._read, slot) for slot in islice(distinct, PREFETCH)
+        )
         try:
             for row, slot in enumerate(slots):
                 if slot != current:
-                    assert ahead is not None
-                    image, current = ahead.result(), slot
-                    ahead = None
-                    if upcoming < len(distinct):
-                        ahead = reader.submit(self._read, distinct[upcoming])
-                        upcoming += 1
+                    image, current = ahead.popleft().result(), slot
+                    upcoming = next(distinct, None)
+                    if upcoming is not None:
+                        ahead.append(reader.submit(self._read, upcoming))
                 assert image is not None
                 if self.is_depth:
                     writer.add_codes(depth_codes(image, self.depth_max_m))
@@ -175,14 +179,23 @@ def export_episode(
     options: ExportOptions,
     export_key: str,
     *,
+    keep_ranges: Sequence[tuple[int, int]] | None = None,
     progress: FrameProgress | None = None,
 ) -> EpisodePart:
-    """Write the episode's part at `part_dir` (a no-op when a complete one is there)."""
+    """Write the episode's part at `part_dir` (a no-op when a complete one is there), of the
+    frames in `keep_ranges` (`[start, stop)` frame numbers; None: every frame)."""
     existing = load_part(part_dir)
     if existing is not None and existing.export_key == export_key:
         return existing
     fps = episode_fps(episode)
-    timeline = build_timeline(np.asarray(episode.lowdim[layout.GRID_KEY], np.int64), fps)
+    grid = np.asarray(episode.lowdim[layout.GRID_KEY], np.int64)
+    timeline = build_kept_timeline(grid, fps, keep_ranges)
+    if timeline.length == 0:
+        raise DatasetError(
+            f"{episode.path}: the keep-ranges {list(keep_ranges or [])} keep no frame of its "
+            f"{episode.frames}; review the episode again"
+        )
+    kept = len(np.unique(timeline.source)) if keep_ranges is not None else episode.frames
     rows_of = {
         c.name: _camera_rows(episode.capture_ns[c.name], timeline.source) for c in episode.cameras
     }
@@ -196,7 +209,6 @@ def export_episode(
             progress(done[0], total)
 
     with staged(part_dir) as staging:
-        pq.write_table(table, staging / DATA_FILE, compression="snappy")
         jobs = [
             _VideoJob(episode, key, camera, is_depth, rows_of[camera], options)
             for key, camera, is_depth in streams
@@ -206,8 +218,10 @@ def export_episode(
                 job.key: pool.submit(job.run, staging / VIDEOS_DIR / f"{job.key}.mp4", fps, tick)
                 for job in jobs
             }
+            # The rows and their stats while the encoders run, not before or after them.
+            pq.write_table(table, staging / DATA_FILE, compression="snappy")
+            feature_stats = {key: stats.column_stats(array) for key, array in values.items()}
             videos = {key: future.result() for key, future in futures.items()}
-        feature_stats = {key: stats.column_stats(array) for key, array in values.items()}
         feature_stats.update({key: video.pop("stats") for key, video in videos.items()})
         declared = features.episode_features(episode, options)
         for key, video in videos.items():
@@ -219,7 +233,8 @@ def export_episode(
             "task": episode.instruction,
             "fps": fps,
             "length": timeline.length,
-            "source_frames": episode.frames,
+            "source_frames": kept,
+            "keep_ranges": [list(r) for r in keep_ranges] if keep_ranges is not None else None,
             "filled_rows": int(values[features.FILLED].sum()),
             "max_time_error_ns": timeline.max_error_ns,
             "conversion_key": episode.metadata.get("conversion_key"),

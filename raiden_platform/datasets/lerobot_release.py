@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 
 from raiden_platform.datasets import WRITER_VERSION, stats
 from raiden_platform.datasets import lerobot_layout as lay
-from raiden_platform.datasets.features import RELEASE_COLUMNS
+from raiden_platform.datasets.features import LOWDIM_FEATURES, RELEASE_COLUMNS
 from raiden_platform.datasets.parts import (
     DATA_FILE,
     EpisodePart,
@@ -29,6 +29,7 @@ from raiden_platform.datasets.video import concatenate
 from raiden_platform.errors import DatasetError
 
 MB = 1024 * 1024
+LOWDIM_OPTIONAL = tuple(f.key for f in LOWDIM_FEATURES)
 _ENCODER_INFO = {
     "video.g",
     "video.crf",
@@ -73,9 +74,21 @@ def _same_features(parts: list[EpisodePart]) -> dict[str, Any]:
             for key, value in features.items()
         }
 
-    first = parts[0].features
+    # A feature some episodes lack (poses of episodes converted before kinematics) is left
+    # out of the release: LeRobot needs every row to have every feature.
+    optional = set(LOWDIM_OPTIONAL)
+    common = {
+        key: value
+        for key, value in parts[0].features.items()
+        if key not in optional or all(key in part.features for part in parts)
+    }
+
+    def kept(features: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in features.items() if k in common or k not in optional}
+
+    first = kept(parts[0].features)
     for part in parts[1:]:
-        if shape(part.features) != shape(first):
+        if shape(kept(part.features)) != shape(first):
             raise DatasetError(
                 f"episode {part.meta['episode_id']} has other features than episode "
                 f"{parts[0].meta['episode_id']} (cameras, sizes or joints differ): a release "
@@ -224,6 +237,7 @@ def write_release(
         per_episode = []
         for position, part in enumerate(parts):
             episode_stats = {**stats.from_json(part.stats), **extra[position]}
+            episode_stats = {k: v for k, v in episode_stats.items() if k in features}
             per_episode.append(episode_stats)
             for feature, values in stats.to_json(episode_stats).items():
                 for name, value in values.items():
@@ -262,6 +276,7 @@ def write_release(
                     "conversion_key": p.meta["conversion_key"],
                     "export_key": p.export_key,
                     "source_frames": p.meta["source_frames"],
+                    "keep_ranges": p.meta.get("keep_ranges"),
                     "filled_rows": p.meta["filled_rows"],
                     "max_time_error_ns": p.meta["max_time_error_ns"],
                     "depth_max_m": p.meta["depth_max_m"],

@@ -15,6 +15,7 @@ the real capture time of every camera's frame is exported beside it
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,3 +50,28 @@ def build_timeline(grid_ns: Int64Array, fps: int) -> Timeline:
     filled[rows] = False
     errors = np.abs(offsets - rows * period)
     return Timeline(source.astype(np.int64), filled, round(float(errors.max())))
+
+
+def build_kept_timeline(
+    grid_ns: Int64Array, fps: int, keep_ranges: Sequence[tuple[int, int]] | None
+) -> Timeline:
+    """The timeline of the frames review keeps: each keep-range `[start, stop)` on its own
+    time axis (the gap rule inside it), the ranges' rows one after the other, so a cut adds
+    no filled rows; `source` holds frame numbers of the whole episode. Where one range ends
+    and the next begins, frame_index runs on while the capture times jump: the cut is visible
+    in `observation.capture_time_ns.<camera>`. None keeps every frame."""
+    if keep_ranges is None:
+        return build_timeline(grid_ns, fps)
+    pieces = [
+        (start, build_timeline(grid_ns[start : min(stop, len(grid_ns))], fps))
+        for start, stop in keep_ranges
+        if start < len(grid_ns)
+    ]
+    pieces = [(start, t) for start, t in pieces if t.length]
+    if not pieces:
+        return build_timeline(grid_ns[:0], fps)
+    return Timeline(
+        np.concatenate([t.source + start for start, t in pieces]).astype(np.int64),
+        np.concatenate([t.filled for _, t in pieces]),
+        max(t.max_error_ns for _, t in pieces),
+    )

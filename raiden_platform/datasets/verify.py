@@ -12,13 +12,20 @@ PyAV only, no lerobot and no torch.
 - stats.json has every numeric feature with min, max, mean, std, count and the quantiles, in
   the shapes LeRobot uses;
 - for our own releases (meta/raiden.json), `verify_media.check_against_processed` compares
-  decoded depth with the processed PNGs and RGB by PSNR.
+  decoded depth with the processed PNGs and RGB by PSNR, and `manifest` checks every file's
+  size and SHA-256 against manifest.json.
+
+Incremental (`deep=` the positions to check in depth, the rest trusted because their
+export passed these checks in a published release): every check above still runs on every
+episode except that the frames of the trusted episodes are counted by demuxing their packets
+instead of decoding them, and only the given episodes are compared with the PNGs. Appending
+one episode to a long release then decodes one episode, not the release.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,9 +34,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from raiden_platform.atomic_files import sha256_file
 from raiden_platform.datasets import lerobot_layout as lay
 from raiden_platform.datasets.stats import STAT_KEYS
-from raiden_platform.datasets.video import decoded_pts, probe
+from raiden_platform.datasets.video import decoded_pts, decoded_pts_between, packet_pts, probe
 from raiden_platform.errors import DatasetError
 
 TOLERANCE_S = lay.TIMESTAMP_TOLERANCE_S
@@ -189,8 +197,14 @@ def _check_rows(
 
 
 def _check_videos(
-    report: Report, root: Path, info: dict[str, Any], episodes: list[dict[str, Any]]
+    report: Report,
+    root: Path,
+    info: dict[str, Any],
+    episodes: list[dict[str, Any]],
+    deep: Collection[int] | None = None,
 ) -> None:
+    """Frame counts and spacing per episode and key; `deep`: the episodes whose frames are
+    decoded (the others' are counted by packet), None: every frame of every file decoded."""
     video_keys = [k for k, v in info["features"].items() if v.get("dtype") == "video"]
     if not video_keys:
         return
@@ -198,7 +212,7 @@ def _check_videos(
     template = str(info.get("video_path") or lay.VIDEO_PATH)
     problems: list[str] = []
     formats: list[str] = []
-    decoded = 0
+    decoded = counted = 0
     for key in video_keys:
         declared = info["features"][key].get("info") or {}
         cache: dict[str, list[float]] = {}
@@ -223,12 +237,17 @@ def _check_videos(
                         formats.append(
                             f"{relative}: {name} is {actual}, info says {declared[name]}"
                         )
-                cache[relative] = decoded_pts(path)[0]
+                cache[relative] = decoded_pts(path)[0] if deep is None else packet_pts(path)
             times = np.array(cache[relative])
             begin = float(episode[f"videos/{key}/from_timestamp"])
             end = float(episode[f"videos/{key}/to_timestamp"])
+            if deep is not None and position in deep and len(times):
+                times = np.array(decoded_pts_between(root / relative, begin, end, TOLERANCE_S))
             inside = times[(times >= begin - TOLERANCE_S) & (times < end - TOLERANCE_S)]
-            decoded += len(inside)
+            if deep is None or position in deep:
+                decoded += len(inside)
+            else:
+                counted += len(inside)
             length = int(episode["length"])
             if len(inside) != length:
                 problems.append(
@@ -244,7 +263,10 @@ def _check_videos(
                     f"{key} episode {position}: first frame at {inside[0]:.4f}, "
                     f"from_timestamp {begin:.4f}"
                 )
-    report.add("video_frames", problems, f"{decoded} frames decoded in {len(video_keys)} keys")
+    by_packet = f", {counted} counted by packet (episodes verified before)" if counted else ""
+    report.add(
+        "video_frames", problems, f"{decoded} frames decoded{by_packet} in {len(video_keys)} keys"
+    )
     report.add("video_format", formats, "codec and pixel format as declared")
 
 
@@ -280,13 +302,36 @@ def _check_stats(report: Report, root: Path, info: dict[str, Any]) -> None:
     report.add("stats", problems, f"{len(data)} features with {len(STAT_KEYS)} stats each")
 
 
-def verify_dataset(root: Path, *, decode: bool = True) -> Report:
+def _check_manifest(report: Report, root: Path) -> None:
+    """Our releases: every file manifest.json lists has its size and SHA-256, none is extra."""
+    path = root / "manifest.json"
+    if not path.is_file():
+        return
+    listed = {f["path"]: f for f in json.loads(path.read_text()).get("files", [])}
+    problems = []
+    for relative, entry in listed.items():
+        file = root / relative
+        if not file.is_file():
+            problems.append(f"{relative} is missing")
+        elif file.stat().st_size != int(entry["bytes"]) or sha256_file(file) != entry["sha256"]:
+            problems.append(f"{relative} differs from manifest.json")
+    present = {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()}
+    problems += [f"{extra} is not in manifest.json" for extra in sorted(
+        present - set(listed) - {"manifest.json"})]  # fmt: skip
+    report.add("manifest", problems, f"{len(listed)} files as manifest.json lists them")
+
+
+def verify_dataset(
+    root: Path, *, decode: bool = True, deep: Collection[int] | None = None
+) -> Report:
     """Run every structural check on the dataset at `root` (a DatasetError if it is not a
-    LeRobot dataset at all)."""
+    LeRobot dataset at all). `deep`: check only these positions' frames by decoding
+    (incremental, see the module doc); None decodes everything."""
     report = Report(root)
     info = _read_info(root)
     episodes = _episodes_table(root).sort_by("episode_index").to_pylist()
     report.episodes, report.frames = len(episodes), int(info.get("total_frames") or 0)
+    _check_manifest(report, root)
     _check_info(report, info, episodes)
     _check_ranges(report, episodes)
     try:
@@ -304,7 +349,7 @@ def verify_dataset(root: Path, *, decode: bool = True) -> Report:
     if "features" in info and isinstance(info.get("fps"), int):
         _check_rows(report, root, info, episodes, set(tasks))
         if decode:
-            _check_videos(report, root, info, episodes)
+            _check_videos(report, root, info, episodes, deep)
         _check_stats(report, root, info)
     return report
 

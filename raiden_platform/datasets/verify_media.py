@@ -10,7 +10,7 @@ stats sample: about n^0.75, at least 100 or all)."""
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -63,8 +63,10 @@ def check_against_processed(
     processed_dir: Callable[[str], Path | None],
     *,
     min_psnr_db: float = DEFAULT_MIN_PSNR_DB,
+    deep: Collection[int] | None = None,
 ) -> None:
-    """Add the `depth_round_trip` and `rgb_psnr` checks (our releases only)."""
+    """Add the `depth_round_trip` and `rgb_psnr` checks (our releases only), on the episodes
+    at the positions `deep` (None: every episode)."""
     raiden = json.loads((root / lay.RAIDEN_PATH).read_text())
     info = json.loads((root / lay.INFO_PATH).read_text())
     fps = int(info["fps"])
@@ -74,7 +76,11 @@ def check_against_processed(
     rgb_problems: list[str] = []
     worst_psnr, pixels, clipped = float("inf"), 0, 0
     tables: dict[str, Any] = {}
-    for meta, episode in zip(raiden["episodes"], episodes, strict=True):
+    compared = 0
+    for position, (meta, episode) in enumerate(zip(raiden["episodes"], episodes, strict=True)):
+        if deep is not None and position not in deep:
+            continue
+        compared += 1
         source = processed_dir(str(meta["episode_id"]))
         if source is None:
             depth_problems.append(f"episode {meta['episode_id']}: processed files not found")
@@ -140,14 +146,17 @@ def check_against_processed(
                             f"{key} episode {episode['episode_index']} row "
                             f"{row}: PSNR {value:.1f} dB < {min_psnr_db} dB"
                         )
+    of = f" ({compared} of {len(episodes)} episodes: the rest passed before)" if deep else ""
+    if deep is not None and not deep:
+        of = " (no episode to compare: every one passed before)"
     report.add(
         "depth_round_trip",
         depth_problems,
         f"{pixels} depth pixels exact within the quantum, 0 kept as 0, "
-        f"{clipped} beyond the declared range clipped",
+        f"{clipped} beyond the declared range clipped{of}",
     )
     report.add(
         "rgb_psnr",
         rgb_problems,
-        f"every compared frame >= {min_psnr_db} dB (lowest {worst_psnr:.1f} dB)",
+        f"every compared frame >= {min_psnr_db} dB (lowest {worst_psnr:.1f} dB){of}",
     )

@@ -241,3 +241,36 @@ def decoded_pts(path: Path) -> tuple[list[float], Fraction]:
         stream.thread_type = "AUTO"  # frame and slice threads: decoding is most of the check
         base = Fraction(stream.time_base or 1)
         return [float(f.pts * base) for f in container.decode(stream) if f.pts is not None], base
+
+
+def packet_pts(path: Path) -> list[float]:
+    """The presentation time (seconds) of every packet of the file's video stream, sorted,
+    read by demuxing alone (no decoding: cheap even for a large file). Each packet of our
+    streams is one shown frame, so this counts frames as decoding does."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        base = Fraction(stream.time_base or 1)
+        times = [
+            float(p.pts * base) for p in container.demux(stream) if p.pts is not None and p.size
+        ]
+    return sorted(times)
+
+
+def decoded_pts_between(path: Path, begin: float, end: float, tolerance: float) -> list[float]:
+    """The presentation times of the frames decoded in [begin, end) (within `tolerance`),
+    decoding from the key frame at or before `begin` up to `end`, not the whole file."""
+    out: list[float] = []
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        base = Fraction(stream.time_base or 1)
+        container.seek(max(0, int(begin / base) - 1), stream=stream, backward=True)
+        for frame in container.decode(stream):
+            if frame.pts is None:
+                continue
+            at = float(frame.pts * base)
+            if at >= end - tolerance:
+                break
+            if at >= begin - tolerance:
+                out.append(at)
+    return out

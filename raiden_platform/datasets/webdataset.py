@@ -4,7 +4,9 @@ reproducible: the same episodes and options give byte-identical tars.
 A sample is one anchor frame of one episode with a window of T = past + 1 + future lowdim
 steps, `stride` frames apart, indices clamped to the episode (copy padding); a sample is
 dropped when it would need more padding than `max_padding_left`/`max_padding_right` steps.
-Samples are shuffled with `seed` (no uuid4, no unseeded shuffle) and written
+With keep-ranges from review, each range is windowed on its own (anchors and clamping
+inside it), so no window spans a cut. Samples are shuffled with `seed` (no uuid4, no unseeded
+shuffle) and written
 `samples_per_shard` to a plain tar (`shard-000000.tar`, ...), as the `webdataset` package
 reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
 
@@ -26,6 +28,7 @@ import io
 import json
 import random
 import tarfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,6 +51,8 @@ SHARD = "shard-{index:06d}.tar"
 class Sample:
     episode: int  # position in the episode list
     anchor: int
+    start: int = 0  # the frames [start, stop) the window stays inside (a keep-range)
+    stop: int | None = None  # None: the episode's end
 
 
 @dataclass(frozen=True)
@@ -68,17 +73,40 @@ def window(
     return np.clip(steps, 0, length - 1), left, right
 
 
-def plan_samples(lengths: list[int], options: ExportOptions) -> list[Sample]:
-    samples = [
-        Sample(e, a)
-        for e, n in enumerate(lengths)
-        for a in range(n)
-        if (lambda w: w[1] <= options.max_padding_left and w[2] <= options.max_padding_right)(
-            window(a, n, options)
-        )
-    ]
+def _fits(anchor: int, length: int, options: ExportOptions) -> bool:
+    _, left, right = window(anchor, length, options)
+    return left <= options.max_padding_left and right <= options.max_padding_right
+
+
+def plan_samples(
+    lengths: list[int],
+    options: ExportOptions,
+    keep: Sequence[Sequence[tuple[int, int]] | None] | None = None,
+) -> list[Sample]:
+    """Every anchor whose window fits the padding limits, shuffled with the seed; `keep`
+    (per episode, its keep-ranges or None) restricts anchors and windows to those ranges."""
+    samples = []
+    for e, n in enumerate(lengths):
+        ranges = keep[e] if keep is not None else None
+        if ranges is None:
+            samples += [Sample(e, a) for a in range(n) if _fits(a, n, options)]
+            continue
+        for start, stop in ranges:
+            stop = min(stop, n)
+            samples += [
+                Sample(e, a, start, stop)
+                for a in range(start, stop)
+                if _fits(a - start, stop - start, options)
+            ]
     random.Random(options.seed).shuffle(samples)
     return samples
+
+
+def sample_steps(sample: Sample, frames: int, options: ExportOptions) -> tuple[Any, int, int]:
+    """(frame numbers, left padding, right padding) of a sample's window in its episode."""
+    stop = frames if sample.stop is None else sample.stop
+    steps, left, right = window(sample.anchor - sample.start, stop - sample.start, options)
+    return steps + sample.start, left, right
 
 
 def _member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
@@ -98,7 +126,8 @@ def _jpeg(path: Path, quality: int) -> bytes:
 
 def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -> dict[str, bytes]:
     n = episode.frames
-    steps, left, right = window(sample.anchor, n, options)
+    steps, left, right = sample_steps(sample, n, options)
+    last = (n if sample.stop is None else sample.stop) - 1
     key = f"{episode.episode_id[:8]}_{sample.anchor:06d}"
     past = np.arange(-options.past_steps, options.future_steps + 1) < 0
     valid = steps == (
@@ -121,7 +150,7 @@ def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -
     out = {f"{key}.lowdim.npz": buffer.getvalue()}
     for camera in episode.cameras:
         for offset in options.image_offsets:
-            frame = min(max(sample.anchor + offset, 0), n - 1)
+            frame = min(max(sample.anchor + offset, sample.start), last)
             out[f"{key}.{camera.name}_t{offset}.jpg"] = _jpeg(
                 episode.rgb_file(camera.name, frame), options.jpeg_quality
             )
@@ -138,6 +167,8 @@ def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -
         "is_padded": bool(left or right),
         "stride": options.stride,
     }
+    if sample.stop is not None:  # trimmed by review: the keep-range the window stays in
+        metadata["keep_range"] = [sample.start, sample.stop]
     out[f"{key}.metadata.json"] = json.dumps(metadata, sort_keys=True).encode()
     out[f"{key}.language_instructions.json"] = json.dumps(
         {"original": [episode.instruction]}
@@ -157,7 +188,7 @@ def _stats(
         values = np.concatenate(
             [
                 np.asarray(episodes[s.episode].lowdim[array])[
-                    window(s.anchor, episodes[s.episode].frames, options)[0]
+                    sample_steps(s, episodes[s.episode].frames, options)[0]
                 ]
                 for s in samples
             ]
@@ -173,9 +204,14 @@ def _stats(
 
 
 def write_shards(
-    episodes: list[ProcessedEpisode], target: Path, options: ExportOptions, info: dict[str, Any]
+    episodes: list[ProcessedEpisode],
+    target: Path,
+    options: ExportOptions,
+    info: dict[str, Any],
+    keep: Sequence[Sequence[tuple[int, int]] | None] | None = None,
 ) -> ShardSet:
-    samples = plan_samples([e.frames for e in episodes], options)
+    """The shard set of `episodes`, of the frames `keep` (per episode) keeps."""
+    samples = plan_samples([e.frames for e in episodes], options, keep)
     if not samples:
         raise DatasetError(
             "no sample fits the window and padding limits; lower "

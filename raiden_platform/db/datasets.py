@@ -1,6 +1,7 @@
 """Datasets: a name, a selection of episodes, and how to export them. Which episodes a
-selection matches is decided in one place, `select_episodes`, so a new rule (an exclusion
-flag, keep-ranges) is one more condition there.
+selection matches is decided in one place, `select_episodes`, which also applies review's
+curation (`raiden_platform.db.reviews`): an episode excluded in review is never selected, not
+even by an explicit include, and its keep-ranges travel with it to the export.
 
 The releases built from a dataset are in `releases`.
 """
@@ -12,7 +13,7 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import and_, func, or_, select, true
+from sqlalchemy import and_, false, func, or_, select, true
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -26,6 +27,7 @@ from raiden_platform.db.models import (
     Task,
     Teacher,
 )
+from raiden_platform.db.reviews import KeepRanges, stored_ranges
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.errors import AlreadyExistsError, NotFoundError, UserError
 
@@ -36,7 +38,8 @@ ALIGN_STAGE = "align"  # the stage run whose parameters carry the conversion key
 class Selection:
     """Which episodes a dataset holds. Every filter that is set must match; `include` adds
     episodes whatever the filters say, `exclude` removes them. Only episodes that are
-    recorded and uploaded (converted, validated, stored) are ever selected."""
+    recorded and uploaded (converted, validated, stored) and not excluded in review are ever
+    selected."""
 
     tasks: tuple[str, ...] = ()
     verdict: Verdict | None = Verdict.SUCCESS  # None: any verdict
@@ -96,7 +99,8 @@ class Selection:
 
 @dataclass(frozen=True, slots=True)
 class SelectedEpisode:
-    """An episode a selection matched, with the conversion its processed files are."""
+    """An episode a selection matched, with the conversion its processed files are and the
+    frames review keeps of it (`keep_ranges`, None: every frame)."""
 
     episode_id: uuid.UUID
     task: str
@@ -106,6 +110,7 @@ class SelectedEpisode:
     processed_path: str
     conversion_key: str
     started_at: datetime | None = field(default=None, compare=False)
+    keep_ranges: KeepRanges | None = None
 
     @property
     def label(self) -> str:
@@ -189,6 +194,7 @@ def select_episodes(session: Session, selection: Selection) -> list[SelectedEpis
         Episode.recording_state == RecordingState.RECORDED,
         Episode.processing_state == ProcessingState.UPLOADED,
         Episode.processed_path.is_not(None),
+        Episode.excluded.is_(false()),  # review's exclusion wins over `include`
     )
     filters: list[Any] = []
     if selection.tasks:
@@ -215,6 +221,7 @@ def select_episodes(session: Session, selection: Selection) -> list[SelectedEpis
             Rig.name,
             Episode.processed_path,
             Episode.started_at,
+            Episode.keep_ranges,
         )
         .join(Task, Task.id == Episode.task_id)
         .join(Teacher, Teacher.id == Episode.teacher_id)
@@ -227,12 +234,14 @@ def select_episodes(session: Session, selection: Selection) -> list[SelectedEpis
     rows = session.execute(query).all()
     keys = conversion_keys(session, [row[0] for row in rows])
     selected = []
-    for episode_id, task, instruction, index, rig, path, started in rows:
+    for episode_id, task, instruction, index, rig, path, started, keep in rows:
         key = keys.get(episode_id)
         if key is None or path is None:  # no conversion key recorded: not exportable
             continue
         selected.append(
-            SelectedEpisode(episode_id, task, instruction, index, rig, path, key, started)
+            SelectedEpisode(
+                episode_id, task, instruction, index, rig, path, key, started, stored_ranges(keep)
+            )
         )
     return selected
 

@@ -1,7 +1,9 @@
 """Dataset releases: planning a build, its states, and what releases hold.
 
 A release is identified by its content key: a SHA-256 over the format, the export parameters,
-the converter (writer) version and the selected episodes with the conversion key of each. The
+the converter (writer) version and the selected episodes with the conversion key of each and
+the keep-ranges review set on it (curation: an episode excluded in review is not selected at
+all, so excluding, including again or trimming one changes the key). The
 same selection over the same conversions gives the same key, so a build whose key is already
 published does nothing; a failed or interrupted build with that key is taken up again (same
 version); anything else is the next version. Each episode's own export is addressed by its
@@ -38,6 +40,7 @@ from raiden_platform.db.models import (
     Episode,
     Task,
 )
+from raiden_platform.db.reviews import KeepRanges
 from raiden_platform.db.types import utcnow
 from raiden_platform.errors import ConcurrentUpdateError, NotFoundError, UserError
 
@@ -51,11 +54,28 @@ def _digest(value: Any) -> str:
     return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()
 
 
-def export_key(conversion_key: str, fmt: str, parameters: dict[str, Any], writer: str) -> str:
-    """The address of one episode's export: same conversion, format, parameters, writer."""
-    return _digest(
-        {"conversion": conversion_key, "format": fmt, "parameters": parameters, "writer": writer}
-    )
+def export_key(
+    conversion_key: str,
+    fmt: str,
+    parameters: dict[str, Any],
+    writer: str,
+    keep_ranges: KeepRanges | None = None,
+) -> str:
+    """The address of one episode's export: same conversion, format, parameters, writer and
+    kept frames. An episode kept whole hashes as before keep-ranges existed."""
+    identity: dict[str, Any] = {
+        "conversion": conversion_key, "format": fmt, "parameters": parameters, "writer": writer
+    }  # fmt: skip
+    if keep_ranges is not None:
+        identity["keep"] = [list(r) for r in keep_ranges]
+    return _digest(identity)
+
+
+def _episode_identity(episode: SelectedEpisode) -> list[Any]:
+    identity: list[Any] = [str(episode.episode_id), episode.conversion_key]
+    if episode.keep_ranges is not None:  # whole episodes hash as they always did
+        identity.append([list(r) for r in episode.keep_ranges])
+    return identity
 
 
 def content_key(
@@ -65,7 +85,7 @@ def content_key(
         "format": fmt,
         "parameters": parameters,
         "writer": writer,
-        "episodes": [[str(e.episode_id), e.conversion_key] for e in episodes],
+        "episodes": [_episode_identity(e) for e in episodes],
     }
     return _digest(identity)
 
@@ -112,7 +132,7 @@ def plan_release(
     selected = select_episodes(session, Selection.from_json(dataset.selection))
     require_selection(dataset, selected)
     key = content_key(fmt, parameters, writer, selected)
-    keys = [export_key(e.conversion_key, fmt, parameters, writer) for e in selected]
+    keys = [export_key(e.conversion_key, fmt, parameters, writer, e.keep_ranges) for e in selected]
     existing = session.scalars(
         select(DatasetRelease)
         .where(DatasetRelease.dataset_id == dataset.id, DatasetRelease.content_key == key)
@@ -323,7 +343,7 @@ def release_episodes(session: Session, release_id: int) -> list[ReleaseEpisode]:
 
 @dataclass(frozen=True, slots=True)
 class ReleaseChange:
-    change: str  # added, removed, reconverted
+    change: str  # added, removed, reconverted, trimmed
     episode_id: uuid.UUID
     label: str
 
@@ -340,6 +360,18 @@ def diff_releases(session: Session, name: str, a: int, b: int) -> list[ReleaseCh
         for i, e in after.items()
         if i in before and before[i].conversion_key != e.conversion_key
     ]
+    first, second = get_release(session, name, a), get_release(session, name, b)
+    if (first.format, first.parameters, first.converter_version) == (
+        second.format, second.parameters, second.converter_version
+    ):  # fmt: skip
+        # Same conversion, same export parameters, another export: review's keep-ranges.
+        changes += [
+            ReleaseChange("trimmed", i, e.label)
+            for i, e in after.items()
+            if i in before
+            and before[i].conversion_key == e.conversion_key
+            and before[i].export_key != e.export_key
+        ]
     return sorted(changes, key=lambda c: (c.change, c.label))
 
 
@@ -350,3 +382,32 @@ def releases_with_episode(session: Session, episode_id: uuid.UUID) -> list[dict[
         "FROM episode_releases WHERE episode_id = :e ORDER BY dataset, version"
     )
     return [dict(row._mapping) for row in session.execute(query, {"e": str(episode_id)})]
+
+
+def published_export_keys(
+    session: Session, export_keys: list[str], *, except_content_key: str | None = None
+) -> set[str]:
+    """Which of `export_keys` are in a published release (any dataset's, other than the one
+    with `except_content_key`): exports that passed the verifier's checks on their frames, so
+    an incremental verify need not decode them again."""
+    found: set[str] = set()
+    for start in range(0, len(export_keys), 500):
+        query = (
+            select(DatasetReleaseEpisode.export_key)
+            .join(DatasetRelease, DatasetRelease.id == DatasetReleaseEpisode.release_id)
+            .where(
+                DatasetRelease.state == PUBLISHED,
+                DatasetReleaseEpisode.export_key.in_(export_keys[start : start + 500]),
+            )
+            .distinct()
+        )
+        if except_content_key is not None:
+            query = query.where(DatasetRelease.content_key != except_content_key)
+        found.update(session.scalars(query))
+    return found
+
+
+def positions_to_check(session: Session, export_keys: list[str], **kwargs: Any) -> list[int]:
+    """The positions of the exports an incremental verify decodes (`published_export_keys`)."""
+    trusted = published_export_keys(session, export_keys, **kwargs)
+    return [i for i, key in enumerate(export_keys) if key not in trusted]

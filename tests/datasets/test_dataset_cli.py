@@ -12,14 +12,11 @@ from typer.testing import CliRunner, Result
 
 from flows import dataset_store
 from raiden_platform.cli.app import app
-from raiden_platform.datasets.lerobot_episode import export_episode
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
-from raiden_platform.datasets.options import ExportOptions
-from raiden_platform.datasets.processed import load_processed
+from raiden_platform.datasets.parts import EpisodePart
 from raiden_platform.db import releases
 from raiden_platform.db.engine import session_scope
 from raiden_platform.storage.s3 import S3ObjectStore
-from tests.datasets.conftest import ProcessedSet
 from tests.datasets.db_rows import add_uploaded
 from tests.fixtures.rows import seed_catalog
 from tests.fixtures.s3 import ACCESS_KEY_ID, SECRET_ACCESS_KEY
@@ -101,17 +98,15 @@ def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) ->
 
 
 def test_verify_a_release_in_s3(
-    processed_set: ProcessedSet,
+    h264_parts: list[EpisodePart],
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
     s3_client: S3Client,
     s3_endpoint: str,
     bucket: str,
 ) -> None:
-    part = export_episode(load_processed(processed_set.processed[0]), tmp_path / "part",
-                          ExportOptions(vcodec="h264", crf=23), "k")  # fmt: skip
     release = tmp_path / "release"
-    write_release([part], release, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
+    write_release(h264_parts[:1], release, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
     prefix = dataset_store.release_prefix("raiden", "picks", 1)
     dataset_store.upload(S3ObjectStore(s3_client, bucket), release, prefix)
     monkeypatch.setenv("RAIDEN_S3_ENDPOINT_URL", s3_endpoint)

@@ -22,6 +22,7 @@ from raiden_platform.datasets.lerobot_episode import export_episode
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.processed import load_processed
+from raiden_platform.datasets.timeline import build_timeline
 from raiden_platform.datasets.verify import verify_dataset
 from raiden_platform.datasets.verify_media import check_against_processed
 from raiden_platform.datasets.video import codes_to_mm, depth_codes
@@ -34,6 +35,13 @@ from tests.datasets.lerobot_fixture import FixtureOptions, read_episode, write_f
 
 def _by_id(paths: list[Path]) -> dict[str, Path]:
     return {json.loads((p / layout.METADATA_FILE).read_text())["episode_id"]: p for p in paths}
+
+
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """The rows with each run of repeats (filled rows) collapsed to one."""
+    flat = values.reshape(len(values), -1)
+    keep = np.r_[True, np.any(flat[1:] != flat[:-1], axis=1)]
+    return values[keep]
 
 
 def _release(sources: list[Path], tmp: Path, options: ExportOptions, **info: int) -> Path:
@@ -69,10 +77,11 @@ def test_release_verifies_and_reads_back(processed_set: ProcessedSet, tmp_path: 
             joints, grid = lowdim["joints"], lowdim["timestamps"]
         rows = episode["rows"]
         state = np.stack(rows["observation.state"].to_numpy())
-        assert len(rows) >= len(grid)
-        assert np.allclose(state[: len(grid)], joints.astype(np.float32))
+        assert len(rows) >= len(grid)  # a slot the rig dropped is a filled row
+        assert np.array_equal(_distinct(state), joints.astype(np.float32))
         times = np.load(source / layout.TIMESTAMPS_DIR / "scene.npy")
-        assert np.array_equal(rows["observation.capture_time_ns.scene"].to_numpy(), times)
+        shown = _distinct(rows["observation.capture_time_ns.scene"].to_numpy())
+        assert np.array_equal(shown, times[times >= 0])
         codes = episode["videos"]["observation.images.scene_depth"]
         png = cv2.imread(str(source / "depth/scene/000003.png"), cv2.IMREAD_UNCHANGED)
         assert np.array_equal(codes_to_mm(codes[3], 4.095), np.minimum(png, 4095))
@@ -94,19 +103,24 @@ def test_verifier_on_an_independent_dataset(tmp_path: Path) -> None:
         "wrong_pix_fmt_info": "video_format",
     }
     for fault, check in faults.items():
-        report = verify_dataset(write_fixture(tmp_path / fault, FixtureOptions(**{fault: True})))
-        assert [c.name for c in report.failed()] == [check], fault
+        root = write_fixture(tmp_path / fault, FixtureOptions(**{fault: True}))
+        assert [c.name for c in verify_dataset(root).failed()] == [check], fault
+        # Incremental, every episode trusted (nothing decoded): still caught.
+        assert [c.name for c in verify_dataset(root, deep=set()).failed()] == [check], fault
 
 
 def test_files_roll_over_by_size(
-    processed_set: ProcessedSet, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    processed_set: ProcessedSet,
+    h264_parts: list[parts.EpisodePart],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(lerobot_release, "MB", 10_000)  # "1 MB" is 10 kB: every file rolls
-    sources = processed_set.processed * 2
-    options = ExportOptions(vcodec="h264", crf=23)
-    root = _release(
-        sources, tmp_path, options, data_files_size_in_mb=1, video_files_size_in_mb=1, chunks_size=2
-    )
+    sources = h264_parts * 2  # six episodes
+    root = tmp_path / "release"
+    write_release(sources, root, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam",
+                                             data_files_size_in_mb=1, video_files_size_in_mb=1,
+                                             chunks_size=2))  # fmt: skip
     assert len(list((root / "data").glob("*/*.parquet"))) > 2
     assert len(list((root / "data").glob("chunk-*"))) > 1
     assert len(list((root / "videos/observation.images.scene").glob("*/*.mp4"))) > 2
@@ -117,6 +131,15 @@ def test_files_roll_over_by_size(
     assert len(tables) > 1 and sum(t.num_rows for t in tables) == len(sources)
     fifth = read_episode(root, 4)
     assert fifth["videos"]["observation.images.scene"].shape[0] == len(fifth["rows"]) > 10
+    # Incremental: only the last episode decoded and compared, the others counted by packet.
+    report = verify_dataset(root, deep={5})
+    check_against_processed(report, root, _by_id(processed_set.processed).get, deep={5})
+    assert report.passed, [(c.name, c.detail) for c in report.failed()]
+    details = {c.name: c.detail for c in report.checks}
+    assert "counted by packet" in details["video_frames"] and "1 of 6" in details["rgb_psnr"]
+    video = sorted((root / "videos/observation.images.scene").glob("*/*.mp4"))[0]
+    video.write_bytes(video.read_bytes()[:-1] + b"x")  # a trusted episode's file, changed
+    assert [c.name for c in verify_dataset(root, deep={5}).failed()] == ["manifest"]
 
 
 def test_depth_zero_survives(processed_set: ProcessedSet, tmp_path: Path) -> None:
@@ -177,13 +200,95 @@ def test_bad_input_leaves_nothing(
 
 
 def test_the_docs_example_reads_a_release(
-    processed_set: ProcessedSet, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    h264_parts: list[parts.EpisodePart], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    root = _release(processed_set.processed[:1], tmp_path, ExportOptions(vcodec="h264"))
-    (tmp_path / "out/picks").mkdir(parents=True)
-    root.rename(tmp_path / "out/picks/v1")
+    root = tmp_path / "out/picks/v1"
+    write_release(h264_parts[:1], root, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
     monkeypatch.chdir(tmp_path)
     output = io.StringIO()
     with contextlib.redirect_stdout(output):
         exec(compile(_example("load-release"), "docs/datasets.md", "exec"), {})
     assert output.getvalue().split() == ["30", "1", "True", "True"]
+
+
+def test_keep_ranges_trim_the_export(processed_set: ProcessedSet, tmp_path: Path) -> None:
+    source = max(processed_set.processed, key=lambda p: len(np.load(p / "lowdim.npz")["joints"]))
+    with np.load(source / layout.LOWDIM_FILE) as lowdim:
+        joints, grid = lowdim["joints"], lowdim["timestamps"]
+    n = len(grid)
+    keep = ((1, n // 2), (n // 2 + 2, n))  # two frames cut out of the middle
+    kept = np.r_[1 : n // 2, n // 2 + 2 : n]
+    part = export_episode(load_processed(source), tmp_path / "part",
+                          ExportOptions(vcodec="h264", crf=23), "k", keep_ranges=keep)  # fmt: skip
+    assert part.meta["source_frames"] == len(kept)
+    assert part.meta["keep_ranges"] == [list(r) for r in keep]
+    root = tmp_path / "release"
+    write_release([part], root, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
+    report = verify_dataset(root)
+    check_against_processed(report, root, _by_id([source]).get)
+    assert report.passed, [(c.name, c.detail) for c in report.failed()]
+    episode = read_episode(root, 0)
+    rows = episode["rows"]
+    state = np.stack(rows["observation.state"].to_numpy())
+    assert np.array_equal(_distinct(state), joints[kept].astype(np.float32))
+    # Each range on its own axis: the cut adds no filled rows (the gap rule's own count).
+    ranges = [build_timeline(grid[a:b].astype(np.int64), 30).length for a, b in keep]
+    assert len(rows) == sum(ranges) < build_timeline(grid[1:].astype(np.int64), 30).length
+    times = np.load(source / layout.TIMESTAMPS_DIR / "scene.npy")[kept]
+    shown = _distinct(rows["observation.capture_time_ns.scene"].to_numpy())
+    assert np.array_equal(shown, times[times >= 0])
+    codes = episode["videos"]["observation.images.scene_depth"]
+    assert codes.shape[0] == len(rows)
+    raiden = json.loads((root / "meta/raiden.json").read_text())
+    assert raiden["episodes"][0]["keep_ranges"] == [list(r) for r in keep]
+    with pytest.raises(DatasetError, match="keep no frame"):
+        export_episode(load_processed(source), tmp_path / "none", ExportOptions(vcodec="h264"),
+                       "k2", keep_ranges=((10_000, 10_001),))  # fmt: skip
+
+
+def _with_lowdim(source: Path, target: Path, **arrays: np.ndarray | None) -> Path:
+    """A copy of a processed episode with lowdim.npz arrays set (None: removed)."""
+    shutil.copytree(source, target)
+    with np.load(target / layout.LOWDIM_FILE) as npz:
+        lowdim = {key: npz[key] for key in npz.files}
+    for key, value in arrays.items():
+        if value is None:
+            lowdim.pop(key, None)
+        else:
+            lowdim[key] = value
+    np.savez(target / layout.LOWDIM_FILE, **lowdim)
+    meta = json.loads((target / "metadata.json").read_text())
+    manifest = build_manifest(target, meta["episode_id"], complete=True)
+    (target / layout.MANIFEST_FILE).write_text(manifest.model_dump_json())
+    return target
+
+
+def test_end_effector_poses_are_features(processed_set: ProcessedSet, tmp_path: Path) -> None:
+    first, second = processed_set.processed[:2]
+    frames = len(np.load(first / layout.LOWDIM_FILE)["timestamps"])
+    poses = np.random.default_rng(0).normal(size=(frames, 26))
+    posed = _with_lowdim(first, tmp_path / "posed", actual_poses=poses, action=poses + 1)
+    bare = _with_lowdim(second, tmp_path / "bare", actual_poses=None, action=None)
+    options = ExportOptions(vcodec="h264", crf=23)
+    part = export_episode(load_processed(posed), tmp_path / "p0", options, "k0",
+                          keep_ranges=((0, 6),))  # fmt: skip
+    root = tmp_path / "release"
+    write_release([part], root, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
+    assert verify_dataset(root).passed
+    info = json.loads((root / "meta/info.json").read_text())
+    feature = info["features"]["observation.ee_pose"]
+    follower = info["features"]["observation.state"]["names"][0].rpartition(".")[0]
+    assert feature["shape"] == [26] and feature["names"][:2] == [f"{follower}.x", f"{follower}.y"]
+    assert feature["names"][12] == f"{follower}.gripper" and info["features"]["action.ee_pose"]
+    rows = read_episode(root, 0)["rows"]
+    got = np.stack(rows["observation.ee_pose"].to_numpy())
+    assert np.allclose(_distinct(got), poses[:6].astype(np.float32))
+    assert np.allclose(np.stack(rows["action.ee_pose"].to_numpy())[0], poses[0] + 1)
+    # Mixed with an episode converted before kinematics: the poses are left out, not an error.
+    other = export_episode(load_processed(bare), tmp_path / "p1", options, "k1",
+                           keep_ranges=((0, 6),))  # fmt: skip
+    mixed = tmp_path / "mixed"
+    write_release([part, other], mixed, ReleaseInfo("picks", 2, "d" * 64, "bimanual_yam"))
+    assert verify_dataset(mixed).passed
+    features = json.loads((mixed / "meta/info.json").read_text())["features"]
+    assert "observation.ee_pose" not in features and "observation.state" in features

@@ -8,7 +8,7 @@ import pytest
 from sqlalchemy import inspect, text
 from sqlalchemy.orm import Session, sessionmaker
 
-from raiden_platform.db import datasets, releases
+from raiden_platform.db import datasets, releases, reviews
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode
 from raiden_platform.db.states import ProcessingState, Verdict
@@ -158,3 +158,42 @@ def test_only_uploaded_episodes(sessions: sessionmaker[Session]) -> None:
         session.flush()
         picked = datasets.select_episodes(session, datasets.Selection(tasks=("pick_cube",)))
         assert [e.index for e in picked] == [1, 2, 4]
+
+
+def test_curation_decides_what_new_releases_hold(sessions: sessionmaker[Session]) -> None:
+    """Excluded in review: never in a new release, not even by --include; keep-ranges change
+    the content key and that episode's export key only; old releases keep what they held."""
+    with session_scope(sessions) as session:
+        eps = _seed(session)
+        picks = datasets.Selection(tasks=("pick_cube",), teachers=("ada",), include=(eps[2].id,))
+        datasets.create_dataset(session, "picks", picks)
+        first = _plan(session)
+        assert [e.index for e in first.episodes] == [0, 1, 2]
+        assert all(e.keep_ranges is None for e in first.episodes)
+        _publish(session, first)
+        reviews.review(session, eps[2].id, reviews.ReviewChange(excluded=True), reviewer="ada")
+        reviews.review(session, eps[0].id, reviews.ReviewChange(keep_ranges=((2, 8),)),
+                       reviewer="ada")  # fmt: skip
+        curated = _plan(session)
+        assert curated.version == 2 and curated.content_key != first.content_key
+        assert [(e.index, e.keep_ranges) for e in curated.episodes] == [(0, ((2, 8),)), (1, None)]
+        # The trimmed episode gets a new export; the untouched one reuses v1's.
+        assert curated.export_keys[1] == first.export_keys[1]
+        assert curated.export_keys[0] != first.export_keys[0]
+        _publish(session, curated)
+        diff = releases.diff_releases(session, "picks", 1, 2)
+        assert [(c.change, c.label) for c in diff] == [
+            ("removed", "pick_cube/0002"),
+            ("trimmed", "pick_cube/0000"),
+        ]
+        old = releases.release_episodes(session, first.release_id)
+        assert [e.label for e in old] == ["pick_cube/0000", "pick_cube/0001", "pick_cube/0002"]
+        assert old[0].export_key == first.export_keys[0]
+        # Another trim is another key; undoing every decision gives v1's content back.
+        reviews.review(session, eps[0].id, reviews.ReviewChange(keep_ranges=((2, 9),)),
+                       reviewer="ada")  # fmt: skip
+        assert _plan(session).content_key not in (first.content_key, curated.content_key)
+        reviews.review(session, eps[0].id, reviews.ReviewChange(keep_ranges=()), reviewer="ada")
+        reviews.review(session, eps[2].id, reviews.ReviewChange(excluded=False), reviewer="ada")
+        back = _plan(session)
+        assert back.up_to_date and back.version == 1 and back.content_key == first.content_key

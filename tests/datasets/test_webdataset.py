@@ -14,7 +14,13 @@ import webdataset as wds
 
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.processed import load_processed
-from raiden_platform.datasets.webdataset import plan_samples, verify_shards, window, write_shards
+from raiden_platform.datasets.webdataset import (
+    plan_samples,
+    sample_steps,
+    verify_shards,
+    window,
+    write_shards,
+)
 from raiden_platform.errors import DatasetError
 from tests.datasets.conftest import ProcessedSet
 
@@ -73,3 +79,15 @@ def test_no_sample_fits(processed_set: ProcessedSet, tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="no sample fits"):
         write_shards([episode], tmp_path / "x", options, {})
     assert not (tmp_path / "x").exists()
+
+
+def test_windows_stay_inside_keep_ranges() -> None:
+    options = ExportOptions(format="webdataset", past_steps=1, future_steps=3, stride=3)
+    samples = plan_samples([40, 10], options, [((5, 15), (20, 40)), None])
+    trimmed = [s for s in samples if s.episode == 0]
+    assert {s.anchor for s in trimmed} <= set(range(5, 15)) | set(range(20, 40))
+    for sample in trimmed:
+        steps = sample_steps(sample, 40, options)[0]
+        assert sample.start <= steps.min() and steps.max() < (sample.stop or 40)
+    whole = [s.anchor for s in samples if s.episode == 1]
+    assert sorted(whole) == sorted(s.anchor for s in plan_samples([10], options))

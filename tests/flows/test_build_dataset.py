@@ -81,9 +81,17 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     assert shown.exit_code == 0 and "published" in shown.stdout and "pick_cube/0000" in shown.stdout
     listed = run("dataset", "list")
     assert listed.exit_code == 0 and "picks" in listed.stdout
+    # Verified incrementally: v1's two episodes counted by packet, the new one decoded.
+    verdict = latest_artifact("dataset-verify-picks-v2")
+    assert verdict is not None
+    details = {row["check"]: row["detail"] for row in json.loads(str(verdict.data))}
+    assert "counted by packet" in details["video_frames"] and "1 of 3" in details["rgb_psnr"]
     checked = run("dataset", "verify", str(_release(processing, "picks", 2).uri))
     assert checked.exit_code == 0, checked.output
     assert "depth_round_trip" in checked.stdout and "passes" in checked.stdout
+    assert "packet" in checked.stdout
+    full = run("dataset", "verify", "--full", str(_release(processing, "picks", 2).uri))
+    assert full.exit_code == 0 and "packet" not in full.stdout, full.output
     # WebDataset from the same selection, built here without Prefect.
     shards = run("dataset", "build", "picks", "--format", "webdataset", "--local",
                  str(processing.data_dir / "out"))  # fmt: skip

@@ -38,7 +38,7 @@ def test_pool_deployments_name_module_entrypoints(tmp_path: Path) -> None:
     names = deploy_to_pool(Settings(data_dir=tmp_path / "data"), POOL)
     assert names == [
         "process-episode/on-recorded", "sweep/sweep", "reprocess/reprocess",
-        "build-dataset/build-dataset",
+        "build-dataset/build-dataset", "export-episode/export-episode",
     ]  # fmt: skip
     with get_client(sync_client=True) as client:
         for name in names:
