@@ -110,6 +110,9 @@ def throughput(processed: Path, work: Path, repeats: int = 2) -> dict[str, Any]:
             list(pool.map(encode, streams))
         return time.perf_counter() - started
 
+    # One untimed export first: the process's one-time imports (pandas, which pyarrow loads
+    # on first use) belong to a worker's start, not to an episode's export.
+    ours(-1)
     pairs = []
     for run in range(repeats):
         if run % 2:

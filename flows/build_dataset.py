@@ -41,7 +41,7 @@ from raiden_platform.datasets.processed import load_processed
 from raiden_platform.datasets.verify import Report, verify_dataset
 from raiden_platform.datasets.verify_media import check_against_processed
 from raiden_platform.datasets.webdataset import ShardSet, verify_shards, write_shards
-from raiden_platform.db import releases
+from raiden_platform.db import release_trust, releases
 from raiden_platform.db.datasets import get_dataset
 from raiden_platform.db.engine import session_scope
 from raiden_platform.errors import DatasetError
@@ -113,7 +113,7 @@ def verify(
     # Incremental: the frames of exports a published release holds passed these checks
     # already; they are counted by packet, and only the new ones are decoded and compared.
     with session_scope(ctx.sessions) as session:
-        deep = releases.positions_to_check(session, built.export_keys)
+        deep = release_trust.positions_to_check(session, built.export_keys)
     report = verify_dataset(target, deep=set(deep))
     check_against_processed(
         report, target, lambda i: processed_dir(ctx, sources[i]), deep=set(deep)

@@ -20,7 +20,7 @@ from raiden_platform.cli.output import info, stdout
 from raiden_platform.cli.state import CliState
 from raiden_platform.datasets import WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions, parse_options
-from raiden_platform.db import releases
+from raiden_platform.db import release_trust, releases
 from raiden_platform.db.datasets import get_dataset
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode
@@ -161,7 +161,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         )
         written = write_release(parts, target, release_info)  # type: ignore[arg-type]
         with session_scope(cli.sessions()) as session:
-            deep = set(releases.positions_to_check(session, plan.export_keys))
+            deep = set(release_trust.positions_to_check(session, plan.export_keys))
         report = verify_dataset(target, deep=deep)
         check_against_processed(report, target, sources.get, deep=deep)
         if not report.passed:
@@ -230,7 +230,7 @@ def _deep(cli: CliState, root: Path) -> set[int] | None:
     keys = [str(e.get("export_key", "")) for e in meta.get("episodes", [])]
     try:
         with session_scope(cli.sessions()) as session:
-            return set(releases.positions_to_check(
+            return set(release_trust.positions_to_check(
                 session, keys, except_content_key=str(meta.get("content_key")))
             )  # fmt: skip
     except (UserError, SQLAlchemyError):

@@ -382,32 +382,3 @@ def releases_with_episode(session: Session, episode_id: uuid.UUID) -> list[dict[
         "FROM episode_releases WHERE episode_id = :e ORDER BY dataset, version"
     )
     return [dict(row._mapping) for row in session.execute(query, {"e": str(episode_id)})]
-
-
-def published_export_keys(
-    session: Session, export_keys: list[str], *, except_content_key: str | None = None
-) -> set[str]:
-    """Which of `export_keys` are in a published release (any dataset's, other than the one
-    with `except_content_key`): exports that passed the verifier's checks on their frames, so
-    an incremental verify need not decode them again."""
-    found: set[str] = set()
-    for start in range(0, len(export_keys), 500):
-        query = (
-            select(DatasetReleaseEpisode.export_key)
-            .join(DatasetRelease, DatasetRelease.id == DatasetReleaseEpisode.release_id)
-            .where(
-                DatasetRelease.state == PUBLISHED,
-                DatasetReleaseEpisode.export_key.in_(export_keys[start : start + 500]),
-            )
-            .distinct()
-        )
-        if except_content_key is not None:
-            query = query.where(DatasetRelease.content_key != except_content_key)
-        found.update(session.scalars(query))
-    return found
-
-
-def positions_to_check(session: Session, export_keys: list[str], **kwargs: Any) -> list[int]:
-    """The positions of the exports an incremental verify decodes (`published_export_keys`)."""
-    trusted = published_export_keys(session, export_keys, **kwargs)
-    return [i for i, key in enumerate(export_keys) if key not in trusted]
