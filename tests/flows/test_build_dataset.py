@@ -1,6 +1,8 @@
-"""`build-dataset` and `raiden dataset` end to end on fixture episodes processed by the real
-flow: publish, no-op rebuild, append re-encoding only the new episode, verification of the
-stored copy, bad input leaving nothing visible, and a crashed build resumed."""
+"""`build-dataset` and `raiden dataset` end to end on fixture episodes converted and recorded
+as the processing flow leaves them (`convert_as_uploaded`: without a processing flow run
+each, and without its validation failing a test that is not about it): publish, no-op
+rebuild, append re-encoding only the new episode, verification of the stored copy, bad input
+leaving nothing visible, and a crashed build resumed."""
 
 from __future__ import annotations
 
@@ -14,7 +16,6 @@ from typer.testing import CliRunner, Result
 from flows import build_dataset as build_module
 from flows import dataset_store
 from flows.build_dataset import build_dataset
-from flows.process_episode import process_episode
 from raiden_platform.cli.app import app
 from raiden_platform.datasets.verify import verify_dataset
 from raiden_platform.db import releases
@@ -22,6 +23,7 @@ from raiden_platform.db.engine import session_scope
 from raiden_platform.errors import DatasetError, StorageError, UserError
 from raiden_platform.storage import LocalObjectStore
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
+from tests.datasets.db_rows import convert_as_uploaded
 from tests.flows.conftest import Processing, latest_artifact
 
 runner = CliRunner()
@@ -47,8 +49,7 @@ def _release(processing: Processing, name: str, version: int) -> releases.Datase
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
 def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     first_two, last = processing.episodes[:2], processing.episodes[2]
-    for episode_id in first_two:
-        assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    convert_as_uploaded(processing.sessions, processing.data_dir, first_two)
     created = run("dataset", "create", "picks", "--task", "pick_cube", "--vcodec", "h264",
                   "--crf", "23")  # fmt: skip
     assert created.exit_code == 0 and "2 uploaded episode(s) match now" in created.stdout
@@ -71,7 +72,7 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     assert again.exit_code == 0 and "picks@1 is up to date" in again.stdout, again.output
     assert time.perf_counter() - started < 2.0
     # A new uploaded episode: version 2, and only that episode is encoded.
-    assert process_episode(str(last))["outcome"] == "uploaded"
+    convert_as_uploaded(processing.sessions, processing.data_dir, [last])
     grown = run("dataset", "build", "picks")  # the flow, run by the command
     assert grown.exit_code == 0, grown.output
     assert "picks@2 published" in grown.stdout and "1 of 3 episodes encoded" in grown.stdout
@@ -103,8 +104,7 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
 def test_bad_input_and_a_crash_leave_nothing_visible(
     processing: Processing, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    for episode_id in processing.episodes[:2]:
-        assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    convert_as_uploaded(processing.sessions, processing.data_dir, processing.episodes[:2])
     assert (
         run("dataset", "create", "none", "--task", "pick_cube", "--rig", "elsewhere").exit_code == 0
     )

@@ -22,10 +22,10 @@ from prefect.deployments import run_deployment
 from typer.testing import CliRunner
 
 from flows.build_dataset_export import EXPORT_TAG
-from flows.process_episode import process_episode
 from raiden_platform.cli.app import app
 from raiden_platform.db import releases
 from raiden_platform.db.engine import session_scope
+from tests.datasets.db_rows import convert_as_uploaded
 from tests.flows.conftest import REPO, Processing, task_runs_of
 
 pytestmark = pytest.mark.slow
@@ -73,8 +73,7 @@ def _deployed(names: set[str], timeout_s: float = 120.0) -> None:
 def test_exports_run_as_their_own_flow_runs_on_the_workers(
     processing: Processing, served: subprocess.Popen[str]
 ) -> None:
-    for episode_id in processing.episodes[:2]:
-        assert process_episode(str(episode_id))["outcome"] == "uploaded"
+    convert_as_uploaded(processing.sessions, processing.data_dir, processing.episodes[:2])
     created = CliRunner().invoke(app, ["dataset", "create", "picks", "--task", "pick_cube",
                                        "--vcodec", "h264"], catch_exceptions=False)  # fmt: skip
     assert created.exit_code == 0, created.output
