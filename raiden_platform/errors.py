@@ -11,7 +11,8 @@
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
     │   ├── StaleReviewError      a review form older than the episode's last review change
-    │   └── DeviceNotFoundError   a configured camera or CAN channel is absent
+    │   ├── DeviceNotFoundError   a configured camera or CAN channel is absent
+    │   └── CalibrationError      `raiden calibrate` cannot give a usable result
     ├── StorageError              an object store failed: UploadError, ChecksumMismatchError,
     │                             RawEpisodeUnavailableError (not in this data dir nor the store)
     ├── EpisodeDataError          a raw episode file cannot be read at all (missing, corrupt)
@@ -119,6 +120,11 @@ class ConcurrentUpdateError(RaidenError):
 
 class DeviceNotFoundError(UserError):
     """A device named in the rig config is not there (camera serial, CAN channel)."""
+
+
+class CalibrationError(UserError):
+    """A calibration that must not be stored: a camera that never saw the board (the
+    message names the poses that did and did not), or a reprojection error over threshold."""
 
 
 class DeviceError(RaidenError):

@@ -21,6 +21,8 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.upstream_episode": {"raiden_platform.episode"},
     "raiden_platform.datasets": {"raiden_platform.episode", "raiden_platform.conversion.layout"},
     "raiden_platform.db": set(),
+    # Calibration solves from images and poses: pure, it opens no device, database or file.
+    "raiden_platform.calibration": set(),
     "raiden_platform.storage": set(),
     # Rerun's view of a processed episode: pure, like conversion.
     "raiden_platform.viewer": {"raiden_platform.conversion.layout"},
@@ -32,7 +34,7 @@ ALLOWED: dict[str, set[str]] = {
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
     "raiden_platform.pacing", "raiden_platform.atomic_files", "raiden_platform.optics",
-    "raiden_platform.zed_sdk", "raiden_platform.manifest_paths",
+    "raiden_platform.zed_sdk", "raiden_platform.manifest_paths", "raiden_platform.charuco",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
 FORBIDDEN_EXTERNAL = {
@@ -41,6 +43,7 @@ FORBIDDEN_EXTERNAL = {
     # The console orchestrates nothing: no Prefect in it (a flow-run link is a URL).
     "raiden_platform.web": {"prefect"},
     "raiden_platform.viewer": {"sqlalchemy", "prefect", "boto3", "alembic"},
+    "raiden_platform.calibration": {"sqlalchemy", "prefect", "boto3", "alembic"},
     # The dataset writer and verifier: no database, orchestrator or store, no lerobot or torch.
     "raiden_platform.datasets": {
         "sqlalchemy",
