@@ -34,7 +34,7 @@ class PoseObservation:
 
 
 @dataclass(frozen=True, slots=True)
-class CameraCalibration:
+class CameraSolution:
     name: str
     role: str
     kind: str  # "hand_eye" or "scene"
@@ -59,8 +59,8 @@ class CameraCalibration:
 
 
 @dataclass(frozen=True, slots=True)
-class RigCalibration:
-    cameras: dict[str, CameraCalibration]
+class RigSolution:
+    cameras: dict[str, CameraSolution]
     #: Right base -> left base (maps right-base coordinates into the left base), if solved.
     left_base_from_right_base: Transform | None
     poses: tuple[str, ...]
@@ -71,9 +71,9 @@ class RigCalibration:
 
 
 def _unusable(name: str, role: str, kind: str, saw: list[str], missed: list[str],
-              problem: str) -> CameraCalibration:  # fmt: skip
+              problem: str) -> CameraSolution:  # fmt: skip
     frame = "grasp_site" if kind == "hand_eye" else "board"
-    return CameraCalibration(name, role, kind, None, frame, None, tuple(saw), tuple(missed),
+    return CameraSolution(name, role, kind, None, frame, None, tuple(saw), tuple(missed),
                              problem=problem)  # fmt: skip
 
 
@@ -82,15 +82,15 @@ def _sightings(name: str, observations: Sequence[PoseObservation]) -> tuple[list
     return saw, [o.name for o in observations if o.views.get(name) is None]
 
 
-def _check_rms(result: CameraCalibration, max_rms_px: float) -> CameraCalibration:
+def _check_rms(result: CameraSolution, max_rms_px: float) -> CameraSolution:
     if result.rms_px is not None and result.rms_px > max_rms_px:
         problem = f"reprojection error {result.rms_px:.2f} px over the {max_rms_px:.2f} px limit"
         return _replace_problem(result, problem)
     return result
 
 
-def _replace_problem(result: CameraCalibration, problem: str) -> CameraCalibration:
-    return CameraCalibration(result.name, result.role, result.kind, result.transform,
+def _replace_problem(result: CameraSolution, problem: str) -> CameraSolution:
+    return CameraSolution(result.name, result.role, result.kind, result.transform,
                              result.reference_frame, result.rms_px, result.saw_board,
                              result.missed_board, result.rejected, result.method,
                              result.method_rms_px, problem)  # fmt: skip
@@ -101,9 +101,9 @@ def solve_rig(
     detectors: Mapping[str, BoardDetector],
     observations: Sequence[PoseObservation],
     max_rms_px: float = MAX_RMS_PX,
-) -> RigCalibration:
+) -> RigSolution:
     """`roles`: camera name -> role (scene, left_wrist, right_wrist)."""
-    cameras: dict[str, CameraCalibration] = {}
+    cameras: dict[str, CameraSolution] = {}
     board_in_base: dict[str, Transform] = {}
     for name, role in roles.items():
         side = WRIST_ROLES.get(role)
@@ -119,7 +119,7 @@ def solve_rig(
         views = [v for v, _, _ in pairs if v is not None]
         solved = solve_hand_eye(detectors[name], views, [g for _, g, _ in pairs])
         board_in_base[side] = solved.base_from_board
-        cameras[name] = _check_rms(CameraCalibration(
+        cameras[name] = _check_rms(CameraSolution(
             name, role, "hand_eye", solved.grasp_from_camera, "grasp_site", solved.rms_px,
             tuple(saw), tuple(missed), tuple(pairs[i][2] for i in solved.rejected),
             solved.method, solved.method_rms_px,
@@ -132,12 +132,12 @@ def solve_rig(
             continue
         cameras[name] = _solve_scene(name, role, detectors[name], observations,
                                      board_in_base.get("left"), max_rms_px)  # fmt: skip
-    return RigCalibration(cameras, left_from_right, tuple(o.name for o in observations))
+    return RigSolution(cameras, left_from_right, tuple(o.name for o in observations))
 
 
 def _solve_scene(name: str, role: str, detector: BoardDetector,
                  observations: Sequence[PoseObservation], left_base_from_board: Transform | None,
-                 max_rms_px: float) -> CameraCalibration:  # fmt: skip
+                 max_rms_px: float) -> CameraSolution:  # fmt: skip
     """A fixed camera sees the fixed board: average its views' board poses (arms in the way
     change which corners it sees, not where the board is)."""
     saw, missed = _sightings(name, observations)
@@ -153,5 +153,5 @@ def _solve_scene(name: str, role: str, detector: BoardDetector,
         transform, frame = left_base_from_board @ invert(camera_from_board), "left_arm_base"
     else:
         transform, frame = invert(camera_from_board), "board"
-    return _check_rms(CameraCalibration(name, role, "scene", transform, frame, rms, tuple(saw),
+    return _check_rms(CameraSolution(name, role, "scene", transform, frame, rms, tuple(saw),
                                         tuple(missed)), max_rms_px)  # fmt: skip

@@ -114,6 +114,10 @@ class SimCameraConfig(_CameraBase):
     trigger_sync: bool = True
     #: Sensor noise in colour and depth, so frames compress like a real camera's.
     sensor_noise: bool = False
+    #: "geometric": a true 6-DoF camera (fixed, or on its follower's flange) seeing the table,
+    #: a ChArUco board and the arms by projection (sim/projection.py); "planar": flat arms
+    #: drawn over a fixed background, the cheaper scene of earlier versions.
+    scene: Literal["geometric", "planar"] = "geometric"
 
     @model_validator(mode="after")
     def _fits_timecode(self) -> Self:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -25,13 +26,23 @@ def make_camera(
         case SimCameraConfig():
             from raiden_platform.devices.sim.camera import SimCamera
 
+            camera_seed = seed * 1000 + sum(config.serial.encode())
+            scene = None
+            if config.scene == "geometric":
+                from raiden_platform.devices.sim.rig_scene import make_geometric_scene
+
+                scene = functools.partial(
+                    make_geometric_scene, name=config.name, role=config.role.value,
+                    upside_down=config.upside_down, world_seed=seed, seed=camera_seed,
+                    sensor_noise=config.sensor_noise,
+                )  # fmt: skip
             return SimCamera(
                 config.name,
                 width=config.width,
                 height=config.height,
                 fps=config.fps,
                 serial=config.serial,
-                seed=seed * 1000 + sum(config.serial.encode()),
+                seed=camera_seed,
                 clock_offset_ns=round(config.clock_offset_ms * 1e6),
                 clock_drift_ppm=config.clock_drift_ppm,
                 timestamp_jitter_ns=round(config.timestamp_jitter_us * 1e3),
@@ -39,6 +50,7 @@ def make_camera(
                 trigger_sync=config.trigger_sync,
                 sensor_noise=config.sensor_noise,
                 pose_source=pose_source,
+                scene=scene,
             )
         case RealSenseCameraConfig():
             from raiden_platform.devices.realsense import RealSenseCamera

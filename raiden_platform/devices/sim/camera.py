@@ -26,7 +26,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.devices.recording_file import prepare_recording, publish_recording
-from raiden_platform.devices.sim.scene import ArmScene, default_pose
+from raiden_platform.devices.sim.scene import ArmScene, Renderer, default_pose
 from raiden_platform.devices.timecode import stamp_timecode
 from raiden_platform.errors import CameraError
 
@@ -101,7 +101,10 @@ class SimCamera(Camera):
         sensor_noise: bool = False,
         pose_source: Callable[[], npt.NDArray[np.float64]] | None = None,
         queue_size: int = 4,
+        scene: Callable[[Intrinsics], Renderer] | None = None,
     ) -> None:
+        """`scene` makes the renderer for the camera's intrinsics; by default the planar
+        arms (sim/scene.py), the rig's geometric scene through the factory."""
         if fps <= 0 or width < 16 or height < 16:
             raise ValueError(f"camera {name!r}: invalid stream {width}x{height}@{fps}")
         if not 0.0 <= drop_rate < 1.0:
@@ -114,9 +117,10 @@ class SimCamera(Camera):
         self._jitter_ns, self._drop_rate = timestamp_jitter_ns, drop_rate
         self._trigger_sync = trigger_sync
         self._pose_source = pose_source
-        self._scene = ArmScene(width, height, seed, sensor_noise)
         focal_px = width / (2 * math.tan(math.radians(HORIZONTAL_FOV_DEG) / 2))
         self._intrinsics = Intrinsics(width, height, focal_px, focal_px, width / 2, height / 2)
+        self._scene: Renderer = (ArmScene(width, height, seed, sensor_noise) if scene is None
+                                 else scene(self._intrinsics))  # fmt: skip
         self._queue_size = queue_size
         self._frames: queue.Queue[CameraFrame] = queue.Queue(maxsize=queue_size)
         self._lock = threading.Lock()

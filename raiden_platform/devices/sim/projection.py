@@ -40,6 +40,7 @@ MAX_RANGE_MM = 4000.0
 NEAR_M = 0.03
 LINK_RADIUS_M = 0.022
 STATIC_SUPERSAMPLE = 2
+DEPTH_STEP = 4
 
 Colour = npt.NDArray[np.uint8]
 Depth = npt.NDArray[np.uint16]
@@ -84,9 +85,12 @@ class GeometricScene:
         self.static = static
         self._texture, to_board = _board_texture(geometry)
         self._world_from_texture = geometry.world.world_from_board() @ _lift(to_board)
-        cols = np.arange(self.width, dtype=np.float32)
-        rows = np.arange(self.height, dtype=np.float32)
-        self._u, self._v = np.meshgrid(cols, rows)
+        # Coarse pixel j stands for full-resolution coordinate STEP * j + (STEP - 1) / 2, the
+        # sampling cv2.resize assumes, so the resized grid lands on every pixel exactly.
+        step = DEPTH_STEP
+        cols = np.arange(-(-self.width // step), dtype=np.float32) * step + (step - 1) / 2
+        rows = np.arange(-(-self.height // step), dtype=np.float32) * step + (step - 1) / 2
+        self._u_coarse, self._v_coarse = np.meshgrid(cols, rows)
         self._table = np.empty((self.height, self.width, 3), np.uint8)
         self._table[:] = TABLE_RGB
         self._wall = np.empty_like(self._table)
@@ -95,6 +99,7 @@ class GeometricScene:
         self._frames = 0
         rng = np.random.default_rng(seed)
         self._noise: list[tuple[npt.NDArray[np.uint8], ...]] = []
+        self._noisy_backgrounds: list[tuple[npt.NDArray[np.uint8], ...]] = []
         self._depth_noise: list[tuple[npt.NDArray[np.uint16], ...]] = []
         self._holes: list[npt.NDArray[np.intp]] = []
         if sensor_noise:
@@ -111,18 +116,24 @@ class GeometricScene:
             colour = np.rint(rng.normal(0.0, COLOUR_NOISE_SIGMA, (*shape, 3)))
             self._noise.append((np.clip(colour, 0, 255).astype(np.uint8),
                                 np.clip(-colour, 0, 255).astype(np.uint8)))  # fmt: skip
+            # A moving camera's wall and table carry their noise already (no per-frame pass).
+            self._noisy_backgrounds.append(tuple(
+                np.clip(np.rint(plain.astype(np.float64) + colour), 0, 255).astype(np.uint8)
+                for plain in (self._wall, self._table)
+            ))  # fmt: skip
             depth = np.rint(rng.normal(0.0, DEPTH_NOISE_SIGMA_MM, shape))
             self._depth_noise.append((np.clip(depth, 0, None).astype(np.uint16),
                                       np.clip(-depth, 0, None).astype(np.uint16)))  # fmt: skip
             self._holes.append(np.flatnonzero(rng.random(shape) < DEPTH_HOLE_FRACTION))
 
-    def _add_noise(self, colour: npt.NDArray[np.uint8], depth: npt.NDArray[np.uint16],
+    def _add_noise(self, colour: npt.NDArray[np.uint8] | None, depth: npt.NDArray[np.uint16],
                    variant: int) -> None:  # fmt: skip
         if not self._noise:
             return
-        up, down = self._noise[variant]
-        cv2.add(colour, up, dst=colour)
-        cv2.subtract(colour, down, dst=colour)
+        if colour is not None:
+            up, down = self._noise[variant]
+            cv2.add(colour, up, dst=colour)
+            cv2.subtract(colour, down, dst=colour)
         valid = np.greater(depth, 0).view(np.uint8)
         d_up, d_down = self._depth_noise[variant]
         cv2.add(depth, d_up, dst=depth, mask=valid)
@@ -142,11 +153,14 @@ class GeometricScene:
         a = normal[0] / fx / distance / 1000.0
         b = normal[1] / fy / distance / 1000.0
         c = (normal[2] - normal[0] * cx / fx - normal[1] * cy / fy) / distance / 1000.0
-        inverse = cv2.addWeighted(self._u, a, self._v, b, c)
+        # On a coarse grid, then resized: over DEPTH_STEP pixels z is affine to within 1e-5.
+        inverse = cv2.addWeighted(self._u_coarse, a, self._v_coarse, b, c)
         # Beyond range or behind the camera: 0, which cv2.divide saturates, then no return.
         cv2.threshold(inverse, 1.0 / MAX_RANGE_MM, 0, cv2.THRESH_TOZERO, dst=inverse)
-        depth: Depth = np.asarray(cv2.divide(1.0, inverse, dtype=cv2.CV_16U), dtype=np.uint16)
-        cv2.threshold(depth, MAX_RANGE_MM, 0, cv2.THRESH_TOZERO_INV, dst=depth)
+        coarse = cv2.divide(1.0, inverse, dtype=cv2.CV_16U)
+        cv2.threshold(coarse, MAX_RANGE_MM, 0, cv2.THRESH_TOZERO_INV, dst=coarse)
+        full = cv2.resize(coarse, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+        depth: Depth = np.asarray(full, dtype=np.uint16)
         seen: Mask = np.greater(depth, 0).view(np.uint8)
         return depth, seen
 
@@ -218,20 +232,22 @@ class GeometricScene:
         else:
             camera_from_world = invert(self.camera_pose(joints))
             depth, seen = self._table_depth(camera_from_world)
-            colour = self._wall.copy()
-            cv2.copyTo(self._table, seen, colour)
+            wall, table = (self._noisy_backgrounds[variant] if self._noisy_backgrounds
+                           else (self._wall, self._table))  # fmt: skip
+            colour = wall.copy()
+            cv2.copyTo(table, seen, colour)
             self._draw_board(colour, camera_from_world)
-            self._add_noise(colour, depth, variant)
+            self._add_noise(None, depth, variant)
         self._draw_arms(colour, depth, camera_from_world, joints)
         return colour, depth
 
     def _draw_arms(self, colour: Colour, depth: Depth, camera_from_world: Transform,
                    joints: npt.NDArray[np.float64]) -> None:  # fmt: skip
-        for index, side in enumerate(SIDES):
-            if side not in self.geometry.arms:
-                continue
-            q = joints[index * JOINTS_PER_ARM : index * JOINTS_PER_ARM + 6]
-            world = self.geometry.arm_points(side, q)
+        per_side = {
+            s: joints[i * JOINTS_PER_ARM : i * JOINTS_PER_ARM + 6] for i, s in enumerate(SIDES)
+        }
+        for side, world in self.geometry.arm_points(per_side).items():
+            index = SIDES.index(side)
             points = (camera_from_world[:3, :3] @ world.T).T + camera_from_world[:3, 3]
             pixels, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), self.k, None)
             pixels = pixels.reshape(-1, 2)

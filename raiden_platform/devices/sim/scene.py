@@ -9,6 +9,7 @@ compresses far better and faster than any camera's output) at no per-frame cost.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -20,6 +21,15 @@ NOISE_VARIANTS = 8
 COLOUR_NOISE_SIGMA = 2.0
 DEPTH_NOISE_SIGMA_MM = 3.0
 DEPTH_HOLE_FRACTION = 0.03
+
+
+class Renderer(Protocol):
+    """What a simulated camera draws from: colour (H x W x 3 RGB) and depth (H x W, mm) for
+    the followers' joints (7 per arm, left first)."""
+
+    def render(
+        self, joints_rad: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]: ...
 
 
 class ArmScene:

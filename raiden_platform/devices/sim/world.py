@@ -23,8 +23,9 @@ from raiden_platform.charuco import DEFAULT_BOARD, BoardSpec
 
 Transform = npt.NDArray[np.float64]  # 4 x 4
 SIDES = ("left", "right")
-#: The links drawn for each arm, base to tip (names in the YAM MuJoCo models).
-ARM_BODIES = ("link_1", "link_2", "link_3", "link_4", "link_5", "link_6")
+#: The links drawn for each arm, base to tip (names in the YAM MuJoCo models); link_1 and
+#: link_5 sit within a few cm of their neighbours, and every body costs a FK call per frame.
+ARM_BODIES = ("link_2", "link_3", "link_4", "link_6")
 MOUNT_TRANSLATION_SIGMA_M = 0.003
 MOUNT_ROTATION_SIGMA_DEG = 2.0
 
@@ -107,19 +108,22 @@ class SimWorld:
         target = np.array([0.28, 0.0, 0.02]) + rng.normal(0.0, 0.02, 3)
         return look_at(eye + rng.normal(0.0, 0.02, 3), target)
 
-    def nominal_flange_from_wrist_camera(self, side: str) -> Transform:
+    def nominal_flange_from_wrist_camera(self, side: str, upside_down: bool = False) -> Transform:
         """The wrist camera's mount as designed: 6.5 cm off the tool axis, 2 cm along it,
-        looking along the tool and tilted 15 deg towards it."""
+        looking along the tool and tilted 15 deg towards it; `upside_down` turns it 180 deg
+        about its optical axis (its raw images are upside down)."""
         tilt = np.radians(15.0)
         rotation = cv2.Rodrigues(np.array([[-tilt], [0.0], [0.0]]))[0]
-        return transform(rotation, (0.0, -0.065, 0.02))
+        mount = transform(rotation, (0.0, -0.065, 0.02))
+        return mount @ transform((0.0, 0.0, np.pi), np.zeros(3)) if upside_down else mount
 
-    def flange_from_wrist_camera(self, side: str) -> Transform:
+    def flange_from_wrist_camera(self, side: str, upside_down: bool = False) -> Transform:
         """The true mount: the nominal one off by a few mm and degrees (seeded)."""
         rng = self._rng(29, SIDES.index(side))
         offset = rng.normal(0.0, MOUNT_TRANSLATION_SIGMA_M, 3)
         turn = np.radians(rng.normal(0.0, MOUNT_ROTATION_SIGMA_DEG, 3))
-        return self.nominal_flange_from_wrist_camera(side) @ transform(turn, offset)
+        nominal = self.nominal_flange_from_wrist_camera(side, upside_down)
+        return nominal @ transform(turn, offset)
 
 
 class RigGeometry:
@@ -140,22 +144,36 @@ class RigGeometry:
                                          arm.flange_body)[0]  # fmt: skip
         return pose
 
-    def world_from_wrist_camera(self, side: str, q: npt.NDArray[np.float64]) -> Transform:
-        pose: Transform = (self.world.world_from_base(side) @ self.base_from_flange(side, q)
-                           @ self.world.flange_from_wrist_camera(side))  # fmt: skip
+    def world_from_wrist_camera(self, side: str, q: npt.NDArray[np.float64],
+                                upside_down: bool = False) -> Transform:  # fmt: skip
+        mount = self.world.flange_from_wrist_camera(side, upside_down)
+        pose: Transform = self.world.world_from_base(side) @ self.base_from_flange(side, q) @ mount
         return pose
 
-    def grasp_from_wrist_camera(self, side: str) -> Transform:
+    def grasp_from_wrist_camera(self, side: str, upside_down: bool = False) -> Transform:
         """The hand-eye transform calibration estimates (camera -> grasp site), true value."""
-        pose: Transform = self._grasp_from_flange[side] @ self.world.flange_from_wrist_camera(side)
+        mount = self.world.flange_from_wrist_camera(side, upside_down)
+        pose: Transform = self._grasp_from_flange[side] @ mount
         return pose
 
-    def arm_points(self, side: str, q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """The arm's base, link origins and grasp site in the world (P x 3)."""
-        arm, joints = self.arms[side], np.asarray(q, dtype=np.float64).reshape(1, 6)
-        base = self.world.world_from_base(side)
-        points = [np.zeros(3)] + [arm.body_poses(joints, body)[0, :3, 3] for body in ARM_BODIES]
-        points.append(arm.grasp_poses(joints)[0, :3, 3])
-        local = np.column_stack([np.array(points), np.ones(len(points))])
-        world: npt.NDArray[np.float64] = (base @ local.T).T[:, :3]
-        return world
+    def arm_points(
+        self, joints: dict[str, npt.NDArray[np.float64]]
+    ) -> dict[str, npt.NDArray[np.float64]]:
+        """Each arm's base, link origins and grasp site in the world (P x 3), for its six
+        joints. Arms sharing one model share its FK calls (one batch per body)."""
+        sides = [s for s in SIDES if s in joints and s in self.arms]
+        out: dict[str, npt.NDArray[np.float64]] = {}
+        by_model: dict[int, list[str]] = {}
+        for side in sides:
+            by_model.setdefault(id(self.arms[side]), []).append(side)
+        for group in by_model.values():
+            arm = self.arms[group[0]]
+            q = np.array([np.asarray(joints[s], dtype=np.float64).reshape(6) for s in group])
+            bodies = np.stack([arm.body_poses(q, body) for body in ARM_BODIES], axis=1)
+            for i, side in enumerate(group):
+                flange_from_grasp = invert(self._grasp_from_flange[side])
+                grasp = bodies[i, -1] @ flange_from_grasp
+                local = np.vstack([np.zeros(3), bodies[i, :, :3, 3], grasp[:3, 3]])
+                base = self.world.world_from_base(side)
+                out[side] = (base[:3, :3] @ local.T).T + base[:3, 3]
+        return out
