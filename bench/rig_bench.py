@@ -10,13 +10,17 @@ temporary data dir, without a database, and prints:
 - camera frames recorded vs expected, and frames lost;
 - CPU per part, from each thread's /proc counters, and the motor simulator's own process;
 - with --probe, which late teleop periods span a moment when a CPU itself stalled, as seen
-  by bench/stall_probe.c (a C thread per CPU, pinned, on SCHED_FIFO, in its own process).
+  by bench/stall_probe.c (a C thread per CPU, pinned, on SCHED_FIFO, in its own process);
+- the camera processes' CPU (each camera runs in its own process), and, before the episode,
+  the render cost per frame of the geometric and the planar scene for every sim camera,
+  side by side in this process (`--scene` picks which one the episode records).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -28,10 +32,13 @@ from typing import Any
 
 import numpy as np
 
+from raiden_platform.devices.config import SimCameraConfig
+from raiden_platform.devices.sim.camera import HORIZONTAL_FOV_DEG
+from raiden_platform.optics import Intrinsics
 from raiden_platform.pacing import host_steal_s, prepare_for_control_loops
 from raiden_platform.recording.controls import ScriptedControls
 from raiden_platform.recording.session import RecordingSession
-from raiden_platform.rig import load_rig
+from raiden_platform.rig import RigConfig, load_rig
 from raiden_platform.rig_devices import open_rig
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -139,6 +146,39 @@ def in_steal(late: list[tuple[int, float]], steal: list[tuple[int, float]]) -> i
     return found
 
 
+def render_cost(config: RigConfig, frames: int = 90) -> dict[str, dict[str, float]]:
+    """CPU ms per frame of each sim camera's renderer, geometric and planar alternating, with
+    the followers moving as in a demonstration."""
+    from raiden_platform.devices.sim.rig_scene import make_geometric_scene
+    from raiden_platform.devices.sim.scene import ArmScene, default_pose
+
+    out: dict[str, dict[str, float]] = {}
+    for camera in config.cameras:
+        if not isinstance(camera, SimCameraConfig):
+            continue
+        focal = camera.width / (2 * math.tan(math.radians(HORIZONTAL_FOV_DEG) / 2))
+        intrinsics = Intrinsics(camera.width, camera.height, focal, focal, camera.width / 2,
+                                camera.height / 2)  # fmt: skip
+        renderers = {
+            "geometric": make_geometric_scene(intrinsics, name=camera.name,
+                                              role=camera.role.value,
+                                              upside_down=camera.upside_down,
+                                              world_seed=config.simulation.seed,
+                                              sensor_noise=camera.sensor_noise),
+            "planar": ArmScene(camera.width, camera.height, 0, camera.sensor_noise),
+        }  # fmt: skip
+        spent = dict.fromkeys(renderers, 0.0)
+        working = np.tile(np.array([0.0, 1.2, 1.0, 0.0, 0.0, 0.0, 0.0]), 2)
+        for i in range(frames):
+            joints = working + 0.3 * default_pose(i / 30)
+            for name, renderer in renderers.items():
+                start = time.thread_time()
+                renderer.render(joints)
+                spent[name] += time.thread_time() - start
+        out[camera.name] = {name: 1000 * s / frames for name, s in spent.items()}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0)
@@ -147,8 +187,21 @@ def main() -> None:
     parser.add_argument(
         "--probe", action="store_true", help="run bench/stall_probe.c beside it (needs gcc)"
     )
+    parser.add_argument(
+        "--scene",
+        choices=["geometric", "planar"],
+        default=None,
+        help="the sim cameras' scene for the episode (default: the rig's)",
+    )
     args = parser.parse_args()
     config = load_rig(args.rig)
+    if args.scene is not None:
+        cameras = tuple(
+            c.model_copy(update={"scene": args.scene}) if isinstance(c, SimCameraConfig) else c
+            for c in config.cameras
+        )
+        config = config.model_copy(update={"cameras": cameras})
+    renders = render_cost(config)
     with tempfile.TemporaryDirectory() as data_dir, CpuByPart() as cpu:
         probe = StallProbe(args.duration + 60, Path(data_dir)) if args.probe else None
         began = time.monotonic()
@@ -165,6 +218,11 @@ def main() -> None:
                 simulator.cpu_s() if simulator and not simulator.in_this_process else None
             )
             metadata = json.loads((outcome.directory / "metadata.json").read_text())
+            camera_cpu_s = {}
+            for name, camera in devices.cameras.items():
+                pid = getattr(getattr(camera, "_child", None), "pid", None)
+                if pid is not None:  # a CameraProcess: its child's CPU, read before it closes
+                    camera_cpu_s[name] = proc_cpu_s(Path(f"/proc/{pid}/stat"))
         wall = time.monotonic() - began
     loop = metadata["robot_loop"]
     stamps_rate = outcome.robot_samples / metadata["duration_s"]
@@ -178,6 +236,8 @@ def main() -> None:
         "camera_frames": metadata["camera_frames"], "grab_errors": metadata["grab_errors"],
         "cpu_s": cpu.by_part(), "cpu_total_s": cpu.total,
         "simulator_process_cpu_s": own_process_sim_s,
+        "camera_process_cpu_s": camera_cpu_s, "render_ms_per_frame": renders,
+        "scene": args.scene or "as configured",
         "teleop_late_periods": late,
         "steal_s": cpu.steal[-1][1] - cpu.steal[0][1],
         "late_periods_in_steal": {name: in_steal(p, cpu.steal) for name, p in late.items()},
@@ -221,6 +281,12 @@ def main() -> None:
     if own_process_sim_s is not None:
         print(f"| motor simulator, own process | {own_process_sim_s:.1f} | "
               f"{own_process_sim_s / wall:.0%} |")  # fmt: skip
+    for name, seconds in camera_cpu_s.items():
+        print(f"| camera {name}, own process | {seconds:.1f} | {seconds / wall:.0%} |")
+    print("\n| camera | geometric render ms/frame | planar ms/frame | ratio |\n|---|---|---|---|")
+    for name, cost in renders.items():
+        print(f"| {name} | {cost['geometric']:.2f} | {cost['planar']:.2f} | "
+              f"{cost['geometric'] / cost['planar']:.1f}x |")  # fmt: skip
     print(f"\nteleop periods over 15 ms (monotonic ns, ms): {late}")
     print(
         f"CPU time taken by the hypervisor (steal): {result['steal_s']:.2f} s; late teleop "

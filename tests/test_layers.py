@@ -16,6 +16,7 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.recording": {
         "raiden_platform.devices", "raiden_platform.episode", "raiden_platform.rig",
         "raiden_platform.db", "raiden_platform.upstream_episode",
+        "raiden_platform.calibration", "raiden_platform.kinematics",
     },
     "raiden_platform.conversion": {
         "raiden_platform.episode", "raiden_platform.upstream_episode",
@@ -27,7 +28,8 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.datasets": {"raiden_platform.episode", "raiden_platform.conversion.layout"},
     "raiden_platform.db": set(),
     # Calibration solves from images and poses: pure, it opens no device, database or file.
-    "raiden_platform.calibration": set(),
+    # Of kinematics it uses the calibration file's typed result.
+    "raiden_platform.calibration": {"raiden_platform.kinematics"},
     "raiden_platform.storage": set(),
     # Rerun's view of a processed episode: pure, like conversion.
     "raiden_platform.viewer": {"raiden_platform.conversion.layout"},

@@ -63,7 +63,11 @@ class RigSolution:
     cameras: dict[str, CameraSolution]
     #: Right base -> left base (maps right-base coordinates into the left base), if solved.
     left_base_from_right_base: Transform | None
-    poses: tuple[str, ...]
+    observations: tuple[PoseObservation, ...]
+
+    @property
+    def poses(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.observations)
 
     @property
     def ok(self) -> bool:
@@ -132,7 +136,7 @@ def solve_rig(
             continue
         cameras[name] = _solve_scene(name, role, detectors[name], observations,
                                      board_in_base.get("left"), max_rms_px)  # fmt: skip
-    return RigSolution(cameras, left_from_right, tuple(o.name for o in observations))
+    return RigSolution(cameras, left_from_right, tuple(observations))
 
 
 def _solve_scene(name: str, role: str, detector: BoardDetector,

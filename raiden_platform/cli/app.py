@@ -12,6 +12,7 @@ from typer.core import TyperGroup
 
 from raiden_platform import __version__
 from raiden_platform.cli import (
+    calibrate_command,
     catalog_commands,
     convert_command,
     dataset_commands,
@@ -73,6 +74,7 @@ serve_command.register(app)
 web_command.register(app)
 view_command.register(app)
 dataset_commands.register(app)
+calibrate_command.register(app)
 
 
 def _setup_logging(level: str) -> None:

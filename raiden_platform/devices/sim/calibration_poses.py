@@ -15,8 +15,9 @@ from raiden_platform.devices.sim.world import RigGeometry, Transform, invert
 
 IK_ITERATIONS = 60
 SEED_SAMPLES = 4000
+MAX_BATCHES = 200
 SEED_ROUNDS = 25
-VIEW_DISTANCE_M = 0.33
+VIEW_DISTANCE_M = 0.38
 #: How far poses spread around the seed, per joint (rad): 0.2 turns the camera 10-20 deg.
 JOINT_SPREAD_RAD = 0.2
 IK_TOLERANCE = 1e-5
@@ -38,7 +39,7 @@ def solve_ik(geometry: RigGeometry, side: str, base_from_flange: Transform,
     """Joints (6) putting the flange at `base_from_flange`, within the model's joint ranges,
     or None. Damped least squares on a numerical Jacobian."""
     arm = geometry.arms[side]
-    ranges = np.asarray(getattr(arm, "joint_ranges", np.tile([-np.pi, np.pi], (6, 1))))
+    ranges = np.asarray(arm.joint_ranges, dtype=np.float64)
     q = np.clip(np.asarray(start, dtype=np.float64), ranges[:, 0], ranges[:, 1])
     for _ in range(IK_ITERATIONS):
         # q and its six nudged copies in one batched FK call.
@@ -56,19 +57,22 @@ def solve_ik(geometry: RigGeometry, side: str, base_from_flange: Transform,
 
 
 def _sees_board(geometry: RigGeometry, side: str, base_from_flange: Transform) -> bool:
-    """The whole board inside the nominal camera's view (56 deg, 4:3), 0.18-0.6 m away."""
+    """Most of the board in the nominal camera's view (56 deg, 4:3), 0.2-0.6 m away: its
+    centre in the middle half of the image and at least three of its corners in the image."""
     world = geometry.world
     camera = (world.world_from_base(side) @ base_from_flange
               @ world.nominal_flange_from_wrist_camera(side))  # fmt: skip
     board = world.world_from_board()
     w, h = world.board.width_m, world.board.height_m
-    corners = np.array([[0, 0, 0, 1], [w, 0, 0, 1], [w, h, 0, 1], [0, h, 0, 1]], float)
-    local = (invert(camera) @ board @ corners.T).T[:, :3]
-    if np.any(local[:, 2] < 0.18) or np.any(local[:, 2] > 0.6):
+    points = np.array([[0, 0, 0, 1], [w, 0, 0, 1], [w, h, 0, 1], [0, h, 0, 1],
+                       [w / 2, h / 2, 0, 1]], float)  # fmt: skip
+    local = (invert(camera) @ board @ points.T).T[:, :3]
+    if np.any(local[:, 2] < 0.2) or np.any(local[:, 2] > 0.6):
         return False
-    tan_x, tan_y = np.tan(np.radians(28.0)) * 0.92, np.tan(np.radians(28.0)) * 0.75 * 0.92
-    return bool(np.all(np.abs(local[:, 0] / local[:, 2]) < tan_x)
-                and np.all(np.abs(local[:, 1] / local[:, 2]) < tan_y))  # fmt: skip
+    tan_x, tan_y = np.tan(np.radians(28.0)), np.tan(np.radians(28.0)) * 0.75
+    x, y = local[:, 0] / local[:, 2] / tan_x, local[:, 1] / local[:, 2] / tan_y
+    inside = (np.abs(x[:4]) < 0.95) & (np.abs(y[:4]) < 0.95)
+    return bool(abs(x[4]) < 0.5 and abs(y[4]) < 0.5 and inside.sum() >= 3)
 
 
 def _aim_cost(
@@ -84,9 +88,11 @@ def _aim_cost(
     to_centre = centre - cameras[:, :3, 3]
     distance = np.linalg.norm(to_centre, axis=1)
     cos = np.einsum("ij,ij->i", cameras[:, :3, 2], to_centre) / distance
-    cost: npt.NDArray[np.float64] = np.arccos(np.clip(cos, -1, 1)) + 3 * abs(
-        distance - VIEW_DISTANCE_M
-    )
+    # Looking down at the board, not along it: the optical axis near the table's normal.
+    steep = np.arccos(np.clip(-cameras[:, 2, 2], -1, 1))
+    off_axis = np.arccos(np.clip(cos, -1, 1))
+    cost: npt.NDArray[np.float64] = (off_axis + 3 * abs(distance - VIEW_DISTANCE_M)
+                                     + 0.5 * np.maximum(steep - np.radians(25.0), 0))  # fmt: skip
     return cost
 
 
@@ -104,7 +110,8 @@ def _seed_joints(
         batch[0] = best
         costs = _aim_cost(geometry, side, arm.body_poses(batch, arm.flange_body))
         best = batch[int(np.argmin(costs))]
-    return best
+    seed: npt.NDArray[np.float64] = best
+    return seed
 
 
 def board_views(geometry: RigGeometry, count: int, seed: int = 0) -> list[dict[str, list[float]]]:
@@ -118,13 +125,18 @@ def board_views(geometry: RigGeometry, count: int, seed: int = 0) -> list[dict[s
         ranges = np.asarray(arm.joint_ranges)
         centre = _seed_joints(geometry, side, rng)
         kept: list[list[float]] = []
-        while len(kept) < count:
+        for _ in range(MAX_BATCHES):
+            if len(kept) >= count:
+                break
             batch = np.clip(centre + rng.normal(0.0, JOINT_SPREAD_RAD, (64, 6)),
                             ranges[:, 0], ranges[:, 1])  # fmt: skip
             flanges = arm.body_poses(batch, arm.flange_body)
             for q, flange in zip(batch, flanges, strict=True):
                 if len(kept) < count and _sees_board(geometry, side, flange):
                     kept.append([*map(float, q), GRIPPER_OPEN_RAD])
+        if len(kept) < count:
+            raise RuntimeError(f"found {len(kept)} of {count} poses where the {side} wrist "
+                               "camera sees the board")  # fmt: skip
         chosen[side] = kept
     return [{"follower_l": left, "follower_r": right}
             for left, right in zip(chosen["left"], chosen["right"], strict=True)]  # fmt: skip

@@ -77,8 +77,12 @@ class GeometricScene:
         static: bool,
         seed: int = 0,
         sensor_noise: bool = False,
+        hidden_arm: str | None = None,
     ) -> None:
+        """`hidden_arm`: the side a wrist camera rides on; its own links are not drawn (they
+        are behind or beside it; only its fingertips would show, at the image's edge)."""
         self.geometry = geometry
+        self.hidden_arm = hidden_arm
         self.k = np.asarray(camera_matrix, dtype=np.float64)
         self.width, self.height = size
         self.camera_pose = camera_pose
@@ -244,7 +248,9 @@ class GeometricScene:
     def _draw_arms(self, colour: Colour, depth: Depth, camera_from_world: Transform,
                    joints: npt.NDArray[np.float64]) -> None:  # fmt: skip
         per_side = {
-            s: joints[i * JOINTS_PER_ARM : i * JOINTS_PER_ARM + 6] for i, s in enumerate(SIDES)
+            s: joints[i * JOINTS_PER_ARM : i * JOINTS_PER_ARM + 6]
+            for i, s in enumerate(SIDES)
+            if s != self.hidden_arm
         }
         for side, world in self.geometry.arm_points(per_side).items():
             index = SIDES.index(side)

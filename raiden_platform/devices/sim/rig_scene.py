@@ -53,7 +53,7 @@ def make_geometric_scene(
         if upside_down:
             fixed = fixed @ np.diag([-1.0, -1.0, 1.0, 1.0])
 
-        def pose(_: npt.NDArray[np.float64]) -> Transform:
+        def pose(joints: npt.NDArray[np.float64]) -> Transform:
             return fixed
     else:
         offset = SIDES.index(side) * JOINTS_PER_ARM
@@ -62,4 +62,5 @@ def make_geometric_scene(
             return geometry.world_from_wrist_camera(side, joints[offset : offset + 6], upside_down)
 
     return GeometricScene(geometry, k, (intrinsics.width, intrinsics.height), pose,
-                          static=side is None, seed=seed, sensor_noise=sensor_noise)  # fmt: skip
+                          static=side is None, seed=seed, sensor_noise=sensor_noise,
+                          hidden_arm=side)  # fmt: skip

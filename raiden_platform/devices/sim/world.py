@@ -34,6 +34,7 @@ class ArmModel(Protocol):
     """What the simulator needs of an arm's forward kinematics (kinematics.ArmKinematics)."""
 
     flange_body: str
+    joint_ranges: npt.NDArray[np.float64]  # (6, 2) lower, upper (rad)
 
     def body_poses(self, q: npt.NDArray[np.float64], body: str) -> npt.NDArray[np.float64]: ...
 
