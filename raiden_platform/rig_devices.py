@@ -19,6 +19,7 @@ from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
 from raiden_platform.devices.sim import motor_process as sim_motor_process
 from raiden_platform.devices.sim.rig import MotorSimulator, RigSimulator
+from raiden_platform.devices.sim.scene import JOINTS_PER_ARM, MOTION_SIZE
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.errors import RaidenError
 from raiden_platform.recording.teleop import Teleop
@@ -55,6 +56,22 @@ class RigDevices:
             if observation.gripper_pos is not None:
                 parts.append(observation.gripper_pos)
         return np.concatenate(parts) if parts else np.zeros(0)
+
+    def follower_motion(self) -> npt.NDArray[np.float64]:
+        """[t_ns, positions, velocities] of the followers (7 per arm, left first, zeros for a
+        missing arm or gripper; t_ns the readings' mean host time): the sim cameras
+        extrapolate it to each frame's capture time (sim/scene.py `joints_at`)."""
+        positions, velocities = np.zeros(2 * JOINTS_PER_ARM), np.zeros(2 * JOINTS_PER_ARM)
+        stamps = []
+        for arm in self.followers():
+            seen = arm.get_observations()
+            at = (0 if arm.config.side is Side.LEFT else 1) * JOINTS_PER_ARM
+            positions[at : at + 6], velocities[at : at + 6] = seen.joint_pos, seen.joint_vel
+            if seen.gripper_pos is not None and seen.gripper_vel is not None:
+                positions[at + 6], velocities[at + 6] = seen.gripper_pos[0], seen.gripper_vel[0]
+            stamps.append(seen.t_ns)
+        t_ns = float(np.mean(stamps)) if stamps else 0.0
+        return np.concatenate([[t_ns], positions, velocities])
 
     def handle_buttons(self) -> tuple[bool, bool]:
         """(top, bottom): whether each teaching-handle button is held on any leader, as last
@@ -138,12 +155,13 @@ def open_rig(config: RigConfig, *, arms: bool = True, cameras: bool = True) -> I
                 stack.callback(arm.stop)
                 devices.arms[arm.name] = arm
         if cameras:
-            pose_source = devices.follower_joint_positions if arms else None
+            pose_source = devices.follower_motion if arms else None
             for camera_config in config.cameras:
                 camera: Camera
                 if config.cameras_in_own_process:
                     camera = CameraProcess(camera_config, seed=config.simulation.seed,
-                                           pose_source=pose_source)  # fmt: skip
+                                           pose_source=pose_source,
+                                           pose_size=MOTION_SIZE)  # fmt: skip
                 else:
                     camera = make_camera(camera_config, seed=config.simulation.seed,
                                          pose_source=pose_source)  # fmt: skip

@@ -26,7 +26,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.devices.recording_file import prepare_recording, publish_recording
-from raiden_platform.devices.sim.scene import ArmScene, Renderer, default_pose
+from raiden_platform.devices.sim.scene import ArmScene, Renderer, default_pose, joints_at
 from raiden_platform.devices.timecode import stamp_timecode
 from raiden_platform.errors import CameraError
 
@@ -317,7 +317,10 @@ class SimCamera(Camera):
             return
         camera_ns = self._clock.camera_ns(host_ns) + jitter_ns
         elapsed_s = (host_ns - self._clock.origin_host_ns) / 1e9
-        pose = self._pose_source() if self._pose_source is not None else default_pose(elapsed_s)
+        if self._pose_source is not None:  # where the arms were at the capture moment
+            pose = joints_at(self._pose_source(), host_ns)
+        else:
+            pose = default_pose(elapsed_s)
         color, depth = self._scene.render(pose)
         stamp_timecode(color, host_ns)
         with self._lock:
