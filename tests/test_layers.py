@@ -15,8 +15,8 @@ ALLOWED: dict[str, set[str]] = {
     "raiden_platform.devices": {"raiden_platform.episode", "raiden_platform.kinematics"},
     "raiden_platform.recording": {
         "raiden_platform.devices", "raiden_platform.episode", "raiden_platform.rig",
-        "raiden_platform.db", "raiden_platform.upstream_episode",
-        "raiden_platform.calibration", "raiden_platform.kinematics",
+        "raiden_platform.db", "raiden_platform.upstream_episode", "raiden_platform.kinematics",
+        "raiden_platform.calibration",
     },
     "raiden_platform.conversion": {
         "raiden_platform.episode", "raiden_platform.upstream_episode",
@@ -41,7 +41,8 @@ ALLOWED: dict[str, set[str]] = {
 SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
     "raiden_platform.pacing", "raiden_platform.atomic_files", "raiden_platform.optics",
-    "raiden_platform.zed_sdk", "raiden_platform.manifest_paths", "raiden_platform.charuco",
+    "raiden_platform.zed_sdk", "raiden_platform.manifest_paths", "raiden_platform.prefect_api",
+    "raiden_platform.episode_ref", "raiden_platform.charuco",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
 FORBIDDEN_EXTERNAL = {

@@ -7,7 +7,8 @@ control messages are JSON over a pipe (`pipe_child`: no pickled data), the child
 counts frames itself, and a simulated camera's follower pose comes in through shared memory.
 
 `timestamp_ns()` is local: host time plus the camera-minus-host offset that the child reports
-about once a second, which is how a RealSense reference clock is read (never a 30 Hz step).
+about once a second, which is how a RealSense reference clock is read (never a 30 Hz step);
+a new offset that would step it back is slewed in (`clock_estimate`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.devices.camera_capture import CameraCapture
+from raiden_platform.devices.clock_estimate import ClockEstimate
 from raiden_platform.devices.config import (
     CameraConfig,
     RealSenseCameraConfig,
@@ -117,9 +119,6 @@ def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | Non
            pose_size: int) -> None:  # fmt: skip
     from raiden_platform.devices.factory import make_camera
 
-    # Frames carry their own hardware timestamps and the SDK queues them, so a camera can wait
-    # a few milliseconds for a core; the control loops of the parent cannot.
-    os.nice(CAMERA_NICENESS)
     # Ctrl-C reaches the whole process group; the parent decides when a recording stops,
     # so the child must not die with its file half written.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -139,6 +138,11 @@ def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | Non
         except Exception as exc:  # e.g. the SDK is missing: the parent raises it
             report_started(conn, exc)
             return
+        # Frames carry their own hardware timestamps and the SDK queues them, so a camera can
+        # wait a few milliseconds for a core; the control loops of the parent cannot. Not
+        # before: starting up (imports, the camera) at full priority keeps the rig's opening
+        # short on a busy machine.
+        os.nice(CAMERA_NICENESS)
         report_started(conn)
         serve_requests(conn, server.handle, last="close")
     except OSError:
@@ -165,7 +169,7 @@ class CameraProcess(Camera):
         self._memory: SharedMemory | None = None
         self._child = PipeChild(f"camera-{self.name}", self._error, _ERRORS)
         self._intrinsics: Intrinsics | None = None
-        self._offset: tuple[int, int] = (0, 0)  # (host_ns, camera_ns) of the latest reading
+        self._clock = ClockEstimate()  # from the child's (host_ns, camera_ns) readings
         self._stop = threading.Event()
         self._helper: threading.Thread | None = None
 
@@ -194,6 +198,7 @@ class CameraProcess(Camera):
         self.recording_extension = opened["extension"]
         fields = opened["intrinsics"]
         self._intrinsics = Intrinsics(**{**fields, "coeffs": tuple(fields["coeffs"])})
+        self._clock = ClockEstimate()  # a camera opened again may restart its clock
         self._refresh_offset()
         self._helper = threading.Thread(target=self._background, daemon=True,
                                         name=f"camera-proxy-{self.name}")  # fmt: skip
@@ -201,7 +206,7 @@ class CameraProcess(Camera):
 
     def _refresh_offset(self) -> None:
         host_ns, camera_ns = self._call("clock")
-        self._offset = (host_ns, camera_ns)
+        self._clock.update(host_ns, camera_ns)
 
     def _background(self) -> None:
         """Publish the follower pose for a simulated camera; refresh the clock offset."""
@@ -250,8 +255,7 @@ class CameraProcess(Camera):
                           "counted there", device=self.name)  # fmt: skip
 
     def timestamp_ns(self) -> int:
-        host_ns, camera_ns = self._offset
-        return camera_ns + (time.time_ns() - host_ns)
+        return self._clock.now()
 
     def intrinsics(self) -> Intrinsics:
         if self._intrinsics is None:

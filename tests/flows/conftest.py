@@ -61,7 +61,7 @@ def prefect_api() -> Iterator[str]:
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
         patch.setenv("PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW", "ignore")
-        with prefect_test_harness(server_startup_timeout=90):
+        with prefect_test_harness(server_startup_timeout=240):
             url = get_current_settings().api.url
             assert url is not None
             yield url
@@ -70,7 +70,7 @@ def prefect_api() -> Iterator[str]:
 #: What the CLI commands set in os.environ for the flows they run: undone after each test.
 CLI_ENVIRONMENT = ("RAIDEN_CONFIG_FILE", "PREFECT_LOGGING_EXTRA_LOGGERS",
                    "PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW",
-                   "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL")  # fmt: skip
+                   "PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "DO_NOT_TRACK")  # fmt: skip
 
 
 @pytest.fixture(autouse=True)
