@@ -84,7 +84,7 @@ def _rig_file(path: Path) -> Path:
 
     rig = tomllib.loads((REPO / "config" / "rig.sim.toml").read_text())
     for camera in rig["cameras"]:
-        camera.update(width=160, height=120)
+        camera.update(width=160, height=120, scene="planar")  # no MuJoCo load per camera
     tables = [(f"[{k}]", v) for k, v in rig.items() if isinstance(v, dict)]
     tables += [(f"[[{k}]]", t) for k, v in rig.items() if isinstance(v, list) for t in v]
     lines = [f"{k} = {json.dumps(v)}" for k, v in rig.items() if not isinstance(v, dict | list)]
