@@ -21,6 +21,7 @@ from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
 from raiden_platform.devices.sim import motor_process as sim_motor_process
 from raiden_platform.devices.sim.rig import MotorSimulator, RigSimulator
+from raiden_platform.devices.sim.scene import JOINTS_PER_ARM, MOTION_SIZE
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.errors import RaidenError
 from raiden_platform.recording.teleop import Teleop
@@ -57,6 +58,22 @@ class RigDevices:
             if observation.gripper_pos is not None:
                 parts.append(observation.gripper_pos)
         return np.concatenate(parts) if parts else np.zeros(0)
+
+    def follower_motion(self) -> npt.NDArray[np.float64]:
+        """[t_ns, positions, velocities] of the followers (7 per arm, left first, zeros for a
+        missing arm or gripper; t_ns the readings' mean host time): the sim cameras
+        extrapolate it to each frame's capture time (sim/scene.py `joints_at`)."""
+        positions, velocities = np.zeros(2 * JOINTS_PER_ARM), np.zeros(2 * JOINTS_PER_ARM)
+        stamps = []
+        for arm in self.followers():
+            seen = arm.get_observations()
+            at = (0 if arm.config.side is Side.LEFT else 1) * JOINTS_PER_ARM
+            positions[at : at + 6], velocities[at : at + 6] = seen.joint_pos, seen.joint_vel
+            if seen.gripper_pos is not None and seen.gripper_vel is not None:
+                positions[at + 6], velocities[at + 6] = seen.gripper_pos[0], seen.gripper_vel[0]
+            stamps.append(seen.t_ns)
+        t_ns = float(np.mean(stamps)) if stamps else 0.0
+        return np.concatenate([[t_ns], positions, velocities])
 
     def handle_buttons(self) -> tuple[bool, bool]:
         """(top, bottom): whether each teaching-handle button is held on any leader, as last
@@ -141,7 +158,7 @@ def open_rig(
             pool = ThreadPoolExecutor(max_workers=len(config.cameras) or 1,
                                       thread_name_prefix="open-camera")  # fmt: skip
             stack.callback(_close_cameras, devices, pending, pool)
-            pose_source = devices.follower_joint_positions if arms else None
+            pose_source = devices.follower_motion if arms else None
             for camera_config in config.cameras:
                 pending[camera_config.name] = pool.submit(
                     _open_camera_process, camera_config, config.simulation.seed, pose_source
@@ -170,7 +187,7 @@ def open_rig(
                 devices.cameras[name] = future.result()  # the first failure is raised
                 on_ready(_timed(f"camera {name} up", began))
         elif cameras:
-            pose_source = devices.follower_joint_positions if arms else None
+            pose_source = devices.follower_motion if arms else None
             for camera_config in config.cameras:
                 camera = make_camera(camera_config, seed=config.simulation.seed,
                                      pose_source=pose_source)  # fmt: skip
@@ -185,7 +202,7 @@ def _open_camera_process(
     config: CameraConfig, seed: int, pose_source: Callable[[], npt.NDArray[np.float64]] | None
 ) -> Camera:
     # Until the followers are up the pose source fails; the camera's proxy keeps the last pose.
-    camera = CameraProcess(config, seed=seed, pose_source=pose_source)
+    camera = CameraProcess(config, seed=seed, pose_source=pose_source, pose_size=MOTION_SIZE)
     camera.open()  # closes itself if it fails
     return camera
 

@@ -9,6 +9,7 @@ compresses far better and faster than any camera's output) at no per-frame cost.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -20,6 +21,15 @@ NOISE_VARIANTS = 8
 COLOUR_NOISE_SIGMA = 2.0
 DEPTH_NOISE_SIGMA_MM = 3.0
 DEPTH_HOLE_FRACTION = 0.03
+
+
+class Renderer(Protocol):
+    """What a simulated camera draws from: colour (H x W x 3 RGB) and depth (H x W, mm) for
+    the followers' joints (7 per arm, left first)."""
+
+    def render(
+        self, joints_rad: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint16]]: ...
 
 
 class ArmScene:
@@ -95,6 +105,25 @@ class ArmScene:
             for x, y in lines[0]:
                 cv2.circle(color, (int(x), int(y)), self.thickness + 2, (240, 240, 240), -1)
         return color, depth
+
+
+#: A pose source may give [t_ns, positions (14), velocities (14)] instead of positions only.
+MOTION_SIZE = 1 + 4 * JOINTS_PER_ARM
+MAX_EXTRAPOLATION_S = 0.05
+
+
+def joints_at(sample: npt.NDArray[np.float64], host_ns: int) -> npt.NDArray[np.float64]:
+    """The joints at `host_ns` (a frame's capture time): a [t_ns, positions, velocities]
+    sample moved on by its velocities (at most 50 ms either way); positions alone as given.
+    The followers are read every 10 ms and published every 16 ms, so without this a wrist
+    camera would be drawn where its arm was up to ~25 ms earlier."""
+    values = np.asarray(sample, dtype=np.float64).reshape(-1)
+    if len(values) != MOTION_SIZE or values[0] <= 0:
+        return values if len(values) != MOTION_SIZE else values[1 : 1 + 2 * JOINTS_PER_ARM]
+    n = 2 * JOINTS_PER_ARM
+    dt = min(max((host_ns - values[0]) / 1e9, -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
+    moved: npt.NDArray[np.float64] = values[1 : 1 + n] + values[1 + n :] * dt
+    return moved
 
 
 def default_pose(elapsed_s: float) -> npt.NDArray[np.float64]:
