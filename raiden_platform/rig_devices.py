@@ -4,6 +4,7 @@ cameras, in that order, and closing them again in reverse, whatever failed in be
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable, Collection, Iterator
@@ -138,8 +139,9 @@ def open_rig(
         devices = RigDevices(config=config, simulator=None)
         pending: dict[str, Future[Camera]] = {}
         if cameras and config.cameras_in_own_process:
-            pool = ThreadPoolExecutor(max_workers=len(config.cameras) or 1,
-                                      thread_name_prefix="open-camera")  # fmt: skip
+            # As many at once as there are CPUs: more only slows each child's start-up.
+            workers = max(1, min(len(config.cameras), os.cpu_count() or 1))
+            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="open-camera")
             stack.callback(_close_cameras, devices, pending, pool)
             pose_source = devices.follower_joint_positions if arms else None
             for camera_config in config.cameras:
