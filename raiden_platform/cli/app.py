@@ -177,13 +177,13 @@ class RaidenGroup(TyperGroup):
             if not standalone_mode:
                 raise
             sys.exit(exc.exit_code)
-        except typer.Abort:  # Ctrl-C or end of input at a confirmation prompt
+        except typer.Abort:  # "no" (or end of input) at a confirmation prompt
             from raiden_platform.cli.output import error_line
 
-            error_line("interrupted: nothing was changed")
+            error_line("aborted: nothing was changed")
             if not standalone_mode:
                 raise
-            sys.exit(INTERRUPTED_EXIT)
+            sys.exit(FAILURE_EXIT)
         if not standalone_mode:
             return result
         sys.exit(result if isinstance(result, int) else 0)
