@@ -37,17 +37,21 @@ def status_command(
             "uploaded, failed) or recording state (recording, recorded, incomplete, discarded).",
         ),
     ] = None,
-    limit: Annotated[int, typer.Option("--limit", "-n", min=1, help="Newest N episodes.")] = 20,
+    limit: Annotated[
+        int | None, typer.Option("--limit", "-n", min=1, help="Newest N episodes (default 20).")
+    ] = None,
     show_all: Annotated[bool, typer.Option("--all", help="Every matching episode.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
 ) -> None:
     """Show the newest episodes and a per-task summary."""
     cli: CliState = ctx.obj
+    if show_all and limit is not None:
+        raise UserError("give -n N or --all, not both")
     filt = status.StatusFilter(task=task, verdict=verdict, state=_parse_state(state))
     with session_scope(cli.sessions()) as session:
         if task is not None:
             catalog.get_task(session, task)  # an unknown task is an error, not an empty table
-        rows = status.list_status(session, filt, limit=None if show_all else limit)
+        rows = status.list_status(session, filt, limit=None if show_all else limit or 20)
         summaries = status.task_summaries(session, task)
         # With only a task filter, the summary already holds the count.
         if verdict is None and state is None:

@@ -141,5 +141,6 @@ def test_usage_errors_are_one_line(seeded: list[uuid.UUID]) -> None:
                           "raiden status --help")  # fmt: skip
     assert "Value error" not in line and "╭" not in line
     one_line_error(runner.invoke(app, ["status", "-n", "0"]), "--limit")
+    one_line_error(runner.invoke(app, ["status", "-n", "5", "--all"]), "not both")
     one_line_error(runner.invoke(app, ["task", "add", "x"]), "--instruction")
     one_line_error(runner.invoke(app, ["nosuch"]), "no such command 'nosuch'")
