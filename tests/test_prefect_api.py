@@ -74,3 +74,18 @@ def test_the_wait_is_bounded() -> None:
     with pytest.raises(PrefectUnavailableError, match=r"does not answer after 0\.5 s"):
         prefect_api.wait_until_up(url, 0.5, on_wait=said.append, poll_s=0.1)
     assert len(said) == 1
+
+
+def test_long_values_are_shortened_in_one_line_messages() -> None:
+    from raiden_platform.cli.processing_view import short
+
+    upload = "2~" + "x" * 60
+    presigned = (f"https://bucket.s3.amazonaws.com/raiden/sim/pick_cube/ep/raw/cameras/scene.db3"
+                 f"?uploadId={upload}&partNumber=3&X-Amz-Signature={'f' * 64}")  # fmt: skip
+    said = short(f"upload failed, will retry on a later sweep: {presigned} (uploadId={upload})")
+    assert "https://bucket.s3.amazonaws.com/raiden/sim/pick_cube/ep/raw/cameras/scene.db3?…" in said
+    assert upload not in said and "uploadId=2~xxxxxx…" in said and "f" * 20 not in said
+    assert len(short("y" * 1000)) == 240
+    assert short("file:///data/object-store/raiden/sim/pick_cube/" + "a" * 80) == (
+        "file:///data/object-store/raiden/sim/pick_cube/" + "a" * 80
+    )  # a location without a query is kept whole

@@ -100,18 +100,11 @@ _LONG_ID = re.compile(r"(?i)\b(upload_?id|x-amz-[a-z-]+|signature|credential)=([
 
 def short(message: str, limit: int = 240) -> str:
     """A one-line message with its long values shortened: a URL keeps its scheme, host and
-    path head, not its query (presigned signatures, upload ids); an upload id its first 8
+    path, not its query (presigned signatures, upload ids); an upload id its first 8
     characters. The whole stays under `limit` characters; the run logs keep it in full."""
-
-    def url(match: re.Match[str]) -> str:
-        text = match.group(0)
-        base, _, query = text.partition("?")
-        if len(base) > 80:
-            base = base[:60] + "…" + base[-12:]
-        return base + ("?…" if query else "")
-
     text = " ".join(_LONG_ID.sub(lambda m: f"{m.group(1)}={m.group(2)[:8]}…", message).split())
-    text = _URL.sub(url, text)
+    text = _URL.sub(lambda m: m.group(0).split("?", 1)[0] + ("?…" if "?" in m.group(0) else ""),
+                    text)  # fmt: skip
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
@@ -180,4 +173,5 @@ def print_outcome(sessions: sessionmaker[Session], episode_ids: Sequence[uuid.UU
     stdout.print(table(None, headers, body))
     for row in rows:
         if row.processing_error or row.s3_uri:
-            info(short(f"{row.task}/{row.episode_index:04d}: {row.processing_error or row.s3_uri}"))
+            where = short(row.processing_error) if row.processing_error else row.s3_uri
+            info(f"{row.task}/{row.episode_index:04d}: {where}")
