@@ -15,10 +15,14 @@ then, side by side in one run:
 4. PNG parameters: time and size per frame for each compression level and strategy;
 5. imported: the same recording in the upstream toolkit's layout (its metadata only, robot
    data on host time), registered with `raiden register --import`, converted side by side
-   with the native episode (alternating, best of `--repeats`); the ratio of throughputs.
+   with the native episode (alternating, best of `--repeats`); the ratio of throughputs;
+6. kinematics: the forward kinematics conversion does (both arms' grasp site, measured and
+   commanded, on the grid, plus two wrist cameras at their frame times), best of
+   `--repeats`, against that episode's end-to-end conversion time.
 
     python bench/conversion_bench.py --duration 60
     python bench/conversion_bench.py --duration 20 --only-imported
+    python bench/conversion_bench.py --duration 60 --only-kinematics
 """
 
 from __future__ import annotations
@@ -310,6 +314,30 @@ def imported_row(raw: Path, work: Path, max_gap_ms: float, repeats: int) -> dict
     return best
 
 
+def kinematics_row(raw: Path, repeats: int, fps: float = 30.0) -> tuple[float, int]:
+    """Seconds of the FK a conversion of `raw` does at `fps` over the whole robot recording
+    (both arms measured and commanded, a wrist camera per arm), best of `repeats`; rows."""
+    from raiden_platform.conversion.align import align
+    from raiden_platform.conversion.inputs import joint_keys, load_raw_episode, load_robot_data
+    from raiden_platform.kinematics.model import ArmKinematics
+
+    episode = load_raw_episode(raw)
+    robot = load_robot_data(episode)
+    times = robot["timestamps"].astype(np.int64)
+    grid = np.arange(times[0], times[-1], round(1e9 / fps), dtype=np.int64)
+    resampled = align(robot, grid)
+    joints = [resampled[k][:, :6] for f in episode.followers for k in joint_keys(f)]
+    joints += joints[::2]  # a wrist camera per arm, at its own frame times: as many rows
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        arm = ArmKinematics.from_model()
+        for q in joints:
+            arm.grasp_poses(q)
+        best = min(best, time.perf_counter() - started)
+    return best, len(grid)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="episode length, s")
@@ -325,11 +353,21 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=3, help="imported-row alternations")
     parser.add_argument("--only-imported", action="store_true", help="only the imported row")
+    parser.add_argument("--only-kinematics", action="store_true", help="only the FK row")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="raiden-conv-bench-") as tmp:
         work = args.work or Path(tmp)
         raw = args.raw or record(work, args.duration, noisy=not args.clean)
         frames = sum(json.loads((raw / "metadata.json").read_text())["camera_frames"].values())
+        if args.only_kinematics:
+            run = end_to_end(raw, work / "processed-kept" / "0000", args.max_gap_ms, "kept")
+            fk_s, rows = kinematics_row(raw, args.repeats)
+            ratio = fk_s / run["seconds"]
+            print(f"kinematics: FK {fk_s * 1e3:.0f} ms for {rows} frames at 30 fps (2 arms "
+                  f"measured + commanded, 2 wrist cameras) / conversion {run['seconds']:.1f} s "
+                  f"({frames} frame pairs, {run['grid_frames']:.0f} grid frames) = {ratio:.2%} "
+                  "(target <= 2 %)")  # fmt: skip
+            return
         best = imported_row(raw, work, args.max_gap_ms, args.repeats)
         native, imported = frames / best["native"], frames / best["imported"]
         print(f"imported upstream episode: {imported:.1f} pairs/s, the same recording native "

@@ -3,11 +3,13 @@
     RaidenError
     ├── UserError                 the operator can fix it (CLI: one line, exit 2)
     │   ├── ConfigError           bad settings, TOML or environment
+    │   │   └── CalibrationFileError  a calibration file that cannot be used
     │   ├── DataDirError          the data directory cannot be created or written
     │   ├── NotFoundError         an unknown task, teacher, rig or episode
     │   ├── AlreadyExistsError    a duplicate name
     │   ├── InvalidNameError      a name that is not a valid slug
     │   ├── DatabaseUnavailableError   the database URL cannot be reached
+    │   ├── PrefectUnavailableError    the Prefect API (or its work pool) cannot be reached
     │   ├── SchemaOutOfDateError  the database is behind the code's migrations
     │   ├── StateTransitionError  an episode is not in a state that allows the request
     │   ├── StaleReviewError      a review form older than the episode's last review change
@@ -16,6 +18,7 @@
     │                             RawEpisodeUnavailableError (not in this data dir nor the store)
     ├── EpisodeDataError          a raw episode file cannot be read at all (missing, corrupt)
     ├── ConcurrentUpdateError     another worker changed the row first (retry)
+    ├── Interrupted               Ctrl-C or SIGTERM; says what was kept (CLI: exit 130)
     └── DeviceError               hardware failing at run time
         ├── CanBusError           the CAN interface itself failed (send, receive, open)
         ├── DeviceTimeoutError    a motor, handle or camera did not answer in time
@@ -92,6 +95,11 @@ class DatabaseUnavailableError(UserError):
     """The database cannot be reached. The message never carries a password."""
 
 
+class PrefectUnavailableError(UserError):
+    """The Prefect API does not answer at its URL, or lacks what a command needs (a work
+    pool). One line: what was tried, where, and what to do."""
+
+
 class SchemaOutOfDateError(UserError):
     """The database schema is older (or newer) than the code's migrations."""
 
@@ -115,6 +123,11 @@ class StaleReviewError(UserError):
 
 class ConcurrentUpdateError(RaidenError):
     """The row changed between read and write; the caller may retry."""
+
+
+class Interrupted(RaidenError):
+    """The operator pressed Ctrl-C (or a supervisor sent SIGTERM). The message says what
+    was kept; the CLI prints it as one line and exits 130."""
 
 
 class DeviceNotFoundError(UserError):
@@ -224,3 +237,17 @@ class DatasetError(UserError):
     """A dataset cannot be built or read as asked: a processed episode that fails its
     manifest, a codec this PyAV lacks, a directory that is not a LeRobot dataset, a full disk.
     The message names the file or value and what to do."""
+
+
+# --- kinematics and calibration (raiden_platform.kinematics) ---
+
+
+class CalibrationFileError(ConfigError):
+    """A calibration file that cannot be used: unreadable, a missing camera, a rotation that
+    is not orthonormal, a NaN, an unknown format version. One line naming file and field;
+    nothing is changed."""
+
+    def __init__(self, path: str, field: str, problem: str) -> None:
+        self.path = path
+        self.field = field
+        super().__init__(f"calibration file {path}: {field}: {problem}")

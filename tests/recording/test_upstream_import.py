@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode, EpisodeFile
 from raiden_platform.db.states import ProcessingState, RecordingState
 from raiden_platform.errors import EpisodeDataError, EpisodeIndexTakenError
+from raiden_platform.kinematics.calibration import calibration_json
 from raiden_platform.recording import registration
 from raiden_platform.recording.upstream_db import UpstreamDatabase
 from raiden_platform.recording.upstream_import import (
@@ -23,6 +25,7 @@ from raiden_platform.recording.upstream_import import (
     import_episode,
     robot_clock_problem,
 )
+from tests.fixtures.calibration_files import HAND_EYE, LEFT_FROM_RIGHT, SCENE, known_calibration
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.upstream import make_upstream_episode, write_upstream_db
 
@@ -213,6 +216,8 @@ def test_import_and_convert_through_the_cli(
     by_task = runner.invoke(app, ["convert", "--task", "pour_tea"])
     assert by_task.exit_code == 0, by_task.output
     assert "2 of 2 episodes converted and valid" in by_task.stdout
+    bars = re.findall(r"pour_tea/000\d\b.*?(\d+)/(\d+)", by_task.stderr)
+    assert len(bars) == 2 and all(done == total and int(total) > 30 for done, total in bars)
     one = runner.invoke(app, ["convert", "pour_tea/1"])
     assert one.exit_code == 0 and "up to date" in one.stdout
     every = runner.invoke(app, ["convert", "--all"])  # the refused one fails, in one line
@@ -269,3 +274,51 @@ def test_upstream_episodes_copied_into_the_data_dir_are_imported_in_place(
     assert report.passed, report.summary()
     again = import_directory(sessions, data / "raw", data, "imported", "lab-rig")
     assert [i.outcome for i in again] == ["already"]
+
+
+def test_convert_progress_counts_an_imported_episodes_frames(
+    fixture_episodes: RecordedEpisodes, sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """Upstream metadata counts no frames: the bar's total comes from the recordings (it was
+    1, so the bar read 1/1 while hundreds of frames were converted)."""
+    from raiden_platform.cli.convert_command import _expected_frames
+    from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+
+    native = fixture_episodes.raw_dirs[0]
+    make_upstream_episode(native, tmp_path / "up", "pour_tea", 0)
+    (result,) = import_directory(sessions, tmp_path / "up", tmp_path / "data", "imported", "r")
+    assert result.outcome == "imported", result.reason
+    frames = sum(count_container_frames(p)["color"] for p in (native / "cameras").iterdir())
+    assert frames > 3 * 10
+    assert _expected_frames(tmp_path / "data" / "raw" / "pour_tea" / "0000") == frames
+    recorded = json.loads((native / "metadata.json").read_text())["camera_frames"]
+    assert _expected_frames(native) == sum(recorded.values())
+
+
+def test_an_imported_episode_uses_upstreams_calibration_file(
+    fixture_episodes: RecordedEpisodes, sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """Upstream copies calibration_results.json into each raw episode (§7.4); its
+    right_base_to_left_base holds left -> right (the trap), and its wrist cameras find their
+    arm by name."""
+    root, data = tmp_path / "upstream", tmp_path / "data"
+    source = make_upstream_episode(fixture_episodes.raw_dirs[0], root, "pour_tea", 0)
+    upstream = calibration_json(known_calibration())
+    stored = np.array(upstream["bimanual_transform"]["right_base_to_left_base"])
+    assert np.allclose(stored, np.linalg.inv(LEFT_FROM_RIGHT))  # as upstream writes it
+    for camera in upstream["cameras"].values():
+        camera.pop("arm", None)  # upstream's own keys only
+    (source / "calibration_results.json").write_text(json.dumps(upstream))
+    (result,) = import_directory(sessions, root, data, "imported", "lab-rig")
+    assert result.outcome == "imported", result.reason
+    out = tmp_path / "out"
+    convert_episode(data / "raw" / "pour_tea" / "0000", out)
+    with np.load(out / "lowdim.npz") as lowdim:
+        assert np.allclose(lowdim["T_left_from_right"], LEFT_FROM_RIGHT)
+        left = lowdim["ee_pose_left"]
+    cameras = {c["name"]: c for c in json.loads((out / "cameras.json").read_text())["cameras"]}
+    assert cameras["left_wrist"]["extrinsics"]["calibrated"]
+    assert cameras["scene"]["extrinsics"]["T_base_from_camera"] == SCENE.tolist()
+    wrist = np.load(out / "extrinsics" / "left_wrist.npy")
+    # At each frame's own time, not the grid's: within a few mm of the grid-time pose.
+    assert np.max(np.abs(wrist[:, :3, 3] - (left @ HAND_EYE)[:, :3, 3])) < 0.01

@@ -8,8 +8,8 @@ Each check gives passed/failed, the measured value, the threshold and a message 
 the `validation_checks` table). A failed `error` check blocks upload; a `warning` does not.
 Severities default per check (`DEFAULT_SEVERITY`) and can be overridden by name. A check whose
 input is missing or corrupt fails as an `error` naming the file: validation never raises for
-bad data. The checks live in `checks` (data) and `integrity` (files); what they
-expect on disk is in `inputs`.
+bad data. The checks live in `checks` (data), `pose_checks` (poses, calibration) and
+`integrity` (files); what they expect on disk is in `inputs`.
 """
 
 from __future__ import annotations
@@ -21,64 +21,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
-
+from raiden_platform.conversion.thresholds import CHECK_NAMES as CHECK_NAMES
+from raiden_platform.conversion.thresholds import DEFAULT_SEVERITY as DEFAULT_SEVERITY
+from raiden_platform.conversion.thresholds import SEVERITIES as SEVERITIES
+from raiden_platform.conversion.thresholds import ValidationThresholds as ValidationThresholds
 from raiden_platform.conversion.validation import checks as data
 from raiden_platform.conversion.validation import integrity as files
+from raiden_platform.conversion.validation import pose_checks as poses
 from raiden_platform.conversion.validation.checks import Finding, JointLimits, Severity
 from raiden_platform.conversion.validation.inputs import EpisodeInputs, InputError
 
 logger = logging.getLogger(__name__)
-
-#: Every check, in report order, with the severity of its failure unless overridden.
-DEFAULT_SEVERITY: dict[str, Severity] = {
-    "frame_counts_equal": "error",
-    "dropped_frames": "error",
-    "sync_error_p99_ms": "error",
-    "sync_error_max_ms": "error",
-    "robot_rate_hz": "error",
-    "joint_coverage": "error",
-    "finite_values": "error",
-    "joint_limits": "error",
-    "depth_valid_ratio": "warning",
-    "timestamps_monotonic": "error",
-    "raw_manifest": "error",
-    "processed_manifest": "error",
-    "source_manifest": "error",
-    "container_integrity": "error",
-}
-CHECK_NAMES = tuple(DEFAULT_SEVERITY)
-SEVERITIES: tuple[Severity, ...] = ("error", "warning")
-
-
-class ValidationThresholds(BaseModel):
-    """The `[validation]` section of the settings."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    #: Grid slots one camera may miss (sync's "missing" count).
-    max_dropped_frames_per_camera: int = Field(default=3, ge=0)
-    sync_error_p99_ms: float = Field(default=5.0, gt=0)
-    #: The largest |sync error|, as a fraction of the frame period (0.5: 16.7 ms at 30 fps).
-    sync_error_max_period_fraction: float = Field(default=0.5, gt=0)
-    min_robot_hz: float = Field(default=95.0, ge=0)
-    #: Fraction of the camera window with robot samples around it (no gap over max_robot_gap_ms).
-    min_joint_coverage: float = Field(default=0.99, ge=0, le=1)
-    max_robot_gap_ms: float = Field(default=50.0, gt=0)
-    #: How far a measured joint may stray beyond its limit (encoder noise, overshoot).
-    joint_limit_margin_rad: float = Field(default=0.05, ge=0)
-    min_depth_valid_ratio: float = Field(default=0.5, ge=0, le=1)
-    depth_samples_per_camera: int = Field(default=5, ge=1)
-    #: Check name -> "error" | "warning", replacing DEFAULT_SEVERITY for that check.
-    severity: dict[str, Severity] = Field(default_factory=dict)
-
-    @field_validator("severity")
-    @classmethod
-    def _known_checks(cls, value: dict[str, Severity]) -> dict[str, Severity]:
-        unknown = sorted(set(value) - set(CHECK_NAMES))
-        if unknown:
-            raise ValueError(f"unknown checks {unknown}; known: {', '.join(CHECK_NAMES)}")
-        return value
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,7 +87,7 @@ class ValidationReport:
         raise KeyError(name)
 
     def summary(self) -> str:
-        """One line: "validation failed: 14 checks, 1 blocking (sync_error_p99_ms), 0 warnings"."""
+        """One line: "validation failed: 17 checks, 1 blocking (sync_error_p99_ms), 0 warnings"."""
         blocking, warnings = self.blocking, self.warnings
         parts = [f"validation {'passed' if self.passed else 'failed'}: {len(self.checks)} checks",
                  _names(blocking, "blocking"),
@@ -202,6 +155,11 @@ def validate_episode(
             inputs, t.min_joint_coverage, round(t.max_robot_gap_ms * 1e6)),
         "finite_values": lambda: data.check_finite(inputs),
         "joint_limits": lambda: data.check_joint_limits(inputs, limits(), margin),
+        "fk_valid": lambda: poses.check_kinematics(inputs, t.fk_joint_tolerance_rad),
+        "calibration_present": lambda: poses.check_calibration_present(
+            inputs, t.extrinsics_cameras),
+        "calibration_age_days": lambda: poses.check_calibration_age(
+            inputs, t.max_calibration_age_days),
         "depth_valid_ratio": lambda: data.check_depth_valid(
             inputs, t.min_depth_valid_ratio, t.depth_samples_per_camera),
         "timestamps_monotonic": lambda: data.check_monotonic(inputs),
