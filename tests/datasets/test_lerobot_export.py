@@ -70,6 +70,9 @@ def test_release_verifies_and_reads_back(processed_set: ProcessedSet, tmp_path: 
         True,
     )
     assert depth["video.depth_min"] == 0.0 and depth["video.depth_max"] == 4.095
+    # Kinematics' grasp-site poses (converter 1.3) are features of every release.
+    assert info["features"]["observation.ee_pose"]["shape"] == [26]
+    assert info["features"]["action.ee_pose"]["shape"] == [26]
     # The independent reader finds each episode through the offsets alone.
     for position, source in enumerate(processed_set.processed):
         episode = read_episode(root, position)
