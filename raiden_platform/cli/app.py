@@ -67,7 +67,7 @@ COMMANDS: dict[str, tuple[str, str | None, str]] = {
     "dataset": ("raiden_platform.cli.dataset_commands", None,
                 "Versioned dataset releases: build, list, export, verify."),
     "calibrate": ("raiden_platform.cli.calibrate_command", "app",
-                  "Calibrate the cameras against a ChArUco board (`calibrate poses` first)."),
+                  "Calibrate the cameras on a ChArUco board (record poses first)."),
     "db": ("raiden_platform.cli.db_commands", "app",
            "Create, inspect and migrate the metadata database."),
 }  # fmt: skip
