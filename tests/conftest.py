@@ -51,3 +51,19 @@ def restore_package_logger() -> Iterator[None]:
         saved[1],
         saved[2],
     )
+
+
+#: Tests paced by the wall clock (the simulated rig's motors and cameras, in real time): marked
+#: `realtime`, and ./dev test runs them alone before the rest runs on two workers, since a
+#: starved recorder drops frames that these tests count.
+REALTIME_TESTS = (
+    "tests/recording/", "tests/devices/", "tests/cli/test_record", "tests/test_rig_devices.py",
+    "tests/cli/test_first_hour_recording.py", "tests/flows/test_work_pool.py",
+)  # fmt: skip
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.path.relative_to(ROOT).as_posix().startswith(REALTIME_TESTS):
+            item.add_marker(pytest.mark.realtime)

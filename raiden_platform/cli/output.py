@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from collections.abc import Collection, Iterable, Sequence
 from datetime import datetime
 from typing import Any
 
-from rich.console import Console
+from rich.console import Console, ConsoleDimensions
 from rich.table import Table
 from rich.text import Text
 
@@ -18,11 +17,27 @@ from rich.text import Text
 PIPE_WIDTH = 160
 
 
-def _width() -> int | None:
-    return None if sys.stdout.isatty() or os.environ.get("COLUMNS") else PIPE_WIDTH
+class _StdoutConsole(Console):
+    """Stdout, its width decided at each print: the CLI imports this module lazily, so the
+    environment at import time is only the first command's (a test's COLUMNS, say)."""
+
+    def __init__(self) -> None:
+        super().__init__(highlight=False, soft_wrap=True)
+        self._width = None  # Console's own __init__ fixes $COLUMNS as it is at import
+
+    @property
+    def size(self) -> ConsoleDimensions:
+        size = super().size
+        if self._width is None and not self.is_terminal and not os.environ.get("COLUMNS"):
+            return ConsoleDimensions(PIPE_WIDTH, size.height)
+        return size
+
+    @size.setter
+    def size(self, new_size: tuple[int, int]) -> None:
+        self._width, self._height = new_size
 
 
-stdout = Console(highlight=False, soft_wrap=True, width=_width())
+stdout = _StdoutConsole()
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
 
 

@@ -63,7 +63,7 @@ def prepare_prefect_environment(config_file: Path | None, *, quiet_console: bool
     # which is Prefect's whole default wait (the demo timed out on a busy one).
     os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
     os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL",
-                          "CRITICAL" if quiet_console else "WARNING")  # fmt: skip
+                          "CRITICAL" if quiet_console else "INFO")  # fmt: skip
 
 
 def describe_api() -> str:
@@ -173,5 +173,7 @@ def print_outcome(sessions: sessionmaker[Session], episode_ids: Sequence[uuid.UU
     stdout.print(table(None, headers, body))
     for row in rows:
         if row.processing_error or row.s3_uri:
-            where = short(row.processing_error) if row.processing_error else row.s3_uri
-            info(f"{row.task}/{row.episode_index:04d}: {where}")
+            label = f"{row.task}/{row.episode_index:04d}: "
+            # An error is shortened so that the whole line stays within 240 characters.
+            where = short(row.processing_error, 240 - len(label)) if row.processing_error else None
+            info(label + (where or str(row.s3_uri)))

@@ -208,7 +208,7 @@ def test_an_episode_that_is_not_ready_is_left_alone(processing: Processing) -> N
     state = process_episode(str(episode_id), return_state=True)
     assert state.is_completed() and state.name == "Skipped"
     assert state.message == "left as it is: its verdict is failure, not success"
-    assert state.result()["outcome"] == "skipped"
+    assert state.result(_sync=True)["outcome"] == "skipped"  # see test_reprocess_since.py
     with get_client(sync_client=True) as client:
         run = client.read_flow_run(state.state_details.flow_run_id)  # type: ignore[arg-type]
     assert run.name == f"skipped-pick_cube-0000-{str(episode_id)[:8]}"

@@ -221,7 +221,7 @@ def test_import_and_convert_through_the_cli(
     one = runner.invoke(app, ["convert", "pour_tea/1"])
     assert one.exit_code == 0 and "up to date" in one.stdout
     every = runner.invoke(app, ["convert", "--all"])  # the refused one fails, in one line
-    assert every.exit_code == 1 and "2 of 3 episodes converted" in every.stdout
+    assert every.exit_code == 1 and "2 of 3 episodes valid (0 converted, 2 already" in every.stdout
     assert "Traceback" not in every.output
     status = json.loads(runner.invoke(app, ["status", "--json", "--all"]).stdout)
     rows = {(e["task"], e["episode_index"]): e for e in status["episodes"]}

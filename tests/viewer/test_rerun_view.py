@@ -104,7 +104,15 @@ def test_the_saved_recording_has_every_entity_and_row(viewed: Path, tmp_path: Pa
     assert rows["/world/end_effectors/left"] == FRAMES and rows["/world/trajectories/right"] == 1
 
 
+def _without_poses(processed: Path) -> None:
+    """An episode converted before kinematics (converter < 1.3): joints, no poses."""
+    with np.load(processed / layout.LOWDIM_FILE) as lowdim:
+        arrays = {key: lowdim[key] for key in lowdim.files if "pose" not in key}
+    np.savez(processed / layout.LOWDIM_FILE, **arrays)
+
+
 def test_depth_is_logged_as_metric_depth(viewed: Path, tmp_path: Path) -> None:
+    _without_poses(viewed)
     out = tmp_path / "episode.rrd"
     assert CliRunner().invoke(cli, ["view", "pick_cube/0", "--save", str(out)]).exit_code == 0
     from rerun.chunk import RrdReader
