@@ -40,7 +40,9 @@ def is_transient_storage_error(exc: BaseException) -> bool:
 
 def _exception(state: State[Any]) -> BaseException | None:
     try:
-        state.result()
+        # _sync: Prefect picks sync or async by the current run context; a coroutine here
+        # would never be awaited and the exception never seen.
+        state.result(_sync=True)  # type: ignore[call-overload]
     except BaseException as exc:
         return exc
     return None

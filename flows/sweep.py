@@ -45,7 +45,7 @@ def run_episode(
         episode_uuid, reconvert=reconvert, claimed_by=claimed_by, return_state=True
     )
     if state.is_completed():
-        result: dict[str, Any] = state.result()
+        result: dict[str, Any] = state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
         return result
     return {
         "episode": episode_uuid,

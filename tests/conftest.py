@@ -9,6 +9,11 @@ from pathlib import Path
 
 import pytest
 
+if "PYTEST_XDIST_WORKER" in os.environ:
+    # xdist workers are given COLUMNS=80 and LINES=24; the CLI's tests expect what a pipe gets
+    # (a command's output read by a program), as a test run in one process sees it.
+    os.environ.pop("COLUMNS", None)
+    os.environ.pop("LINES", None)
 if "PYTEST_XDIST_WORKER" in os.environ and "PREFECT_HOME" not in os.environ:
     # Each xdist worker gets its own Prefect home: the temporary Prefect APIs that the CLI
     # starts keep a SQLite database there, and two workers migrating one file at once collide.
@@ -67,3 +72,14 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if item.path.relative_to(ROOT).as_posix().startswith(REALTIME_TESTS):
             item.add_marker(pytest.mark.realtime)
+
+
+@pytest.fixture(autouse=True)
+def restore_console_width() -> Iterator[None]:
+    """Tests that set the console's width (monkeypatch restores it as the width it computed
+    then, e.g. under a test's COLUMNS=80) must not leave it fixed for the tests after them."""
+    from raiden_platform.cli import output
+
+    saved = output.stdout._width
+    yield
+    output.stdout._width = saved

@@ -66,12 +66,12 @@ def build(cli: CliState, name: str, fmt: str | None, local: Path | None) -> None
         state = build_dataset(name, fmt=fmt, return_state=True)
     if not state.is_completed():
         try:
-            state.result()
+            state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
         except RaidenError:
             raise
         except Exception as exc:
             raise DatasetError(f"{name}: the build failed: {exc}") from None
-    result = state.result()
+    result = state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
     info(
         f"{result['release']} {result['outcome']} at {result['uri']} "
         f"({result.get('encoded', 0)} of {result.get('episodes', 0)} episodes encoded, "

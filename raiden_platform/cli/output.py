@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from collections.abc import Collection, Iterable, Sequence
 from datetime import datetime
 from typing import Any
@@ -17,6 +18,15 @@ from rich.text import Text
 PIPE_WIDTH = 160
 
 
+def _terminal_size_known() -> bool:
+    """Whether stdout is a terminal that reports its size (not a pipe, a file or a capture)."""
+    try:
+        os.get_terminal_size(sys.stdout.fileno())
+    except (AttributeError, OSError, ValueError):
+        return False
+    return True
+
+
 class _StdoutConsole(Console):
     """Stdout, its width decided at each print: the CLI imports this module lazily, so the
     environment at import time is only the first command's (a test's COLUMNS, say)."""
@@ -28,7 +38,7 @@ class _StdoutConsole(Console):
     @property
     def size(self) -> ConsoleDimensions:
         size = super().size
-        if self._width is None and not self.is_terminal and not os.environ.get("COLUMNS"):
+        if self._width is None and not os.environ.get("COLUMNS") and not _terminal_size_known():
             return ConsoleDimensions(PIPE_WIDTH, size.height)
         return size
 
