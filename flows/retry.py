@@ -14,6 +14,7 @@ from prefect.client.schemas.objects import State, TaskRun
 from prefect.tasks import Task, exponential_backoff
 from sqlalchemy.exc import DBAPIError, DisconnectionError, OperationalError
 
+from flows.states import state_result
 from raiden_platform.errors import (
     ChecksumMismatchError,
     DatabaseUnavailableError,
@@ -40,9 +41,7 @@ def is_transient_storage_error(exc: BaseException) -> bool:
 
 def _exception(state: State[Any]) -> BaseException | None:
     try:
-        # _sync: Prefect picks sync or async by the current run context; a coroutine here
-        # would never be awaited and the exception never seen.
-        state.result(_sync=True)  # type: ignore[call-overload]
+        state_result(state)
     except BaseException as exc:
         return exc
     return None

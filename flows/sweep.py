@@ -29,6 +29,7 @@ from flows.heartbeat import ClaimHeartbeat, heartbeat_interval
 from flows.limits import sole_sweep
 from flows.process_episode import process_episode
 from flows.retry import db_retry_options
+from flows.states import state_result
 from raiden_platform.conversion import pipeline
 from raiden_platform.settings import load_settings
 
@@ -45,7 +46,7 @@ def run_episode(
         episode_uuid, reconvert=reconvert, claimed_by=claimed_by, return_state=True
     )
     if state.is_completed():
-        result: dict[str, Any] = state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
+        result: dict[str, Any] = state_result(state)
         return result
     return {
         "episode": episode_uuid,

@@ -61,17 +61,18 @@ def build(cli: CliState, name: str, fmt: str | None, local: Path | None) -> None
     prepare_prefect_environment(cli.config_file, quiet_console=True)
     info(f"building {name} with {describe_api()}")
     from flows.build_dataset import build_dataset
+    from flows.states import state_result
 
     with progress_bars():
         state = build_dataset(name, fmt=fmt, return_state=True)
     if not state.is_completed():
         try:
-            state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
+            state_result(state)
         except RaidenError:
             raise
         except Exception as exc:
             raise DatasetError(f"{name}: the build failed: {exc}") from None
-    result = state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
+    result = state_result(state)
     info(
         f"{result['release']} {result['outcome']} at {result['uri']} "
         f"({result.get('encoded', 0)} of {result.get('episodes', 0)} episodes encoded, "

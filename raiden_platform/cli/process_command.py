@@ -131,6 +131,7 @@ def _run_flows(
     info(f"processing {episodes(len(ready)) if targets is not None else 'pending episodes'} "
          f"with {describe_api()}")  # fmt: skip
     from flows.process_episode import process_episode
+    from flows.states import state_result
     from flows.sweep import sweep
 
     with progress_bars():
@@ -139,7 +140,7 @@ def _run_flows(
             return since
         for episode_id in ready:
             state = process_episode(str(episode_id), reconvert=reconvert, return_state=True)
-            result = state.result(raise_on_failure=False) if state.is_completed() else None
+            result = state_result(state, raise_on_failure=False) if state.is_completed() else None
             if isinstance(result, dict) and result.get("outcome") == "skipped":
                 left[episode_id] = result["reason"]  # taken by someone else in between
     return since

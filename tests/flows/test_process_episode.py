@@ -16,6 +16,7 @@ from flows import conversion_tasks
 from flows.context import worker_host
 from flows.conversion_tasks import gpu_limit_name
 from flows.process_episode import process_episode
+from flows.states import state_result
 from flows.sweep import reprocess, sweep
 from raiden_platform.conversion import layout, pipeline
 from raiden_platform.conversion.validation import CHECK_NAMES
@@ -208,7 +209,7 @@ def test_an_episode_that_is_not_ready_is_left_alone(processing: Processing) -> N
     state = process_episode(str(episode_id), return_state=True)
     assert state.is_completed() and state.name == "Skipped"
     assert state.message == "left as it is: its verdict is failure, not success"
-    assert state.result(_sync=True)["outcome"] == "skipped"  # see test_reprocess_since.py
+    assert state_result(state)["outcome"] == "skipped"  # see test_reprocess_since.py
     with get_client(sync_client=True) as client:
         run = client.read_flow_run(state.state_details.flow_run_id)  # type: ignore[arg-type]
     assert run.name == f"skipped-pick_cube-0000-{str(episode_id)[:8]}"

@@ -8,6 +8,7 @@ from datetime import UTC, datetime, timedelta, timezone
 
 import pytest
 
+from flows.states import state_result
 from flows.sweep import as_utc, reprocess
 
 
@@ -39,4 +40,4 @@ def test_reprocess_takes_a_date_as_the_parameters_of_a_deployment_run_give_it(
     assert state.is_completed(), state.message
     # _sync: Prefect picks sync or async by the run context, which an earlier test in the
     # same worker may leave behind; a coroutine here would never be awaited.
-    assert state.result(_sync=True) == {}
+    assert state_result(state) == {}

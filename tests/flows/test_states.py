@@ -1,0 +1,31 @@
+"""A finished state's result is read synchronously even where Prefect would hand back a
+coroutine (a running event loop in the thread, or a run context left over)."""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+
+import pytest
+from prefect.states import Completed, Failed
+
+from flows.states import state_result
+
+
+def test_the_result_is_a_value_inside_a_running_event_loop() -> None:
+    async def read() -> tuple[object, object]:
+        plain = Completed(data={"outcome": "uploaded"}).result()  # what Prefect does here
+        if inspect.iscoroutine(plain):
+            plain.close()  # never awaited: close it so it does not warn at collection
+        return plain, state_result(Completed(data={"outcome": "uploaded"}))
+
+    plain, ours = asyncio.run(read())
+    assert inspect.iscoroutine(plain)  # the trap: without _sync the caller gets a coroutine
+    assert ours == {"outcome": "uploaded"}
+
+
+def test_a_failed_state_raises_or_returns_its_exception() -> None:
+    failed = Failed(data=ValueError("bad episode"))
+    with pytest.raises(ValueError, match="bad episode"):
+        state_result(failed)
+    assert isinstance(state_result(failed, raise_on_failure=False), ValueError)
