@@ -57,7 +57,8 @@ def _configure_sqlite(engine: Engine) -> None:
 
 def make_engine(url: str, **engine_kwargs: Any) -> Engine:
     """An engine for `url`. SQLite gets WAL mode, a busy timeout and foreign keys; its
-    directory is created if missing."""
+    directory is created if missing. PostgreSQL gets the models' partial-index WHERE
+    (`models.use_postgresql`)."""
     try:
         parsed = make_url(url)
     except ArgumentError:
@@ -71,6 +72,10 @@ def make_engine(url: str, **engine_kwargs: Any) -> Engine:
     engine = create_engine(parsed, **engine_kwargs)
     if parsed.get_backend_name() == "sqlite":
         _configure_sqlite(engine)
+    elif parsed.get_backend_name() == "postgresql":
+        from raiden_platform.db.models import use_postgresql
+
+        use_postgresql()
     return engine
 
 

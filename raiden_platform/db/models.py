@@ -170,13 +170,12 @@ class Episode(Base):
 
 # At most one live episode per (task, index): incomplete and discarded rows keep their index
 # for the record while a new episode reuses it, so numbering stays dense.
-Index(
+LIVE_EPISODE_INDEX = Index(
     "uq_episodes_task_id_episode_index_live",
     Episode.task_id,
     Episode.episode_index,
     unique=True,
     sqlite_where=text("recording_state IN ('recording', 'recorded')"),
-    postgresql_where=text("recording_state IN ('recording', 'recorded')"),
 )
 
 
@@ -255,13 +254,12 @@ class EpisodeReview(Base):
 
 
 # The console's failed-check filter reads only failed checks: a small partial index.
-Index(
+FAILED_CHECKS_INDEX = Index(
     "ix_validation_checks_failed",
     ValidationCheck.name,
     ValidationCheck.episode_id,
     ValidationCheck.processing_run_id,
     sqlite_where=text("passed = 0"),  # how SQLAlchemy writes "not passed" there
-    postgresql_where=text("NOT passed"),
 )
 # --- dataset releases (raiden_platform.db.datasets; migration 0004) ---
 
@@ -330,3 +328,20 @@ class DatasetReleaseEpisode(Base):
     row_from: Mapped[int | None] = mapped_column(BigInteger)
     row_to: Mapped[int | None] = mapped_column(BigInteger)
     source_frames: Mapped[int | None] = mapped_column(Integer)
+
+
+#: The partial indexes' WHERE on PostgreSQL. `postgresql_where=` in the Index calls above
+#: would make SQLAlchemy import its PostgreSQL dialect package (every driver module in it) to
+#: check the keyword, in every process, SQLite ones too: a fifth of what `raiden status` costs
+#: beyond its libraries. `make_engine` sets them when it makes a PostgreSQL engine.
+_POSTGRESQL_WHERE = (
+    (LIVE_EPISODE_INDEX, "recording_state IN ('recording', 'recorded')"),
+    (FAILED_CHECKS_INDEX, "NOT passed"),
+)
+
+
+def use_postgresql() -> None:
+    """Give the partial indexes their PostgreSQL WHERE (idempotent; loads the dialect)."""
+    for index, where in _POSTGRESQL_WHERE:
+        if index.dialect_options["postgresql"]["where"] is None:
+            index.dialect_kwargs["postgresql_where"] = text(where)

@@ -1,8 +1,10 @@
-"""The CLI loads what a command uses, nothing more: `raiden status` and `raiden --help` stay
-fast because Prefect, OpenCV, the camera SDKs and Alembic are never imported for them."""
+"""The CLI loads what a command uses, nothing more: `raiden status`, `raiden label` and
+`raiden --help` stay fast because Prefect, OpenCV, the camera SDKs and Alembic are never
+imported for them, nor on SQLite the PostgreSQL dialect and driver."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,24 +15,45 @@ from typer.testing import CliRunner
 
 from raiden_platform.cli.app import COMMANDS, app
 from raiden_platform.db import migrate
+from raiden_platform.db.engine import make_engine, make_session_factory, session_scope
+from raiden_platform.db.states import Verdict
+from tests.fixtures.rows import add_episode, seed_catalog
 
 HEAVY = ("prefect", "cv2", "pyrealsense2", "alembic")
+#: What a SQLite database never needs (the models name no PostgreSQL-only keyword at import).
+POSTGRESQL = ("sqlalchemy.dialects.postgresql", "psycopg")
+WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy")
 
 
 def _loaded_after(args: list[str], cwd: Path) -> set[str]:
-    """Which of HEAVY (and sqlalchemy) a fresh interpreter has loaded after `raiden ARGS`."""
+    """Which of WATCHED a fresh interpreter has loaded after `raiden ARGS` (which must work)."""
     code = (
         "import sys\n"
         "from raiden_platform.cli.app import app\n"
         "try:\n"
         f"    app({args!r})\n"
-        "except SystemExit:\n"
-        "    pass\n"
-        f"print('LOADED', *(m for m in {(*HEAVY, 'sqlalchemy')!r} if m in sys.modules))\n"
+        "except SystemExit as exc:\n"
+        "    assert not exc.code, exc.code\n"
+        f"print('LOADED', *(m for m in {WATCHED!r} if m in sys.modules))\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          cwd=cwd, timeout=120, check=True)  # fmt: skip
+                          cwd=cwd, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
     return set(done.stdout.rsplit("LOADED", 1)[1].split())
+
+
+@pytest.fixture
+def sqlite_cwd(sqlite_template: Path, tmp_path: Path) -> Path:
+    """A directory whose ./data/raiden.db (the default database) holds episode pick_cube/0."""
+    (tmp_path / "data").mkdir()
+    path = tmp_path / "data" / "raiden.db"
+    shutil.copy(sqlite_template, path)
+    engine = make_engine(f"sqlite:///{path}")
+    with session_scope(make_session_factory(engine)) as session:
+        seed_catalog(session)
+        add_episode(session, 0, verdict=Verdict.PENDING)
+    engine.dispose()
+    return tmp_path
 
 
 def test_importing_the_app_loads_no_heavy_library(tmp_path: Path) -> None:
@@ -40,9 +63,10 @@ def test_importing_the_app_loads_no_heavy_library(tmp_path: Path) -> None:
     assert done.stdout.strip() == "[]"
 
 
-def test_status_and_help_load_only_what_they_use(tmp_path: Path) -> None:
-    assert _loaded_after(["status"], tmp_path) == {"sqlalchemy"}
-    assert _loaded_after(["--help"], tmp_path) == set()
+def test_status_label_and_help_load_only_what_they_use(sqlite_cwd: Path) -> None:
+    assert _loaded_after(["status"], sqlite_cwd) == {"sqlalchemy"}
+    assert _loaded_after(["label", "pick_cube/0", "failure"], sqlite_cwd) == {"sqlalchemy"}
+    assert _loaded_after(["--help"], sqlite_cwd) == set()
 
 
 @pytest.mark.parametrize("name", list(COMMANDS))

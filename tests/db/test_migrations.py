@@ -2,11 +2,12 @@ from __future__ import annotations
 
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import Column, Integer, MetaData, Table, inspect
+from sqlalchemy import Column, Integer, MetaData, Table, inspect, text
+from sqlalchemy.schema import CreateIndex
 
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import make_engine
-from raiden_platform.db.models import Base
+from raiden_platform.db.models import FAILED_CHECKS_INDEX, LIVE_EPISODE_INDEX, Base
 
 TABLES = {
     "rigs",
@@ -60,3 +61,17 @@ def test_the_comparison_would_notice_a_difference(engine) -> None:  # type: igno
     Table("not_migrated", changed, Column("id", Integer, primary_key=True))
     diff = _diff(engine, changed)
     assert any(entry[0] == "add_table" for entry in diff)  # type: ignore[index]
+
+
+def test_the_partial_indexes_are_partial_in_the_models_as_in_the_database(engine) -> None:  # type: ignore[no-untyped-def]
+    """The comparison above ignores an index's WHERE. The models give PostgreSQL's only when
+    `make_engine` makes a PostgreSQL engine (so SQLite processes never load that dialect)."""
+    where_in_db = {
+        "sqlite": "SELECT sql FROM sqlite_master WHERE type = 'index' AND name = :name",
+        "postgresql": "SELECT indexdef FROM pg_indexes WHERE indexname = :name",
+    }[engine.dialect.name]
+    for index in (LIVE_EPISODE_INDEX, FAILED_CHECKS_INDEX):
+        with engine.connect() as connection:
+            in_db = connection.execute(text(where_in_db), {"name": index.name}).scalar_one()
+        assert " WHERE " in in_db
+        assert " WHERE " in str(CreateIndex(index).compile(dialect=engine.dialect))
