@@ -15,50 +15,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from raiden_platform.calibration.detection import BoardDetector
-from raiden_platform.calibration.solve import PoseObservation, solve_rig
-from raiden_platform.calibration.transforms import invert, rotation_deg, translation_mm
-from raiden_platform.devices.sim.calibration_poses import board_views
-from raiden_platform.devices.sim.projection import focal_px
-from raiden_platform.devices.sim.rig_scene import make_geometric_scene, rig_geometry
-from raiden_platform.optics import Intrinsics
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ is a package there
 
-ROLES = {"scene": "scene", "left_wrist": "left_wrist", "right_wrist": "right_wrist"}
-UPSIDE_DOWN = {"right_wrist": True}  # as in config/rig.sim.toml
+from raiden_platform.calibration.transforms import invert, rotation_deg, translation_mm
+from tests.fixtures.sim_calibration import UPSIDE_DOWN, solve_from_renders
+
 TARGETS = {"hand_eye": (2.0, 0.2), "scene": (3.0, 0.3), "base": (3.0, 0.3)}
 
 
 def run_seed(seed: int, poses: int) -> dict[str, tuple[float, float]]:
-    geometry = rig_geometry(seed)
-    f = focal_px(640, 56.0)
-    intrinsics = Intrinsics(640, 480, f, f, 320, 240)
-    scenes = {
-        name: make_geometric_scene(
-            intrinsics,
-            name=name,
-            role=role,
-            world_seed=seed,
-            upside_down=UPSIDE_DOWN.get(name, False),
-            seed=seed + i,
-            sensor_noise=True,
-        )
-        for i, (name, role) in enumerate(ROLES.items())
-    }
-    detectors = {n: BoardDetector(geometry.world.board, np.array(intrinsics.matrix)) for n in ROLES}
-    observations = []
-    for index, pose in enumerate(board_views(geometry, poses, seed=seed)):
-        joints = np.array(pose["follower_l"] + pose["follower_r"])
-        grasps = {side: geometry.arms[side].grasp_poses(joints[o : o + 6].reshape(1, 6))[0]
-                  for side, o in (("left", 0), ("right", 7))}  # fmt: skip
-        views = {n: detectors[n].detect(scenes[n].render(joints)[0]) for n in ROLES}
-        observations.append(PoseObservation(f"pose_{index}", grasps, views))
-    result = solve_rig(ROLES, detectors, observations)
+    solved = solve_from_renders(seed, poses)
+    geometry, result = solved.geometry, solved.solution
     errors: dict[str, tuple[float, float]] = {}
     for side in ("left", "right"):
         name = f"{side}_wrist"

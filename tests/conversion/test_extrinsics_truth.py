@@ -1,0 +1,127 @@
+"""Per-frame wrist extrinsics of a recorded episode against the simulator's truth (issue 14):
+the board's ChArUco corners projected with the episode's `extrinsics/<camera>.npy` and `K`
+land where the simulator drew them. One short episode on the geometric simulated rig
+(tests/fixtures/extrinsics_truth.py says how the truth is kept), converted twice: with the
+simulator's true mounts and bases as the calibration, and with what calibration solves from
+rendered board views (tests/fixtures/sim_calibration.py). bench/extrinsics_bench.py measures
+the same figures over longer episodes."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from raiden_platform.conversion import layout
+from raiden_platform.conversion.pipeline import convert_episode
+from raiden_platform.devices.sim.rig_scene import rig_geometry
+from raiden_platform.devices.sim.world import RigGeometry
+from tests.fixtures.calibration_files import calibrate_raw
+from tests.fixtures.episodes import record_episodes
+from tests.fixtures.extrinsics_truth import (
+    CaptureLog,
+    CornerErrors,
+    board_rig,
+    calm_person,
+    corner_errors,
+    perturbed,
+    pooled,
+)
+from tests.fixtures.sim_calibration import solve_from_renders, true_calibration
+
+logger = logging.getLogger(__name__)
+SEED = 0
+WRISTS = ("left_wrist", "right_wrist")
+TARGET_P99_PX = 1.5
+#: The drawing's median: the tail is the simulator's, not conversion's (see the fixture).
+DRAWN_P50_PX = 1.0
+
+
+@dataclass(frozen=True)
+class Converted:
+    raw: Path
+    processed: Path
+
+
+@dataclass(frozen=True)
+class Episode:
+    log: CaptureLog
+    geometry: RigGeometry
+    true_mounts: Converted
+    calibrated: Converted
+
+    def errors(self, which: Converted, camera: str,
+               extrinsics: np.ndarray | None = None) -> CornerErrors:  # fmt: skip
+        return corner_errors(which.processed, which.raw, camera, self.log, self.geometry,
+                             extrinsics)  # fmt: skip
+
+
+def _p(frames: list[np.ndarray], q: float) -> float:
+    return float(np.percentile(pooled(frames), q))
+
+
+def _report(label: str, camera: str, errors: CornerErrors) -> None:
+    figures = ", ".join(f"{name} p50 {_p(frames, 50):.3f} p99 {_p(frames, 99):.3f}"
+                        for name, frames in errors.items())  # fmt: skip
+    logger.info("%s %s (px): %s", camera, label, figures)
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory: pytest.TempPathFactory) -> Episode:
+    root = tmp_path_factory.mktemp("extrinsics-truth")
+    config = board_rig(SEED)
+    log = CaptureLog(config)
+    with log.installed(), calm_person():
+        recorded = record_episodes(root / "rec", config=config, episodes=1, duration_s=2.0)
+    geometry = rig_geometry(SEED)
+    solved = solve_from_renders(SEED, poses=15)
+    assert solved.solution.ok, {n: c.verdict for n, c in solved.solution.cameras.items()}
+    converted = {}
+    for label, calibration in (("true", true_calibration(geometry)),
+                               ("calibrated", solved.calibration())):  # fmt: skip
+        raw = recorded.copy_to(root / label)[0]
+        calibrate_raw(raw, calibration)
+        out = root / label / "processed" / raw.name
+        assert convert_episode(raw, out).frames >= 20  # a loaded machine drops slots
+        converted[label] = Converted(raw, out)
+    return Episode(log, geometry, converted["true"], converted["calibrated"])
+
+
+@pytest.mark.parametrize("camera", WRISTS)
+def test_every_frame_has_the_board_in_view(episode: Episode, camera: str) -> None:
+    errors = episode.errors(episode.true_mounts, camera)
+    assert all(len(frame) >= 20 for frame in errors["drawn"]), [len(f) for f in errors["drawn"]]
+
+
+@pytest.mark.parametrize("camera", WRISTS)
+def test_true_mounts_put_the_corners_on_the_measured_arm(episode: Episode, camera: str) -> None:
+    """With the true mounts, what is left against the recorded joints is conversion's own:
+    the frame's time on the robot clock, the joints' interpolation there, the turn, the
+    chain's composition. Against the simulator's drawing, also how far the recorded joints
+    and the drawn ones are from each other (docs/benchmarks.md has the figures)."""
+    errors = episode.errors(episode.true_mounts, camera)
+    _report("true mounts", camera, errors)
+    assert _p(errors["measured"], 99) <= 0.5
+    assert _p(errors["drawn"], 50) <= DRAWN_P50_PX
+
+
+@pytest.mark.parametrize("camera", WRISTS)
+def test_calibrated_extrinsics_land_within_the_target(episode: Episode, camera: str) -> None:
+    errors = episode.errors(episode.calibrated, camera)
+    _report("calibrated", camera, errors)
+    assert _p(errors["measured"], 99) <= TARGET_P99_PX
+    assert _p(errors["drawn"], 50) <= DRAWN_P50_PX
+
+
+@pytest.mark.parametrize("camera", WRISTS)
+def test_a_millimetre_and_a_fifth_of_a_degree_off_would_fail(episode: Episode, camera: str) -> None:
+    """The measure can fail: every camera pose moved 1 mm and turned 0.2 deg exceeds it."""
+    which = episode.calibrated
+    extrinsics = np.load(which.processed / layout.EXTRINSICS_DIR / f"{camera}.npy")
+    errors = episode.errors(which, camera, perturbed(extrinsics, mm=1.0, deg=0.2))
+    _report("calibrated, 1 mm / 0.2 deg off", camera, errors)
+    assert _p(errors["measured"], 99) > TARGET_P99_PX
+    assert _p(errors["drawn"], 50) > DRAWN_P50_PX
