@@ -18,7 +18,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from raiden_platform.cli.output import info, stdout
 from raiden_platform.cli.state import CliState
-from raiden_platform.datasets import WRITER_VERSION
+from raiden_platform.datasets import writer_version
 from raiden_platform.datasets.options import ExportOptions, parse_options
 from raiden_platform.db import release_trust, releases
 from raiden_platform.db.datasets import get_dataset
@@ -41,7 +41,7 @@ def build(cli: CliState, name: str, fmt: str | None, local: Path | None) -> None
     options = _options(cli, name, fmt)
     with session_scope(cli.sessions()) as session:
         current = releases.published_for(
-            session, name, options.format, options.parameters(), WRITER_VERSION
+            session, name, options.format, options.parameters(), writer_version(options.format)
         )
     if current is not None:
         info(
@@ -119,7 +119,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
     data_dir = cli.settings.data_dir
     with session_scope(cli.sessions()) as session:
         plan = releases.plan_release(
-            session, name, options.format, options.parameters(), WRITER_VERSION
+            session, name, options.format, options.parameters(), writer_version(options.format)
         )
     target = root.absolute() / name / f"v{plan.version}"
     if options.format == "webdataset":

@@ -11,4 +11,11 @@ The flows (`flows/build_dataset.py`) and `raiden dataset` orchestrate these; the
 records which episodes and conversions a release holds (`raiden_platform.db.releases`).
 """
 
-WRITER_VERSION = "1"  # bump when the export of the same inputs would change
+WRITER_VERSION = "1"  # LeRobot: bump when the export of the same inputs would change
+#: WebDataset shards (2: upstream's per-side joint keys and the end-effector poses).
+SHARD_WRITER_VERSION = "2"
+
+
+def writer_version(fmt: str) -> str:
+    """The writer version a release of format `fmt` records (its content key hashes it)."""
+    return SHARD_WRITER_VERSION if fmt == "webdataset" else WRITER_VERSION

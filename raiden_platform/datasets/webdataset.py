@@ -11,14 +11,17 @@ shuffle) and written
 reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
 
     <key>.<camera>_t<k>.jpg        RGB of the frame at anchor + k, k in `image_offsets`
-    <key>.lowdim.npz               robot__actual__joint_position (T,14),
-                                   robot__desired__joint_position (T,14), past_mask,
-                                   future_mask (T,), capture_time_ns.<camera> (T,)
+    <key>.lowdim.npz               upstream's keys per follower side (`shard_lowdim`):
+                                   joints measured and commanded (T,7), end-effector
+                                   poses measured and commanded (xyz, rot_6d, gripper,
+                                   and relative to the anchor's measured pose); past_mask,
+                                   future_mask (T,); capture_time_ns.<camera> (T,)
     <key>.metadata.json            episode, anchor, window, padding, cameras, length
     <key>.language_instructions.json   {"original": [instruction]}
 
 Beside the shards: manifest.jsonl ({"shard", "num_sequences"} per line, as upstream),
-stats.json (per lowdim key: mean, std, min, max over every sample and step), and
+stats.json (per float lowdim key: mean, std, min, max, count over every sample and
+step), and
 processing_metadata.json (the options and counts); manifest.json is written last.
 """
 
@@ -37,11 +40,11 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from raiden_platform.conversion import layout
-from raiden_platform.datasets import WRITER_VERSION
+from raiden_platform.datasets import SHARD_WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.parts import staged, write_manifest
 from raiden_platform.datasets.processed import ProcessedEpisode
+from raiden_platform.datasets.shard_lowdim import LowdimStats, window_arrays
 from raiden_platform.errors import DatasetError
 
 SHARD = "shard-{index:06d}.tar"
@@ -124,7 +127,9 @@ def _jpeg(path: Path, quality: int) -> bytes:
     return bytes(data.tobytes())
 
 
-def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -> dict[str, bytes]:
+def _sample(
+    episode: ProcessedEpisode, sample: Sample, options: ExportOptions, stats: LowdimStats
+) -> dict[str, bytes]:
     n = episode.frames
     steps, left, right = sample_steps(sample, n, options)
     last = (n if sample.stop is None else sample.stop) - 1
@@ -134,17 +139,13 @@ def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -
         np.arange(-options.past_steps, options.future_steps + 1) * options.stride + sample.anchor
     )
     arrays: dict[str, Any] = {
-        "robot__actual__joint_position": np.asarray(episode.lowdim[layout.JOINTS_KEY])[
-            steps
-        ].astype(np.float32),
-        "robot__desired__joint_position": np.asarray(episode.lowdim[layout.JOINTS_CMD_KEY])[
-            steps
-        ].astype(np.float32),
+        **window_arrays(episode, steps, options.past_steps),
         "past_mask": past & valid,
         "future_mask": ~past & valid,
     }
     for camera in episode.cameras:
         arrays[f"capture_time_ns.{camera.name}"] = episode.capture_ns[camera.name][steps]
+    stats.add(arrays)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     out = {f"{key}.lowdim.npz": buffer.getvalue()}
@@ -176,33 +177,6 @@ def _sample(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -
     return out
 
 
-def _stats(
-    episodes: list[ProcessedEpisode], samples: list[Sample], options: ExportOptions
-) -> dict[str, Any]:
-    keys = {
-        "robot__actual__joint_position": layout.JOINTS_KEY,
-        "robot__desired__joint_position": layout.JOINTS_CMD_KEY,
-    }
-    out = {}
-    for name, array in keys.items():
-        values = np.concatenate(
-            [
-                np.asarray(episodes[s.episode].lowdim[array])[
-                    sample_steps(s, episodes[s.episode].frames, options)[0]
-                ]
-                for s in samples
-            ]
-        )
-        out[name] = {
-            "mean": values.mean(0).tolist(),
-            "std": values.std(0).tolist(),
-            "min": values.min(0).tolist(),
-            "max": values.max(0).tolist(),
-            "count": len(values),
-        }
-    return out
-
-
 def write_shards(
     episodes: list[ProcessedEpisode],
     target: Path,
@@ -217,6 +191,7 @@ def write_shards(
             "no sample fits the window and padding limits; lower "
             "future_steps/stride or raise max_padding_right"
         )
+    stats = LowdimStats()
     with staged(target) as staging:
         lines = []
         for index, start in enumerate(range(0, len(samples), options.samples_per_shard)):
@@ -224,16 +199,18 @@ def write_shards(
             name = SHARD.format(index=index)
             with tarfile.open(staging / name, "w", format=tarfile.USTAR_FORMAT) as tar:
                 for sample in chunk:
-                    for member, data in _sample(episodes[sample.episode], sample, options).items():
+                    for member, data in _sample(
+                        episodes[sample.episode], sample, options, stats
+                    ).items():
                         _member(tar, member, data)
             lines.append(
                 json.dumps({"shard": name.removesuffix(".tar"), "num_sequences": len(chunk)})
             )
         (staging / "manifest.jsonl").write_text("\n".join(lines) + "\n")
-        (staging / "stats.json").write_text(json.dumps(_stats(episodes, samples, options)))
+        (staging / "stats.json").write_text(json.dumps(stats.result()))
         meta = {
             **info,
-            "writer_version": WRITER_VERSION,
+            "writer_version": SHARD_WRITER_VERSION,
             "options": options.parameters(),
             "samples": len(samples),
             "shards": len(lines),
