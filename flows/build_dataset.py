@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from flows.build_dataset_export import (
     spread_over_workers,
 )
 from flows.context import FlowContext, flow_context
-from raiden_platform.datasets import WRITER_VERSION
+from raiden_platform.datasets import writer_version
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, WrittenRelease, write_release
 from raiden_platform.datasets.options import ExportOptions, parse_options
 from raiden_platform.datasets.parts import EpisodePart, load_part, manifest_sha256
@@ -64,7 +65,7 @@ def plan(
 ) -> releases.ReleasePlan:
     with session_scope(sessions) as session:
         return releases.plan_release(
-            session, name, options.format, options.parameters(), WRITER_VERSION
+            session, name, options.format, options.parameters(), writer_version(options.format)
         )
 
 
@@ -81,20 +82,34 @@ def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
     return part
 
 
-@task(name="write-release", task_run_name="write-{name}-v{version}", persist_result=False)
-def aggregate(
-    ctx: FlowContext,
-    built: releases.ReleasePlan,
-    options: ExportOptions,
-    target: Path,
-    *,
-    name: str,
-    version: int,
-) -> WrittenRelease:
-    parts = [_part(ctx, key) for key in built.export_keys]
+@dataclass(frozen=True)
+class ReleaseJob:
+    """What the write and verify tasks of one release share."""
+
+    ctx: FlowContext
+    built: releases.ReleasePlan
+    options: ExportOptions
+    target: Path  # the local directory the release is written to
+    name: str
+
+    @property
+    def ref(self) -> str:
+        return f"{self.name}@{self.built.version}"
+
+
+def _verifier_table(job: ReleaseJob, rows: list[dict[str, Any]]) -> None:
+    key = artifact_key("dataset-verify", job.name, f"v{job.built.version}")
+    _artifact("table", key, json.dumps(rows), f"verifier of {job.ref}")
+
+
+@task(name="write-release", task_run_name="write-{job.name}-v{job.built.version}",
+      persist_result=False)  # fmt: skip
+def aggregate(job: ReleaseJob) -> WrittenRelease:
+    built, options = job.built, job.options
+    parts = [_part(job.ctx, key) for key in built.export_keys]
     info = ReleaseInfo(
-        name,
-        version,
+        job.name,
+        built.version,
         built.content_key,
         options.robot_type,
         options.chunks_size,
@@ -102,28 +117,24 @@ def aggregate(
         options.video_files_size_in_mb,
         [str(e.episode_id) for e in built.episodes],
     )
-    return write_release(parts, target, info)
+    return write_release(parts, job.target, info)
 
 
-@task(name="verify-release", task_run_name="verify-{name}-v{version}", persist_result=False)
-def verify(
-    ctx: FlowContext, built: releases.ReleasePlan, target: Path, *, name: str, version: int
-) -> Report:
+@task(name="verify-release", task_run_name="verify-{job.name}-v{job.built.version}",
+      persist_result=False)  # fmt: skip
+def verify(job: ReleaseJob) -> Report:
+    ctx, built = job.ctx, job.built
     sources = {str(e.episode_id): e for e in built.episodes}
     # Incremental: the frames of exports a published release holds passed these checks
     # already; they are counted by packet, and only the new ones are decoded and compared.
     with session_scope(ctx.sessions) as session:
         deep = release_trust.positions_to_check(session, built.export_keys)
-    report = verify_dataset(target, deep=set(deep))
+    report = verify_dataset(job.target, deep=set(deep))
     check_against_processed(
-        report, target, lambda i: processed_dir(ctx, sources[i]), deep=set(deep)
+        report, job.target, lambda i: processed_dir(ctx, sources[i]), deep=set(deep)
     )
-    rows = [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks]
-    _artifact(
-        "table",
-        artifact_key("dataset-verify", name, f"v{version}"),
-        json.dumps(rows),
-        f"verifier of {name}@{version}",
+    _verifier_table(
+        job, [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks]
     )
     return report
 
@@ -138,40 +149,23 @@ def upload(ctx: FlowContext, target: Path, *, name: str, version: int) -> str:
     return ctx.store.uri(prefix)
 
 
-@task(name="write-shards", task_run_name="shards-{name}-v{version}", persist_result=False)
-def shards(
-    ctx: FlowContext,
-    built: releases.ReleasePlan,
-    options: ExportOptions,
-    target: Path,
-    *,
-    name: str,
-    version: int,
-) -> ShardSet:
-    episodes = [load_processed(processed_dir(ctx, e)) for e in built.episodes]
+@task(name="write-shards", task_run_name="shards-{job.name}-v{job.built.version}",
+      persist_result=False)  # fmt: skip
+def shards(job: ReleaseJob) -> ShardSet:
+    built = job.built
+    episodes = [load_processed(processed_dir(job.ctx, e)) for e in built.episodes]
     written = write_shards(
         episodes,
-        target,
-        options,
-        {"dataset": name, "version": version, "content_key": built.content_key},
+        job.target,
+        job.options,
+        {"dataset": job.name, "version": built.version, "content_key": built.content_key},
         [e.keep_ranges for e in built.episodes],
     )
-    problems = verify_shards(target)
-    rows = [
-        {
-            "check": "shards",
-            "passed": not problems,
-            "detail": "; ".join(problems[:3]) or f"{written.samples} samples",
-        }
-    ]
-    _artifact(
-        "table",
-        artifact_key("dataset-verify", name, f"v{version}"),
-        json.dumps(rows),
-        f"verifier of {name}@{version}",
-    )
+    problems = verify_shards(job.target)
+    detail = "; ".join(problems[:3]) or f"{written.samples} samples"
+    _verifier_table(job, [{"check": "shards", "passed": not problems, "detail": detail}])
     if problems:
-        raise DatasetError(f"{name}@{version} failed verification: {problems[0]}")
+        raise DatasetError(f"{job.ref} failed verification: {problems[0]}")
     return written
 
 
@@ -186,15 +180,14 @@ def _publish(ctx: FlowContext, built: releases.ReleasePlan, target: Path, uri: s
                                  flow_run_id=str(flow_run.id) if flow_run.id else None)  # fmt: skip
 
 
-def _build_shards(
-    ctx: FlowContext, built: releases.ReleasePlan, options: ExportOptions, target: Path, name: str
-) -> dict[str, Any]:
-    written = shards(ctx, built, options, target, name=name, version=built.version)
-    uri = upload(ctx, target, name=name, version=built.version)
+def _build_shards(job: ReleaseJob) -> dict[str, Any]:
+    ctx, built, target = job.ctx, job.built, job.target
+    written = shards(job)
+    uri = upload(ctx, target, name=job.name, version=built.version)
     _publish(ctx, built, target, uri, [], written.size_bytes, None, None, written.samples)
     return {
         "outcome": "published",
-        "release": f"{name}@{built.version}",
+        "release": job.ref,
         "uri": uri,
         "encoded": len(built.episodes),
         "episodes": len(built.episodes),
@@ -245,8 +238,9 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
         )
         target = ctx.data_dir / BUILD_DIR / name / f"v{built.version}"
         try:
+            job = ReleaseJob(ctx, built, options, target, name)
             if options.format == "webdataset":
-                return _build_shards(ctx, built, options, target, name)
+                return _build_shards(job)
             if spread_over_workers():
                 exported = export_on_workers(ctx, built.episodes, built.export_keys, options)
             else:
@@ -255,8 +249,8 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
                     for e, k in zip(built.episodes, built.export_keys, strict=True)
                 ]
                 exported = [f.result() for f in futures]
-            written = aggregate(ctx, built, options, target, name=name, version=built.version)
-            report = verify(ctx, built, target, name=name, version=built.version)
+            written = aggregate(job)
+            report = verify(job)
             if not report.passed:
                 failed = report.failed()[0]
                 raise DatasetError(f"{ref} failed verification: {failed.name}: {failed.detail}")

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Collection
+from contextlib import closing
 from pathlib import Path
 from typing import Any
 
-import av
 import cv2
 import numpy as np
 import numpy.typing as npt
@@ -25,7 +25,7 @@ from raiden_platform.datasets import lerobot_layout as lay
 from raiden_platform.datasets.features import CAPTURE_PREFIX, DEPTH_SUFFIX, IMAGE_PREFIX
 from raiden_platform.datasets.stats import sample_indices
 from raiden_platform.datasets.verify import TOLERANCE_S, Report, _episodes_table
-from raiden_platform.datasets.video import codes_to_mm, depth_quantum_mm
+from raiden_platform.datasets.video import codes_to_mm, depth_quantum_mm, frames_from
 
 DEFAULT_MIN_PSNR_DB = 28.0  # AV1 at CRF 30 on the simulated cameras: 30-31 dB
 
@@ -40,15 +40,8 @@ def _frames(path: Path, begin: float, rows: set[int], fps: int, depth: bool) -> 
     before the episode's start to its last wanted row, not the whole file."""
     out: dict[int, Any] = {}
     last = begin + max(rows, default=0) / fps
-    with av.open(str(path)) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        base = float(stream.time_base or 1)
-        container.seek(max(0, int(begin / base) - 1), stream=stream, backward=True)
-        for frame in container.decode(stream):
-            if frame.pts is None:
-                continue
-            at = frame.pts * base
+    with closing(frames_from(path, begin)) as frames:
+        for at, frame in frames:
             row = round((at - begin) * fps)
             if row in rows and abs(at - begin - row / fps) <= TOLERANCE_S:
                 out[row] = frame.to_ndarray(format="gray12le" if depth else "rgb24")

@@ -10,6 +10,8 @@ reading below half a quantum is raised to one quantum rather than becoming inval
 from __future__ import annotations
 
 import os
+from collections.abc import Generator
+from contextlib import closing
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -256,19 +258,26 @@ def packet_pts(path: Path) -> list[float]:
     return sorted(times)
 
 
+def frames_from(path: Path, begin: float) -> Generator[tuple[float, av.VideoFrame]]:
+    """(presentation time in seconds, frame) of every frame decoded from the key frame at or
+    before `begin` on, in order: the caller stops when it has what it wants (and closes the
+    iterator, which closes the file)."""
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"  # frame and slice threads: decoding is most of the check
+        base = Fraction(stream.time_base or 1)
+        container.seek(max(0, int(begin / base) - 1), stream=stream, backward=True)
+        for frame in container.decode(stream):
+            if frame.pts is not None:
+                yield float(frame.pts * base), frame
+
+
 def decoded_pts_between(path: Path, begin: float, end: float, tolerance: float) -> list[float]:
     """The presentation times of the frames decoded in [begin, end) (within `tolerance`),
     decoding from the key frame at or before `begin` up to `end`, not the whole file."""
     out: list[float] = []
-    with av.open(str(path)) as container:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        base = Fraction(stream.time_base or 1)
-        container.seek(max(0, int(begin / base) - 1), stream=stream, backward=True)
-        for frame in container.decode(stream):
-            if frame.pts is None:
-                continue
-            at = float(frame.pts * base)
+    with closing(frames_from(path, begin)) as frames:
+        for at, _ in frames:
             if at >= end - tolerance:
                 break
             if at >= begin - tolerance:
