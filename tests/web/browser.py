@@ -4,6 +4,8 @@ flags this machine needs (a closed network refuses Chromium's background connect
 
 from __future__ import annotations
 
+import asyncio
+import re
 import socket
 import threading
 import time
@@ -69,3 +71,36 @@ def serve_app(app: Any) -> Iterator[str]:
     finally:
         server.should_exit = True
         thread.join(10)
+
+
+class Held:
+    """An ASGI app in front of another that logs every request's path and query, and holds
+    the answers to paths matching a pattern until `release()`: a slow server on demand (a
+    loaded machine, a far object store), so a test can see the page while a picture loads."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+        self.log: list[str] = []
+        self._held: re.Pattern[str] | None = None
+        self._released = threading.Event()
+
+    def hold(self, pattern: str) -> None:
+        self._held = re.compile(pattern)
+        self._released.clear()
+
+    def release(self) -> None:
+        self._released.set()
+
+    def requests(self, pattern: str) -> list[str]:
+        return [entry for entry in list(self.log) if re.search(pattern, entry)]
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            query = scope.get("query_string", b"").decode()
+            entry = scope["path"] + (f"?{query}" if query else "")
+            self.log.append(entry)
+            if self._held is not None and self._held.search(entry):
+                deadline = time.monotonic() + 30
+                while not self._released.is_set() and time.monotonic() < deadline:
+                    await asyncio.sleep(0.02)
+        await self.app(scope, receive, send)

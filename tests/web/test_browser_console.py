@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from raiden_platform.cli.app import app as cli
 from raiden_platform.db.engine import session_scope
-from tests.web.browser import serve_app
+from tests.web.browser import Held, serve_app
 from tests.web.conftest import FRAMES, Console, make_console
 
 pytestmark = pytest.mark.slow
@@ -38,20 +38,23 @@ def _bigger_frames(processed: Path) -> None:
             cv2.imwrite(str(processed / "depth" / camera / f"{frame:06d}.png"), ramp)
 
 
+Served = tuple[Console, str, Held]
+MAIN_PICTURE_LOADED = "img => img.complete && !img.hasAttribute('aria-busy')"
+
+
 @pytest.fixture
-def served(tmp_path: Path, sqlite_template: Path) -> Iterator[tuple[Console, str]]:
+def served(tmp_path: Path, sqlite_template: Path) -> Iterator[Served]:
     for console in make_console(tmp_path, sqlite_template):
         _bigger_frames(console.data_dir / "processed/pick_cube/0000")
-        with serve_app(console.client.app) as url:
-            yield console, url
+        held = Held(console.client.app)
+        with serve_app(held) as url:
+            yield console, url, held
 
 
-def test_review_an_episode_in_the_browser(
-    served: tuple[Console, str], browser: Any, tmp_path: Path
-) -> None:
+def test_review_an_episode_in_the_browser(served: Served, browser: Any, tmp_path: Path) -> None:
     from playwright.sync_api import expect
 
-    console, url = served
+    console, url, held = served
     page = browser.new_page()
     page.set_default_timeout(10_000)
     try:
@@ -77,10 +80,17 @@ def test_review_an_episode_in_the_browser(
         expect(wrist.locator("img.depth-main")).to_have_attribute(
             "src", re.compile(r"/depth/left_wrist/7\.png\?lo=")
         )
-        page.get_by_role("button", name="left_wrist frame 19").click()  # the strip's last frame
+        # The strip's last frame, its picture slow to come (as on a loaded machine): the page
+        # says frame 19 at once and shows the picture when it has arrived.
+        held.hold(r"/rgb/scene/19\.png$")
+        page.get_by_role("button", name="left_wrist frame 19").click()
         expect(scene.get_by_text("frame 19 of 20")).to_be_visible()
-        loaded = scene.locator("img.rgb-main").evaluate("img => img.complete && img.naturalWidth")
-        assert loaded == 160
+        main = scene.locator("img.rgb-main")
+        expect(main).to_have_attribute("aria-busy", "true")
+        held.release()
+        page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
+        shown = main.evaluate("img => [img.currentSrc, img.naturalWidth, img.dataset.frame]")
+        assert shown[0].endswith("/rgb/scene/19.png") and shown[1:] == [160, "19"]
         page.screenshot(path=str(tmp_path / "episode.png"), full_page=True)
 
         page.get_by_label("Note").fill("the cube slides <out> of the grip")
@@ -115,10 +125,10 @@ def test_review_an_episode_in_the_browser(
     assert json.loads(status.stdout)["episodes"][0]["verdict"] == "failure"
 
 
-def test_j_and_k_walk_the_list(served: tuple[Console, str], browser: Any) -> None:
+def test_j_and_k_walk_the_list(served: Served, browser: Any) -> None:
     from playwright.sync_api import expect
 
-    console, url = served
+    console, url, _ = served
     newest_first = list(reversed([console.episode_id, *console.others]))
     page = browser.new_page()
     try:
@@ -133,3 +143,34 @@ def test_j_and_k_walk_the_list(served: tuple[Console, str], browser: Any) -> Non
         expect(page).to_have_url(re.compile(str(newest_first[2])))
     finally:
         page.close()
+
+
+def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) -> None:
+    """While one frame's picture is on its way, moving on over frames 2..12 asks for none of
+    them: when it arrives, the page asks for 12, the frame the scrubber is at."""
+    from playwright.sync_api import expect
+
+    console, url, held = served
+    page = browser.new_page()
+    page.set_default_timeout(10_000)
+    scene_pictures = rf"/episodes/{console.episode_id}/rgb/scene/(\d+)\.png$"
+    try:
+        page.goto(f"{url}/episodes/{console.episode_id}")
+        scene = page.get_by_role("region", name="camera scene")
+        main = scene.locator("img.rgb-main")
+        page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
+        held.hold(r"/rgb/scene/1\.png$")
+        slider = scene.get_by_role("slider", name="scene frame")
+        for frame in range(1, 13):
+            slider.fill(str(frame))
+        expect(scene.get_by_text("frame 12 of 20")).to_be_visible()
+        expect(main).to_have_attribute("aria-busy", "true")
+        assert main.evaluate("img => img.dataset.frame") == "1"
+        held.release()
+        expect(main).to_have_attribute("data-frame", "12")
+        page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
+        assert main.evaluate("img => img.currentSrc").endswith("/rgb/scene/12.png")
+    finally:
+        page.close()
+    asked = [int(re.search(scene_pictures, e)[1]) for e in held.requests(scene_pictures)]  # type: ignore[index]
+    assert asked == [0, 1, 12]

@@ -6,6 +6,45 @@
     return template.replace("FRAME", String(frame));
   }
 
+  // One request in flight per picture, and the latest frame asked for wins: dragging the
+  // scrubber over 900 frames asks for the frame under it when the previous one has arrived,
+  // not for every frame passed (each depth frame is coloured on the server). While a
+  // picture loads, the one before stays on screen; `data-frame` is the frame it shows once
+  // it has loaded (`complete`), `aria-busy` says it is still loading.
+  function settle(img) {
+    img.removeAttribute("aria-busy");
+    var wanted = img.dataset.wanted;
+    if (wanted && wanted !== img.getAttribute("src")) { request(img, wanted, img.dataset.wantedFrame); }
+  }
+
+  var STALLED_MS = 5000;  // a load that never ends does not freeze the scrubber
+
+  function request(img, url, frame) {
+    img.setAttribute("aria-busy", "true");
+    img.dataset.since = String(Date.now());
+    img.src = url;
+    img.dataset.frame = frame;
+    img.alt = img.alt.replace(/\d+$/, frame);
+  }
+
+  function load(img, url, frame) {
+    img.dataset.wanted = url;
+    img.dataset.wantedFrame = String(frame);
+    if (img.getAttribute("src") === url) { return; }
+    var busy = img.getAttribute("aria-busy") === "true";
+    if (busy && Date.now() - Number(img.dataset.since || 0) < STALLED_MS) { return; }
+    request(img, url, String(frame));
+  }
+
+  function watch(img) {
+    img.addEventListener("load", function () { settle(img); });
+    img.addEventListener("error", function () { settle(img); });
+    if (!img.complete) {  // still loading frame 0
+      img.setAttribute("aria-busy", "true");
+      img.dataset.since = String(Date.now());
+    }
+  }
+
   // Every camera's scrubber moves every camera (their frames share one grid) and the
   // cursor on every plot.
   function showFrame(frame) {
@@ -14,8 +53,8 @@
       var f = Math.max(0, Math.min(frames - 1, frame));
       var rgb = section.querySelector("img.rgb-main");
       var depth = section.querySelector("img.depth-main");
-      if (rgb) { rgb.src = frameUrl(section.dataset.rgb, f); rgb.alt = rgb.alt.replace(/\d+$/, String(f)); }
-      if (depth && section.dataset.depth) { depth.src = frameUrl(section.dataset.depth, f); depth.alt = depth.alt.replace(/\d+$/, String(f)); }
+      if (rgb) { load(rgb, frameUrl(section.dataset.rgb, f), f); }
+      if (depth && section.dataset.depth) { load(depth, frameUrl(section.dataset.depth, f), f); }
       var slider = section.querySelector("input.scrubber");
       if (slider && Number(slider.value) !== f) { slider.value = String(f); }
       var label = section.querySelector("output.frame-label");
@@ -48,6 +87,7 @@
   }
 
   document.addEventListener("DOMContentLoaded", function () {
+    document.querySelectorAll("img.rgb-main, img.depth-main").forEach(watch);
     document.querySelectorAll("input.scrubber").forEach(function (slider) {
       slider.addEventListener("input", function () { showFrame(Number(slider.value)); });
     });
