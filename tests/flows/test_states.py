@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import inspect
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from prefect.states import Completed, Failed
@@ -19,7 +20,10 @@ def test_the_result_is_a_value_inside_a_running_event_loop() -> None:
             plain.close()  # never awaited: close it so it does not warn at collection
         return plain, state_result(Completed(data={"outcome": "uploaded"}))
 
-    plain, ours = asyncio.run(read())
+    # A thread of its own: the test's thread may already count as inside a loop (the very
+    # condition this guards against, left by an earlier test of the same worker).
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        plain, ours = pool.submit(asyncio.run, read()).result()
     assert inspect.iscoroutine(plain)  # the trap: without _sync the caller gets a coroutine
     assert ours == {"outcome": "uploaded"}
 
