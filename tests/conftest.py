@@ -60,10 +60,12 @@ def restore_package_logger() -> Iterator[None]:
 
 #: Tests paced by the wall clock (the simulated rig's motors and cameras, in real time): marked
 #: `realtime`, and ./dev test runs them alone before the rest runs on two workers, since a
-#: starved recorder drops frames that these tests count.
+#: starved recorder drops frames that these tests count. The lab test (tests/flows/
+#: test_work_pool.py) records too, but counts no frames (its stall checks only warn), so it
+#: runs with the rest.
 REALTIME_TESTS = (
     "tests/recording/", "tests/devices/", "tests/cli/test_record", "tests/test_rig_devices.py",
-    "tests/cli/test_first_hour_recording.py", "tests/flows/test_work_pool.py",
+    "tests/cli/test_first_hour_recording.py",
 )  # fmt: skip
 ROOT = Path(__file__).resolve().parents[1]
 

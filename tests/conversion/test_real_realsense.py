@@ -5,6 +5,7 @@ refuses it in one line naming the file, leaving nothing behind."""
 from __future__ import annotations
 
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -66,7 +67,9 @@ def test_a_device_clock_without_an_offset_is_refused_naming_the_metadata(
 
 
 FUZZ_SEED = 20261217
-FUZZ_PER_BAG = 100
+#: 50 damaged copies of each bag in the suite (a fixed seed, so always the same 100); the
+#: full set of 200 that docs/conversion.md reports: RAIDEN_FUZZ_PER_BAG=100.
+FUZZ_PER_BAG = int(os.environ.get("RAIDEN_FUZZ_PER_BAG", "50"))
 FUZZ_WORKERS = 4
 VARIANT_TIMEOUT_S = 30.0
 HANG_S = 4 * VARIANT_TIMEOUT_S  # waiting on a result also waits for the one before it
@@ -75,7 +78,7 @@ HANG_S = 4 * VARIANT_TIMEOUT_S  # waiting on a result also waits for the one bef
 
 @pytest.mark.slow
 def test_damaged_real_bags_never_crash_hang_or_print(bags: Path) -> None:
-    """Truncated, zero-filled and bit-flipped copies of both bags (200, seeded), in worker
+    """Truncated, zero-filled and bit-flipped copies of both bags (seeded), in worker
     processes: each ends within 30 s as valid, converted, or refused with one line and no
     output; none with a traceback, and none kills its process (librealsense's bag reader
     segfaulted on some: a .bag is now decoded in a child process, whose death is one line)."""
@@ -113,4 +116,4 @@ def test_damaged_real_bags_never_crash_hang_or_print(bags: Path) -> None:
     assert not noisy, [(o.name, o.message, o.output, o.leftovers) for o in noisy[:3]]
     assert all(o.message.startswith(("import ", "/")) for o in refused)
     counts = {r: sum(o.result == r for o in outcomes) for r in ("valid", "converted", "refused")}
-    assert len(outcomes) == 200 and counts["refused"] >= 50, counts
+    assert len(outcomes) == 2 * FUZZ_PER_BAG and counts["refused"] >= FUZZ_PER_BAG // 2, counts

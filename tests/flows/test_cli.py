@@ -42,6 +42,7 @@ def _one_line_error(result: Result, fragment: str) -> None:
     assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], lines
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the CLI's part
 def test_process_given_episodes_then_nothing_left_pending(processing: Processing) -> None:
     first = processing.episode(processing.episodes[0])
     result = run("process", "pick_cube/0", str(processing.episodes[1])[:8])
@@ -56,6 +57,7 @@ def test_process_given_episodes_then_nothing_left_pending(processing: Processing
         assert processing.episode(episode_id).processing_state is ProcessingState.UPLOADED
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the CLI's part
 def test_process_exits_1_when_an_episode_fails(processing: Processing) -> None:
     raw = processing.data_dir / processing.episode(processing.episodes[2]).raw_path
     (raw / "cameras" / "scene.db3").unlink()
@@ -72,6 +74,7 @@ def test_process_mistakes_are_one_line(processing: Processing) -> None:
     _one_line_error(run("process", "--pending", "--reconvert"), "--reconvert needs episodes")
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the CLI's part
 def test_process_reconvert_redoes_an_uploaded_episode(processing: Processing) -> None:
     assert run("process", "pick_cube/1").exit_code == 0
     again = run("process", "pick_cube/1")  # a no-op run, which says why
@@ -81,6 +84,7 @@ def test_process_reconvert_redoes_an_uploaded_episode(processing: Processing) ->
     assert "1 of 1 episode uploaded" in redo.stdout
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # no database is reached
 def test_serve_without_a_prefect_api_says_how_to_get_one(processing: Processing) -> None:
     env = {k: v for k, v in processing.subprocess_env("").items() if not k.startswith("PREFECT_")}
     done = subprocess.run([sys.executable, "-m", "raiden_platform.cli", "serve"], env=env,

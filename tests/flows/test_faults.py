@@ -46,6 +46,7 @@ def _stored_rows(processing: Processing, episode_id: uuid.UUID) -> list[tuple[st
                 for row in files.files_of(session, episode_id, kind)]  # fmt: skip
 
 
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)  # the store's part
 def test_objects_in_the_bucket_carry_the_recorded_checksums(
     processing: Processing, s3_endpoint: str, bucket: str, s3_client: S3Client
 ) -> None:
@@ -69,6 +70,7 @@ def test_objects_in_the_bucket_carry_the_recorded_checksums(
         }
 
 
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)  # the store's part
 def test_a_store_stopped_mid_upload_resumes_without_sending_objects_again(
     processing: Processing, s3_endpoint: str, bucket: str, s3_client: S3Client,
     s3_server: MotoServer, monkeypatch: pytest.MonkeyPatch,
@@ -112,6 +114,7 @@ def test_a_store_stopped_mid_upload_resumes_without_sending_objects_again(
     assert upload.parameters["sent"] == len(versions) - 10
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the store's part
 def test_an_unreachable_store_leaves_the_episode_validated_for_a_later_sweep(
     processing: Processing, s3_endpoint: str, bucket: str, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -140,6 +143,7 @@ def test_an_unreachable_store_leaves_the_episode_validated_for_a_later_sweep(
                           ("validate", "completed"), ("upload", "completed")]  # fmt: skip
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the store's part
 def test_a_missing_bucket_is_one_clear_line(processing: Processing, s3_endpoint: str) -> None:
     processing.use_s3(s3_endpoint, "raiden-no-such-bucket")
     processing.set(RAIDEN_UPLOAD_RETRIES="0")
@@ -235,6 +239,7 @@ def test_postgres_connections_killed_mid_flow(processing: Processing) -> None:
     assert sum(killed) >= 1
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the files' part
 def test_a_file_changed_on_disk_fails_the_episode(
     processing: Processing, monkeypatch: pytest.MonkeyPatch
 ) -> None:

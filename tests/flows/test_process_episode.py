@@ -79,6 +79,7 @@ def test_sweep_processes_every_ready_episode(processing: Processing) -> None:
         assert _assert_stored(processing, episode_id) > 20
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # Prefect's part
 def test_flow_runs_and_artifacts_name_the_episode(processing: Processing) -> None:
     episode_id = processing.episodes[1]
     process_episode(str(episode_id))
@@ -151,6 +152,7 @@ def _corrupt(path: Path) -> None:
                      (path.stat().st_size % 256))  # fmt: skip
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the converter's part
 def test_corrupt_input_fails_that_episode_only(processing: Processing) -> None:
     bad = processing.episodes[1]
     bad_row = processing.episode(bad)
@@ -173,6 +175,7 @@ def test_corrupt_input_fails_that_episode_only(processing: Processing) -> None:
     assert summary is not None and "failed" in str(summary.data)
 
 
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the converter's part
 def test_a_missing_file_fails_with_its_name(processing: Processing) -> None:
     episode_id = processing.episodes[0]
     (processing.data_dir / processing.episode(episode_id).raw_path / "robot_data.npz").unlink()
@@ -216,6 +219,7 @@ def test_an_episode_that_is_not_ready_is_left_alone(processing: Processing) -> N
     assert run.state is not None and run.state.name == "Skipped"
 
 
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)  # the converter's part
 def test_a_zed_camera_converts_in_its_own_process_under_the_gpu_limit(
     processing: Processing, monkeypatch: pytest.MonkeyPatch
 ) -> None:
