@@ -141,6 +141,8 @@ class RawMetadata(_Model):
     ended_at: datetime
     clock_offset_samples: dict[str, list[tuple[int, int]]] = Field(default_factory=dict)
     camera_frames: dict[str, int] = Field(default_factory=dict)
+    #: Each camera's first and last recorded frame, on its own clock (from 2026-12-18).
+    camera_frame_span_ns: dict[str, tuple[int, int]] = Field(default_factory=dict)
     grab_errors: dict[str, int] = Field(default_factory=dict)
     robot_loop: LoopTiming | None = None
     stop_reason: str = "stopped"

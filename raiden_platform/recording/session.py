@@ -339,6 +339,10 @@ class RecordingSession:
                 for name, summary in summaries.items() if summary.clock_samples
             },
             "camera_frames": {name: summary.frames for name, summary in summaries.items()},
+            "camera_frame_span_ns": {
+                name: (s.first_timestamp_ns, s.last_timestamp_ns) for name, s in summaries.items()
+                if s.first_timestamp_ns is not None and s.last_timestamp_ns is not None
+            },
             "grab_errors": {
                 name: summaries[name].grab_errors
                 + (captures[name].grab_errors if name in captures else 0)

@@ -4,14 +4,21 @@ can record them again instead of handing the converter an episode it must refuse
 A virtual machine can stop for 100 ms or more (the hypervisor's steal time, see
 docs/benchmarks.md). The recorder then leaves a gap in the joints longer than the
 converter's limit (`max_robot_gap_ms`: joints are never interpolated across it), or a camera
-loses more frames than validation allows. On a real rig such a take is a bad take, and the
-operator records it again; on the simulated rig the demo does the same, on the same limits.
-The check reads only what the take committed (robot timestamps, the cameras' lost frames).
+loses more frames than validation allows, or a camera stalled at the end of the take stops
+with its last frames undelivered. On a real rig such a take is a bad take, and the operator
+records it again; on the simulated rig the demo does the same, on the same limits.
+
+The check reads only what the take committed (robot timestamps, the cameras' lost frames,
+their first and last frames and clock samples). From those it also finds the window the
+converter syncs in: where every camera and the joints all have data (conversion/sync.py),
+on the reference camera's clock. A take whose window is under half of its joints' span is
+spoiled: the converter needs two grid times in it, and a take that kept less than half of
+itself is not the take that was asked for.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +27,61 @@ import numpy as np
 from raiden_platform import episode as layout
 from raiden_platform.episode import RawMetadata
 from raiden_platform.recording.after_commit import CommittedEpisode
+
+#: The least share of the joints' span in which every camera and the joints all have data.
+MIN_WINDOW_SHARE = 0.5
+#: Grid times the converter's output needs (validation refuses fewer).
+MIN_GRID_TIMES = 2
+
+
+def _offset_at(samples: Sequence[tuple[int, int]], at_ns: int, *, by_camera: bool) -> int:
+    """camera - host at `at_ns` (a camera time if `by_camera`, else a host time), interpolated
+    between the (host, camera) samples and held beyond them; 0 without samples (host time)."""
+    if not samples:
+        return 0
+    ordered = sorted(samples, key=lambda sample: sample[1] if by_camera else sample[0])
+    base_key = ordered[0][1] if by_camera else ordered[0][0]
+    base_offset = ordered[0][1] - ordered[0][0]
+    # Relative to the first sample: float64 keeps nanoseconds only below 2**53.
+    keys = [(c if by_camera else h) - base_key for h, c in ordered]
+    offsets = [c - h - base_offset for h, c in ordered]
+    return base_offset + round(float(np.interp(at_ns - base_key, keys, offsets)))
+
+
+def on_reference_clock(metadata: RawMetadata, camera: str, camera_ns: int) -> int:
+    """A time on `camera`'s clock as a time on the reference camera's, through host time."""
+    samples = metadata.clock_offset_samples
+    host_ns = camera_ns - _offset_at(samples.get(camera, []), camera_ns, by_camera=True)
+    reference = samples.get(metadata.reference_camera, [])
+    return host_ns + _offset_at(reference, host_ns, by_camera=False)
+
+
+def common_window_ns(metadata: RawMetadata, robot_ns: np.ndarray) -> tuple[int, int] | None:
+    """Where every camera and the joints all have data, on the reference camera's clock (as
+    the converter's sync finds it); None for a take that did not record its cameras' first
+    and last frames (before 2026-12-18)."""
+    spans = metadata.camera_frame_span_ns
+    if not metadata.cameras or any(camera not in spans for camera in metadata.cameras):
+        return None
+    starts, ends = [int(robot_ns[0])], [int(robot_ns[-1])]
+    for camera in metadata.cameras:
+        first, last = spans[camera]
+        starts.append(on_reference_clock(metadata, camera, first))
+        ends.append(on_reference_clock(metadata, camera, last))
+    return max(starts), min(ends)
+
+
+def _window_problem(metadata: RawMetadata, robot_ns: np.ndarray) -> str | None:
+    window = common_window_ns(metadata, robot_ns)
+    if window is None or len(robot_ns) < 2:
+        return None
+    length_ns, joints_ns = window[1] - window[0], int(robot_ns[-1]) - int(robot_ns[0])
+    period_ns = 1e9 / metadata.fps(metadata.reference_camera)
+    need_ns = max(MIN_WINDOW_SHARE * joints_ns, MIN_GRID_TIMES * period_ns)
+    if length_ns >= need_ns:
+        return None
+    return (f"its cameras and joints all have data for {max(length_ns, 0) / 1e6:.0f} ms of its "
+            f"{joints_ns / 1e6:.0f} ms of joints (need {need_ns / 1e6:.0f} ms)")  # fmt: skip
 
 
 def stall_problems(directory: Path, max_gap_ms: float, max_lost_frames: int) -> list[str]:
@@ -34,6 +96,8 @@ def stall_problems(directory: Path, max_gap_ms: float, max_lost_frames: int) -> 
     for camera, lost in sorted(metadata.grab_errors.items()):
         if lost > max_lost_frames:
             problems.append(f"{camera} lost {lost} frames (limit {max_lost_frames})")
+    if (window := _window_problem(metadata, times)) is not None:
+        problems.append(window)
     return problems
 
 

@@ -22,10 +22,11 @@ from raiden_platform.conversion.pipeline import (
 from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames
 from raiden_platform.conversion.validation import ValidationThresholds, validate_episode
 from raiden_platform.devices.timecode import read_timecode
-from raiden_platform.episode import Manifest
+from raiden_platform.episode import Manifest, RawMetadata
 from raiden_platform.kinematics.model import ArmKinematics
 from raiden_platform.kinematics.poses import ROT_Z_180
 from raiden_platform.recording.episode_writer import build_manifest
+from raiden_platform.recording.stalled_takes import common_window_ns
 from tests.fixtures.calibration_files import HAND_EYE, LEFT_FROM_RIGHT, SCENE, calibrate_raw
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
 
@@ -136,6 +137,18 @@ def test_camera_to_camera_sync_error(converted: tuple[Path, Path]) -> None:
             error = np.abs(lowdim[layout.SYNC_ERROR_PREFIX + camera])
             assert error.max() <= half_period
             assert np.percentile(error, 99) <= 5_000_000
+
+
+def test_the_retake_check_finds_the_converters_window(converted: tuple[Path, Path]) -> None:
+    """`raiden demo`'s retake check (recording/stalled_takes.py) reads only what the take
+    committed; its window where cameras and joints all have data is the sync's."""
+    raw, out = converted
+    metadata = RawMetadata.model_validate_json((raw / "metadata.json").read_text())
+    with np.load(raw / "robot_data.npz") as robot:
+        window = common_window_ns(metadata, robot["timestamps"])
+    synced = json.loads((out / layout.METADATA_FILE).read_text())["sync"]["window_ns"]
+    assert window is not None
+    assert window == pytest.approx(tuple(synced), abs=10_000)  # 10 us
 
 
 def test_every_injected_drop_is_reported(converted: tuple[Path, Path]) -> None:

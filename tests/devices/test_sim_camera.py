@@ -206,13 +206,52 @@ def test_a_late_host_gets_frames_back_to_back_until_the_buffer_overflows(
     color = [f for f in read_realsense_frames(path) if f.stream == "color"]
     numbers = [f.frame_number for f in color]
     lost = numbers[-1] + 1 - len(numbers)
-    assert 4 <= lost == summary.grab_errors <= 10
+    # A loaded machine can leave the thread behind at the stop: those frames count too.
+    assert 4 <= lost <= 10 and lost <= summary.grab_errors
     first_gap = next(i for i, (a, b) in enumerate(itertools.pairwise(numbers)) if b != a + 1)
     assert first_gap > 25  # the short stall lost nothing
     # Overdue frames keep their capture moments: the timecodes stay on the frame clock.
     host_ns = np.array([read_timecode(f.data) for f in color], dtype=np.int64)  # type: ignore[arg-type]
     offsets_ns = host_ns - host_ns[0] - (np.array(numbers) - numbers[0]) * PERIOD_NS
     assert np.abs(offsets_ns).max() < 1e6
+
+
+class ArmsThatStallOnce(Arms):
+    """Arms whose pose source blocks the camera's thread once, for `stall_s`, when asked."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stall_s = 0.0
+        self.stalled = threading.Event()
+
+    def __call__(self) -> npt.NDArray[np.float64]:
+        stall_s, self.stall_s = self.stall_s, 0.0
+        if stall_s:
+            self.stalled.set()
+            time.sleep(stall_s)
+        return super().__call__()
+
+
+def test_frames_a_stalled_thread_still_owes_at_the_stop_are_counted_lost(
+    tmp_path: Path,
+) -> None:
+    """The stop comes while the camera's thread is stalled: the frames captured since were
+    never delivered. They used to be counted nowhere, so a take that a stall cut short
+    looked whole (CI: a demo take whose cameras and joints overlapped for one frame)."""
+    arms = ArmsThatStallOnce()
+    path = tmp_path / "cut.db3"
+    with SimCamera("cut", pose_source=arms, queue_size=64) as camera:
+        camera.start_recording(path)
+        time.sleep(0.3)
+        arms.stall_s = 1.2
+        assert arms.stalled.wait(1.0)
+        time.sleep(0.6)
+        summary = camera.stop_recording()
+    start, stop = summary.clock_samples[0].host_ns, summary.clock_samples[-1].host_ns
+    due = (stop - start) / PERIOD_NS
+    numbers = [f.frame_number for f in read_realsense_frames(path) if f.stream == "color"]
+    assert len(numbers) == summary.frames < 0.6 * due  # the stall cut the recording short
+    assert due - 3 <= summary.frames + summary.grab_errors <= due + 2
 
 
 def test_the_file_has_its_final_name_only_after_stop(camera: SimCamera, tmp_path: Path) -> None:

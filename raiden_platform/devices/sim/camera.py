@@ -67,6 +67,7 @@ class _ActiveRecording:
     last_ns: int | None = None
     samples: list[ClockSample] = field(default_factory=list)
     next_sample_host_ns: int = 0
+    start_host_ns: int = 0  # when it started, on host time
 
 
 class SimCamera(Camera):
@@ -75,12 +76,13 @@ class SimCamera(Camera):
     `pose_source()` gives the joint positions of the simulated follower arms (7 per arm) for
     each frame. Its hardware clock is `clock_offset_ns + elapsed * (1 + clock_drift_ppm *
     1e-6)` plus gaussian jitter per frame (clipped below half a period, so stamps keep
-    increasing), with `elapsed` the host time since open. Each
-    frame's true host capture time (its deadline) is drawn into the colour image as a
-    timecode (devices/timecode.py). With `drop_rate` > 0, frames are lost at random but frame
-    numbers advance as a real camera's would. Frame numbers (and `CameraFrame.index`) restart
-    at 0 with each recording. `grab()` takes from a queue of `queue_size` frames that drops
-    its oldest when full (`queue_drops` counts them).
+    increasing), with `elapsed` the host time since open. Each frame's true host capture time
+    (its deadline) is drawn into the colour image as a timecode (devices/timecode.py). With
+    `drop_rate` > 0, frames are lost at random but frame numbers advance as a real camera's
+    would. Frame numbers (and `CameraFrame.index`) restart at 0 with each recording. `grab()`
+    takes from a queue of `queue_size` frames that drops its oldest when full (`queue_drops`).
+    Every frame due while it records is in the recording or counted in `grab_errors`: those
+    a thread that fell behind (a stalled host) owes at the stop are counted lost by it.
     """
 
     recording_extension = ".db3"
@@ -133,6 +135,8 @@ class SimCamera(Camera):
         self._recording: _ActiveRecording | None = None
         self._samples: list[ClockSample] = []
         self._next_index = 0
+        #: The capture moment (host ns) of the last frame the thread is done with (any way).
+        self._handled_host_ns: int | None = None
         #: Frames dropped from the grab queue because nobody took them in time.
         self.queue_drops = 0
 
@@ -141,7 +145,7 @@ class SimCamera(Camera):
             return
         self._device, self._sensors = self._make_device()
         self._clock = _ClockModel(time.time_ns(), self._clock_offset_ns, self._clock_drift_ppm)
-        self._samples, self._next_index, self.queue_drops = [], 0, 0
+        self._samples, self._next_index, self.queue_drops, self._handled_host_ns = [], 0, 0, None
         self._frames = queue.Queue(maxsize=self._queue_size)
         self._stop.clear()
         self._thread = threading.Thread(
@@ -206,8 +210,9 @@ class SimCamera(Camera):
             raise CameraError(message, device=self.name) from exc
         host_ns = time.time_ns()
         start = ClockSample(host_ns, self._clock.camera_ns(host_ns))
-        active = _ActiveRecording(path, partial, recorder, sensors, samples=[start])
-        active.next_sample_host_ns = host_ns + CLOCK_SAMPLE_PERIOD_NS
+        active = _ActiveRecording(path, partial, recorder, sensors, samples=[start],
+                                  next_sample_host_ns=host_ns + CLOCK_SAMPLE_PERIOD_NS,
+                                  start_host_ns=host_ns)  # fmt: skip
         with self._lock:
             self._samples.append(start)
             self._next_index, self._recording = 0, active
@@ -221,6 +226,7 @@ class SimCamera(Camera):
             host_ns = time.time_ns()
             stop = ClockSample(host_ns, self._clock.camera_ns(host_ns))
             self._samples.append(stop)
+            active.errors += self._undelivered(active.start_host_ns, host_ns)
         active.samples.append(stop)
         try:
             for sensor in active.sensors:
@@ -248,6 +254,16 @@ class SimCamera(Camera):
             last_timestamp_ns=active.last_ns,
             clock_samples=tuple(active.samples),
         )
+
+    def _undelivered(self, start_host_ns: int, stop_host_ns: int) -> int:
+        """Frames due (every period after the last one handled) from the start to a period
+        before the stop, not delivered: the stop cuts them off. Later ones are on their way."""
+        if self._handled_host_ns is None:
+            return 0
+        period_ns = round(1e9 / self._fps)
+        first = max(1, -(-(start_host_ns - self._handled_host_ns) // period_ns))
+        last = (stop_host_ns - self._handled_host_ns) // period_ns - 1
+        return max(0, last - first + 1)
 
     def grab(self, timeout_s: float = 1.0) -> CameraFrame | None:
         if self._thread is None:
@@ -285,6 +301,8 @@ class SimCamera(Camera):
             deadline_ns += -(deadline_ns + wall_minus_monotonic_ns) % period_ns
         # Jitter under half a period keeps every stream's stamps increasing, by construction.
         max_jitter_ns = period_ns // 2 - 1
+        with self._lock:  # the first frame is due now: none is owed before it
+            self._handled_host_ns = deadline_ns + wall_minus_monotonic_ns - period_ns
         failures = 0
         while True:
             wait_s = (deadline_ns - time.monotonic_ns()) / 1e9
@@ -293,8 +311,8 @@ class SimCamera(Camera):
             overdue = (time.monotonic_ns() - deadline_ns) // period_ns
             if overdue > TRANSFER_BUFFER_FRAMES:
                 lost = overdue - TRANSFER_BUFFER_FRAMES
-                self._skip_frames(lost)
                 deadline_ns += lost * period_ns
+                self._skip_frames(lost, deadline_ns - period_ns + wall_minus_monotonic_ns)
             capture_host_ns = deadline_ns + wall_minus_monotonic_ns
             deadline_ns += period_ns
             dropped = bool(rng.random() < self._drop_rate)
@@ -304,13 +322,14 @@ class SimCamera(Camera):
                 self._produce(capture_host_ns, dropped, jitter_ns)
             except Exception:  # the thread is an edge: count, tell once, keep the clock going
                 failures += 1
-                self._skip_frames(0, errors=1)
+                self._skip_frames(0, capture_host_ns, errors=1)
                 if failures == 1:
                     logger.exception("camera %s failed to produce a frame", self.name)
 
-    def _skip_frames(self, count: int, errors: int = 0) -> None:
+    def _skip_frames(self, count: int, through_host_ns: int, errors: int = 0) -> None:
         with self._lock:
             self._next_index += count
+            self._handled_host_ns = through_host_ns
             if self._recording is not None:
                 self._recording.errors += count + errors
 
@@ -319,8 +338,10 @@ class SimCamera(Camera):
         with self._lock:
             index, active = self._next_index, self._recording
             self._next_index += 1
-            if dropped and active is not None:
-                active.errors += 1
+            if dropped:
+                self._handled_host_ns = host_ns
+                if active is not None:
+                    active.errors += 1
         if dropped:
             return
         camera_ns = self._clock.camera_ns(host_ns) + jitter_ns
@@ -332,6 +353,7 @@ class SimCamera(Camera):
         color, depth = self._scene.render(pose)
         stamp_timecode(color, host_ns)
         with self._lock:
+            self._handled_host_ns = host_ns  # recorded, or counted lost by the stop
             if active is not None and active is self._recording:
                 self._push(index, camera_ns, color, depth)
                 active.frames += 1
