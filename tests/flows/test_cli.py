@@ -11,10 +11,13 @@ import shlex
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
+from collections.abc import Callable
 from datetime import timedelta
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 from prefect.client.schemas.objects import State
@@ -27,6 +30,9 @@ from raiden_platform.cli.app import app
 from raiden_platform.db.states import ProcessingState
 from raiden_platform.recording.after_commit import RECORDED_EVENT
 from tests.flows.conftest import Processing
+
+if TYPE_CHECKING:
+    from raiden_platform.devices.camera import RecordingSummary
 
 REPO = Path(__file__).resolve().parents[2]
 runner = CliRunner()
@@ -195,34 +201,88 @@ def _wait(condition: object, serve: subprocess.Popen[str], timeout_s: float) -> 
         time.sleep(0.5)
 
 
+class StallAtTheStop:
+    """The first take's `camera` process stops (SIGSTOP) 0.65 s into the take and goes on
+    (SIGCONT) just after the take has asked it to stop: its thread then owes the last
+    ~0.4 s of frames, fewer than it skips as lost by itself, and the stop cuts them off.
+    That is a niced camera process on a loaded machine (CI: a take that converted to one
+    grid time, with no frame counted lost)."""
+
+    def __init__(self, patch: pytest.MonkeyPatch, camera: str) -> None:
+        from raiden_platform.devices.camera_process import CameraProcess
+
+        self.camera, self.pid = camera, 0
+        self.stopped = threading.Event()
+        self.released = False
+        self._lock = threading.Lock()
+        self._threads: list[threading.Thread] = []
+        start, stop = CameraProcess.start_recording, CameraProcess.stop_recording
+
+        def start_recording(camera: CameraProcess, path: Path) -> None:
+            start(camera, path)
+            if camera.name == self.camera and not self.pid and camera._child.pid:
+                self.pid = camera._child.pid
+                self._later(0.65, self._stop)
+
+        def stop_recording(camera: CameraProcess) -> RecordingSummary:
+            with self._lock:
+                if camera.name == self.camera and self.pid and not self._threads[1:]:
+                    self._later(0.05, self.release)
+            return stop(camera)
+
+        patch.setattr(CameraProcess, "start_recording", start_recording)
+        patch.setattr(CameraProcess, "stop_recording", stop_recording)
+
+    def _later(self, delay_s: float, action: Callable[[], None]) -> None:
+        def later() -> None:
+            time.sleep(delay_s)
+            action()
+
+        self._threads.append(thread := threading.Thread(target=later))
+        thread.start()
+
+    def _stop(self) -> None:
+        with self._lock:
+            if not self._threads[1:]:  # not if the take has already stopped
+                os.kill(self.pid, signal.SIGSTOP)
+                self.stopped.set()
+
+    def release(self) -> None:
+        for thread in self._threads[:1]:
+            thread.join()  # stopped by now, if it ever was
+        with self._lock:
+            if self.stopped.is_set() and not self.released:
+                os.kill(self.pid, signal.SIGCONT)
+                self.released = True
+
+    def join(self) -> None:
+        for thread in self._threads:
+            thread.join()
+        self.release()  # whatever happened, never leave it stopped
+
+
 def test_demo_records_processes_and_says_where_everything_is(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """Every episode the demo keeps is uploaded. A take a stall of the machine spoiled (a gap
-    in the joints over the converter's limit, frames lost) is recorded again and discarded,
-    so on a loaded machine the demo still uploads what it was asked for. The first run's
-    first take is reported spoiled on purpose, so the retake is always exercised."""
-    from raiden_platform.recording import stalled_takes
-
-    real = stalled_takes.stall_problems
-    calls: list[Path] = []
-
-    def first_take_spoiled(directory: Path, max_gap_ms: float, max_lost: int) -> list[str]:
-        calls.append(directory)
-        found = real(directory, max_gap_ms, max_lost)
-        return found if len(calls) > 1 else [*found, "a 99 ms gap in its joints (injected)"]
-
+    in the joints over the converter's limit, frames lost, cameras and joints that overlap
+    too briefly) is recorded again and discarded, so on a loaded machine the demo still
+    uploads what it was asked for. The first run's first take has a camera's process stopped
+    until the take ends (StallAtTheStop), so the retake is always exercised."""
     with monkeypatch.context() as patch:
-        patch.setattr(stalled_takes, "stall_problems", first_take_spoiled)
-        result = run("demo", "--episodes", "1", "--duration", "1")
+        stall = StallAtTheStop(patch, "left_wrist")
+        try:
+            result = run("demo", "--episodes", "1", "--duration", "1")
+        finally:
+            stall.join()
+    assert stall.stopped.is_set()
     assert result.exit_code == 0, result.output
     said = " ".join(result.stdout.split())  # as one line, however the console wrapped it
     assert re.search(
-        r"demo_pick_place/0000: .*?a 99 ms gap in its joints \(injected\)"
+        r"demo_pick_place/0000: .*?left_wrist lost \d+ frames \(limit 3\).*?"
         r" \(the machine stalled while it recorded\); recording it again",
         said,
     ), said
-    assert len(calls) >= 2
     data = Path.cwd() / "data"
     assert f"object store:       {data / 'object-store'}/raiden/" in result.stdout
     again = run("demo", "--episodes", "1", "--duration", "1")  # a second run adds to the first
