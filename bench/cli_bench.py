@@ -9,6 +9,13 @@ floor, `raiden --help` <= 1.3x the help floor, `raiden label` <= 1.2x the status
 
 It makes a scratch data dir with one task, one teacher and one episode (SQLite) and points
 RAIDEN_DATA_DIR at it; nothing outside it is touched.
+
+Every process runs with bytecode, as an installed package does (pip compiles a wheel's modules
+when it installs it): Python's bytecode cache goes to the scratch dir (PYTHONPYCACHEPREFIX),
+filled by each case's warm-up pair. With PYTHONDONTWRITEBYTECODE=1 in the environment (as in
+this project's development shells) an editable install would otherwise compile raiden's
+modules from source in every process while the floor's libraries load their bytecode.
+`--source` keeps the environment as it is, to measure that too.
 """
 
 from __future__ import annotations
@@ -70,10 +77,16 @@ CASES = [
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=11, help="pairs per case")
+    parser.add_argument(
+        "--source", action="store_true", help="no bytecode cache of ours: the environment's stands"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as scratch:
         env = {**os.environ, "RAIDEN_DATA_DIR": scratch, "COLUMNS": "120"}
         env.pop("RAIDEN_DATABASE_URL", None)
+        if not args.source:
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = os.path.join(scratch, "pycache")
         _prepare(env)
         load_before = os.getloadavg()[0]
         results = []
@@ -101,7 +114,9 @@ def main() -> None:
         f"load average (1 min) {load_before:.1f} before, {load_after:.1f} after, "
         f"{os.cpu_count()} CPUs"
     )
-    print(json.dumps({"runs": args.runs, "load": [load_before, load_after], "cases": results}))
+    print(f"bytecode: {'as the environment has it' if args.source else 'cached, as installed'}")
+    print(json.dumps({"runs": args.runs, "bytecode": not args.source,
+                      "load": [load_before, load_after], "cases": results}))  # fmt: skip
 
 
 if __name__ == "__main__":

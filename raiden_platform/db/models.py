@@ -1,8 +1,6 @@
 """SQLAlchemy 2 models. The schema itself is created only by the Alembic migrations in
 `migrations/`; a test checks that these models and the migrations agree."""
 
-from __future__ import annotations
-
 import uuid
 from datetime import datetime
 from enum import StrEnum
