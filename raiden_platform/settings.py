@@ -6,10 +6,8 @@ there is no module-level instance. Priority, highest first: environment, TOML fi
 
 from __future__ import annotations
 
-import getpass
 import os
 import re
-import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -108,6 +106,8 @@ class Settings(BaseSettings):
         """Who a review change is recorded as: RAIDEN_USER, else the OS user."""
         if self.user and self.user.strip():
             return self.user.strip()
+        import getpass
+
         try:
             return getpass.getuser()
         except (OSError, KeyError):  # no login name and no passwd entry (some containers)
@@ -142,6 +142,8 @@ def _find_config_file(explicit: Path | None) -> Path | None:
 
 
 def _read_config_file(path: Path) -> dict[str, Any]:
+    import tomllib  # only when there is a file
+
     try:
         values = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

@@ -7,11 +7,13 @@ import os
 import sys
 from collections.abc import Collection, Iterable, Sequence
 from datetime import datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console, ConsoleDimensions
-from rich.table import Table
 from rich.text import Text
+
+if TYPE_CHECKING:  # loaded by the first table: `raiden label` prints none
+    from rich.table import Table
 
 # Piped output (`raiden status | less`) would default to 80 columns and crop the tables;
 # 160 fits them. A terminal's own width, or $COLUMNS, wins.
@@ -86,6 +88,8 @@ def table(title: str | None, headers: Sequence[str], rows: Iterable[Sequence[Any
     `wrap`, more columns that may wrap in a narrow terminal), each column is one multi-line
     cell: it renders the same (rows have no rules between them and nothing wraps) at a tenth
     of Rich's per-cell cost, which keeps `raiden status` fast."""
+    from rich.table import Table
+
     out = Table(title=title, title_justify="left", header_style="bold", padding=0)
     wraps = [header in WRAPPING or header in wrap for header in headers]
     for header, wraps_here in zip(headers, wraps, strict=True):

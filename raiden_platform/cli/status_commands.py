@@ -1,21 +1,28 @@
-"""`raiden status` and `raiden label`: what happened to each episode, and the verdict."""
+"""`raiden status` and `raiden label`: what happened to each episode, and the verdict.
+
+Each command imports the database code it uses when it runs (a process runs one of them):
+status reads the views, label resolves an episode and writes a review."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from raiden_platform import episode_ref
 from raiden_platform.cli.output import info, print_json, stdout, table, when
 from raiden_platform.cli.state import CliState
-from raiden_platform.db import catalog, episodes, reviews, states, status
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.errors import UserError
 
+if TYPE_CHECKING:
+    from raiden_platform.db import status
+
 
 def _parse_state(value: str | None) -> ProcessingState | RecordingState | None:
+    from raiden_platform.db import status
+
     if value is None:
         return None
     try:
@@ -44,6 +51,8 @@ def status_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
 ) -> None:
     """Show the newest episodes and a per-task summary."""
+    from raiden_platform.db import catalog, status
+
     cli: CliState = ctx.obj
     if show_all and limit is not None:
         raise UserError("give -n N or --all, not both")
@@ -175,6 +184,8 @@ def label_command(
     verdict: Annotated[Verdict, typer.Argument(help="The new verdict.")],
 ) -> None:
     """Set an episode's verdict (success, failure or pending)."""
+    from raiden_platform.db import episodes, reviews, states
+
     cli: CliState = ctx.obj
     with session_scope(cli.sessions()) as session:
         found = episodes.resolve_episode(session, episode)

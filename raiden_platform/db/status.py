@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import Float, Integer, String, column, func, select, table, text
 from sqlalchemy.orm import Session
@@ -40,6 +40,11 @@ EPISODE_STATUS = table(
     column("created_at", UtcDateTime()),
     column("updated_at", UtcDateTime()),
 )
+
+#: The tables, not the mapped classes: the same SQL, and a process that only reads status
+#: (`raiden status`) never configures the ORM mappers, which costs more than its queries.
+EPISODES = Episode.__table__
+TASKS = Task.__table__
 
 TASK_SUMMARY = table(
     "task_summary",
@@ -180,15 +185,15 @@ def status_of(session: Session, episode_ids: Sequence[uuid.UUID]) -> list[Episod
 def count_status(session: Session, filt: StatusFilter = StatusFilter()) -> int:
     """How many episodes match `filt`. Counted on the table, not the view: the view's joins
     cannot drop rows (all NOT NULL foreign keys) but cost a lookup per row."""
-    query = select(func.count()).select_from(Episode)
+    query = select(func.count()).select_from(EPISODES)
     if filt.task is not None:
-        query = query.join(Task, Task.id == Episode.task_id).where(Task.name == filt.task)
+        query = query.join(TASKS, TASKS.c.id == EPISODES.c.task_id).where(TASKS.c.name == filt.task)
     if filt.verdict is not None:
-        query = query.where(Episode.verdict == filt.verdict)
+        query = query.where(EPISODES.c.verdict == filt.verdict)
     if isinstance(filt.state, ProcessingState):
-        query = query.where(Episode.processing_state == filt.state)
+        query = query.where(EPISODES.c.processing_state == filt.state)
     elif isinstance(filt.state, RecordingState):
-        query = query.where(Episode.recording_state == filt.state)
+        query = query.where(EPISODES.c.recording_state == filt.state)
     return int(session.scalar(query) or 0)
 
 
@@ -204,23 +209,26 @@ def task_summaries(session: Session, task: str | None = None) -> list[TaskSummar
     One GROUP BY over the covering index `ix_episodes_task_summary`, pivoted here, plus a
     per-task max(created_at) from `ix_episodes_task_id_created_at`: several times faster than
     the view's CASE sums at 100,000 episodes (see bench/status_bench.py)."""
+    episode, task_ = EPISODES.c, TASKS.c
     newest = (
-        select(func.max(Episode.created_at))
-        .where(Episode.task_id == Task.id)
-        .correlate(Task)
+        select(func.max(episode.created_at))
+        .where(episode.task_id == task_.id)
+        .correlate(TASKS)
         .scalar_subquery()
     )
-    tasks_query = select(Task.id, Task.name, newest).order_by(Task.name)
+    tasks_query = select(task_.id, task_.name, newest).order_by(task_.name)
     groups_query = select(
-        Episode.task_id,
-        Episode.verdict,
-        Episode.recording_state,
-        Episode.processing_state,
+        episode.task_id,
+        episode.verdict,
+        episode.recording_state,
+        episode.processing_state,
         func.count(),
-    ).group_by(Episode.task_id, Episode.verdict, Episode.recording_state, Episode.processing_state)
+    ).group_by(episode.task_id, episode.verdict, episode.recording_state, episode.processing_state)
     if task is not None:
-        tasks_query = tasks_query.where(Task.name == task)
-        groups_query = groups_query.join(Task, Task.id == Episode.task_id).where(Task.name == task)
+        tasks_query = tasks_query.where(task_.name == task)
+        groups_query = groups_query.join(TASKS, task_.id == episode.task_id).where(
+            task_.name == task
+        )
     if session.get_bind().dialect.name == "postgresql":
         # The planner prefers a (parallel) hash aggregate here; streaming the covering index
         # through a plain group aggregate is about 2x faster on 2 cores (measured at 100,000
@@ -228,7 +236,9 @@ def task_summaries(session: Session, task: str | None = None) -> list[TaskSummar
         session.execute(text("SET LOCAL enable_hashagg = off"))
         session.execute(text("SET LOCAL max_parallel_workers_per_gather = 0"))
     counts: dict[int, dict[str, int]] = {}
-    for task_id, verdict, recording, processing, n in session.execute(groups_query):
+    groups = cast(Iterable[tuple[int, Verdict, RecordingState, ProcessingState, int]],
+                  session.execute(groups_query))  # fmt: skip
+    for task_id, verdict, recording, processing, n in groups:
         c = counts.setdefault(task_id, dict.fromkeys(_COUNT_FIELDS, 0))
         c["episodes"] += n
         c[Verdict(verdict).value] += n
@@ -247,7 +257,9 @@ def task_summaries(session: Session, task: str | None = None) -> list[TaskSummar
             last_recorded_at=last,
             **counts.get(task_id, dict.fromkeys(_COUNT_FIELDS, 0)),
         )
-        for task_id, name, last in session.execute(tasks_query)
+        for task_id, name, last in cast(
+            Iterable[tuple[int, str, datetime | None]], session.execute(tasks_query)
+        )
     ]
 
 

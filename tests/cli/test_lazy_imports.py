@@ -22,11 +22,14 @@ from tests.fixtures.rows import add_episode, seed_catalog
 HEAVY = ("prefect", "cv2", "pyrealsense2", "alembic")
 #: What a SQLite database never needs (the models name no PostgreSQL-only keyword at import).
 POSTGRESQL = ("sqlalchemy.dialects.postgresql", "psycopg")
-WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy")
+WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy", "rich.table")
+#: Not a module: set when the ORM's mappers were configured (status reads tables, not classes).
+MAPPERS = "mappers-configured"
 
 
 def _loaded_after(args: list[str], cwd: Path) -> set[str]:
-    """Which of WATCHED a fresh interpreter has loaded after `raiden ARGS` (which must work)."""
+    """Which of WATCHED a fresh interpreter has loaded after `raiden ARGS` (which must work),
+    and MAPPERS if it configured the mappers."""
     code = (
         "import sys\n"
         "from raiden_platform.cli.app import app\n"
@@ -34,7 +37,9 @@ def _loaded_after(args: list[str], cwd: Path) -> set[str]:
         f"    app({args!r})\n"
         "except SystemExit as exc:\n"
         "    assert not exc.code, exc.code\n"
-        f"print('LOADED', *(m for m in {WATCHED!r} if m in sys.modules))\n"
+        "models = sys.modules.get('raiden_platform.db.models')\n"
+        "mapped = models is not None and any(m.configured for m in models.Base.registry.mappers)\n"
+        f"print('LOADED', *(m for m in {WATCHED!r} if m in sys.modules), *[{MAPPERS!r}][:mapped])\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=cwd, timeout=120)  # fmt: skip
@@ -64,8 +69,8 @@ def test_importing_the_app_loads_no_heavy_library(tmp_path: Path) -> None:
 
 
 def test_status_label_and_help_load_only_what_they_use(sqlite_cwd: Path) -> None:
-    assert _loaded_after(["status"], sqlite_cwd) == {"sqlalchemy"}
-    assert _loaded_after(["label", "pick_cube/0", "failure"], sqlite_cwd) == {"sqlalchemy"}
+    assert _loaded_after(["status"], sqlite_cwd) == {"sqlalchemy", "rich.table"}
+    assert _loaded_after(["label", "pick_cube/0", "failure"], sqlite_cwd) == {"sqlalchemy", MAPPERS}
     assert _loaded_after(["--help"], sqlite_cwd) == set()
 
 
