@@ -14,7 +14,7 @@ import logging
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -59,10 +59,11 @@ class EpisodeOutcome:
     stop_reason: str
 
 
-def load_calibration(path: Path | None) -> dict[str, Any] | None:
+def load_calibration(path: Path | None, cameras: Iterable[str] = ()) -> dict[str, Any] | None:
     """The calibration snapshot for this session, or None when the rig names no file. A file
-    that is not a usable calibration (kinematics.calibration) stops the session before it
-    records: one line naming the file and the field."""
+    that is not a usable calibration (kinematics.calibration), or that does not know one of
+    `cameras` (the rig's: renamed or added since, so the file is stale), stops the session
+    before it records: one line naming the file and the field."""
     if path is None:
         return None
     try:
@@ -71,7 +72,7 @@ def load_calibration(path: Path | None) -> dict[str, Any] | None:
         raise ConfigError(f"calibration file {path}: cannot read it ({exc})") from None
     if not isinstance(value, dict):
         raise ConfigError(f"calibration file {path}: expected a JSON object")
-    parse_calibration(value, str(path))
+    parse_calibration(value, str(path), cameras=cameras)
     return value
 
 
@@ -109,7 +110,9 @@ class RecordingSession:
         #: Called with each committed episode (events, background upload); never blocks.
         self.after_commit: list[Callable[[CommittedEpisode], None]] = []
         self.teleops: list[Teleop] = []
-        self.calibration = load_calibration(devices.config.calibration_file)
+        config = devices.config
+        self.calibration = load_calibration(config.calibration_file,
+                                            [c.name for c in config.cameras])  # fmt: skip
 
     # --- session ---------------------------------------------------------------------------
 

@@ -162,6 +162,28 @@ def test_a_calibration_file_that_is_not_one_stops_before_recording(tmp_path: Pat
     assert load_calibration(calibration) == json.loads(calibration.read_text())
 
 
+def test_a_calibration_file_without_one_of_the_rigs_cameras_stops_before_recording(
+    catalog_sessions: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """A file that does not know a camera (renamed or added since it was calibrated) is stale:
+    its episodes would say that camera is uncalibrated only once converted."""
+    calibration = tmp_path / "calibration.json"
+    write_calibration(calibration, known_calibration())
+    before = calibration.read_bytes()
+    config = small_sim_rig(cameras=2).model_copy(update={"calibration_file": calibration})
+    renamed = config.cameras[1].model_copy(update={"name": "wrist_cam"})
+    config = config.model_copy(update={"cameras": (config.cameras[0], renamed)})
+    missing = rf"^calibration file {calibration}: cameras\.wrist_cam: missing"
+    with (
+        open_rig(config, arms=False, cameras=False) as devices,
+        pytest.raises(ConfigError, match=missing),
+    ):
+        RecordingSession(devices, tmp_path / "data", catalog_sessions, task="pick_cube",
+                         instruction="", teacher="ada")  # fmt: skip
+    assert calibration.read_bytes() == before
+    assert not (tmp_path / "data").exists()
+
+
 def test_without_a_database_episodes_are_saved_for_later(tmp_path: Path) -> None:
     with open_rig(small_sim_rig()) as devices:
         session = RecordingSession(devices, tmp_path / "data", None, task="pick_cube",
