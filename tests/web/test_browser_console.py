@@ -17,7 +17,10 @@ from sqlalchemy import text
 from typer.testing import CliRunner
 
 from raiden_platform.cli.app import app as cli
+from raiden_platform.db import runs
 from raiden_platform.db.engine import session_scope
+from raiden_platform.db.runs import CheckRecord, RunOutcome
+from tests.fixtures.rows import validation_run
 from tests.web.browser import Held, serve_app
 from tests.web.conftest import FRAMES, Console, make_console
 
@@ -174,3 +177,53 @@ def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) 
         page.close()
     asked = [int(re.search(scene_pictures, e)[1]) for e in held.requests(scene_pictures)]  # type: ignore[index]
     assert asked == [0, 1, 12]
+
+
+def test_the_keys_work_after_the_scrubber_and_the_checkbox(served: Served, browser: Any) -> None:
+    """A reviewer drags the scrubber, then presses s; ticks 'exclude', then presses f. Neither
+    control is a text box, so the keys still act (a text box keeps them: see above)."""
+    from playwright.sync_api import expect
+
+    console, url, _ = served
+    page = browser.new_page()
+    page.set_default_timeout(10_000)
+    try:
+        page.goto(f"{url}/episodes/{console.episode_id}")
+        slider = page.get_by_role("slider", name="scene frame")
+        slider.fill("5")
+        expect(slider).to_be_focused()
+        page.keyboard.press("s")
+        expect(page.get_by_role("status").filter(has_text="Saved")).to_have_text("Saved: verdict.")
+        expect(page.locator("#verdict")).to_have_text("success")
+        box = page.get_by_role("checkbox", name="Exclude from datasets")
+        box.check()
+        expect(box).to_be_focused()
+        page.keyboard.press("f")
+        saved = page.get_by_role("status").filter(has_text="Saved")
+        expect(saved).to_have_text("Saved: verdict, excluded.")
+    finally:
+        page.close()
+    row = console.episode()
+    assert (row.verdict.value, row.excluded) == ("failure", True)
+
+
+def test_long_messages_wrap_inside_the_window(served: Served, browser: Any) -> None:
+    """Check messages, run errors and notes are long sentences: the page wraps them rather
+    than growing wider than the window (no sideways scrolling to read a check)."""
+    console, url, _ = served
+    sentence = "16 missing frames in left_wrist, over the limit of 3 per camera " * 4
+    with session_scope(console.sessions) as session:
+        run_id = validation_run(
+            session, console.episode_id,
+            CheckRecord("dropped_frames", False, "error", 16, 3, sentence),
+        )  # fmt: skip
+        error = f"validation failed: {sentence}"
+        runs.finish_run(session, run_id, RunOutcome.FAILED, error=error)
+    page = browser.new_page()
+    try:
+        page.goto(f"{url}/episodes/{console.episode_id}")
+        page.get_by_role("cell", name=sentence.strip(), exact=True).wait_for()
+        widths = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
+    finally:
+        page.close()
+    assert widths[0] <= widths[1], f"the page is {widths[0]} px wide in a {widths[1]} px window"

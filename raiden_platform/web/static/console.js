@@ -97,12 +97,19 @@
     if (document.querySelector("section.camera")) { showFrame(0); }
   });
 
+  // Keys that are not typing: a scrubber, a checkbox or a button keeps the shortcuts (a
+  // reviewer drags the scrubber, then presses f); a text box, text area or list does not.
+  var NOT_TYPING = ["range", "checkbox", "radio", "button", "submit", "reset"];
+
+  function typingIn(target) {
+    if (!target) { return false; }
+    if (target.tagName === "INPUT") { return NOT_TYPING.indexOf(target.type) < 0; }
+    return target.tagName === "TEXTAREA" || target.tagName === "SELECT" || target.isContentEditable;
+  }
+
   document.addEventListener("keydown", function (event) {
     var target = event.target;
-    var typing = target && (target.tagName === "INPUT" || target.tagName === "TEXTAREA" ||
-                            target.tagName === "SELECT" || target.isContentEditable);
-    if (event.ctrlKey || event.metaKey || event.altKey) { return; }
-    if (typing && !(target.type === "range" && (event.key === "ArrowLeft" || event.key === "ArrowRight"))) { return; }
+    if (event.ctrlKey || event.metaKey || event.altKey || typingIn(target)) { return; }
     switch (event.key) {
       case "j": follow("next-episode"); break;
       case "k": follow("previous-episode"); break;
