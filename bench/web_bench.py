@@ -13,6 +13,9 @@ routing, queries, templates, no network):
   different episode each time (its first view: the depth scales are computed);
 - episode_page_again: the same episode's page again (the depth scales kept).
 And, alone, the SVG of a 900-frame episode's 14 joint plots (target <= 200 ms).
+
+`--index-ab` times the sorted lists (by frames, by duration, page 20) side by side without
+and with migration 0005's indexes, in alternating rounds on the same database.
 """
 
 from __future__ import annotations
@@ -125,6 +128,54 @@ def cases(client: Any, episode_ids: list[str]) -> dict[str, Callable[[], None]]:
     }
 
 
+# Migration 0005's indexes, as its upgrade creates them.
+SORT_INDEXES = {
+    "ix_episodes_sort_frames": "coalesce(processed_frame_count, -1)",
+    "ix_episodes_sort_duration": "coalesce(duration_s, -1.0)",
+}
+AB_URLS = {"sorted_frames": "/episodes?sort=frames&page=20",
+           "sorted_duration": "/episodes?sort=duration&page=20"}  # fmt: skip
+
+
+def set_sort_indexes(engine: Any, present: bool) -> None:
+    analyze = "ANALYZE episodes"
+    with engine.begin() as conn:
+        for name, expression in SORT_INDEXES.items():
+            conn.execute(text(f"DROP INDEX IF EXISTS {name}"))
+            if present:
+                conn.execute(text(f"CREATE INDEX {name} ON episodes ({expression}, id)"))
+        conn.execute(text(analyze))
+
+
+def index_ab(client: Any, engine: Any, iterations: int, rounds: int = 5) -> dict[str, Any]:
+    """p50/p95 of each sorted list without and with the indexes, measured in `rounds`
+    alternating blocks so a change in the machine's load falls on both."""
+    samples: dict[str, dict[str, list[float]]] = {
+        state: {case: [] for case in AB_URLS} for state in ("without", "with")
+    }
+    per_round = max(1, iterations // rounds)
+    for _ in range(rounds):
+        for state in ("without", "with"):
+            set_sort_indexes(engine, state == "with")
+            for case, url in AB_URLS.items():
+                run = get(client, url)
+                for _ in range(3):
+                    run()  # warm-up after the change
+                for _ in range(per_round):
+                    start = time.perf_counter()
+                    run()
+                    samples[state][case].append((time.perf_counter() - start) * 1000)
+    set_sort_indexes(engine, True)
+
+    def summary(values: list[float]) -> dict[str, float]:
+        values = sorted(values)
+        return {"p50_ms": statistics.median(values),
+                "p95_ms": values[min(len(values) - 1, int(len(values) * 0.95))]}  # fmt: skip
+
+    return {state: {case: summary(v) for case, v in by_case.items()}
+            for state, by_case in samples.items()}  # fmt: skip
+
+
 def plot_time(iterations: int) -> dict[str, float]:
     grid = np.arange(FRAMES, dtype=np.int64) * 33_333_333
     joints = np.sin(np.linspace(0, 6, FRAMES)[:, None] + np.arange(14))
@@ -142,6 +193,11 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=200)
     parser.add_argument("--backends", default="sqlite,postgresql")
     parser.add_argument("--workdir", type=Path, default=Path("bench/results"))
+    parser.add_argument(
+        "--index-ab",
+        action="store_true",
+        help="only the sorted lists, without and with migration 0005's indexes",
+    )
     args = parser.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {"plots_900_frames": plot_time(args.iterations)}
@@ -159,14 +215,32 @@ def main() -> None:
                 config = WebConfig(sessions=make_session_factory(engine), files=files,
                                    reviewer="bench")  # fmt: skip
                 with TestClient(create_app(config), base_url="http://127.0.0.1:8765") as client:
-                    runs = cases(client, episode_ids)
-                    results[backend] = {n: timed(fn, args.iterations) for n, fn in runs.items()}
+                    if args.index_ab:
+                        results[backend] = index_ab(client, engine, args.iterations)
+                    else:
+                        runs = cases(client, episode_ids)
+                        results[backend] = {n: timed(fn, args.iterations)
+                                            for n, fn in runs.items()}  # fmt: skip
             engine.dispose()
         finally:
             cleanup()
-    out = args.workdir / "web_bench.json"
+    out = args.workdir / ("web_bench_index_ab.json" if args.index_ab else "web_bench.json")
     out.write_text(json.dumps({"episodes": args.episodes, "results": results}, indent=2))
-    report(results, args)
+    (report_ab if args.index_ab else report)(results, args)
+
+
+def report_ab(results: dict[str, Any], args: argparse.Namespace) -> None:
+    print(f"\n{args.episodes} episodes, {args.iterations} iterations a case and state (ms)\n")
+    print("| backend | case | without p50 / p95 | with p50 / p95 | p95 ratio |")
+    print("|---|---|---|---|---|")
+    for backend, by_state in results.items():
+        if backend == "plots_900_frames":
+            continue
+        for case in AB_URLS:
+            off, on = by_state["without"][case], by_state["with"][case]
+            print(f"| {backend} | {case} | {off['p50_ms']:.1f} / {off['p95_ms']:.1f} | "
+                  f"{on['p50_ms']:.1f} / {on['p95_ms']:.1f} | "
+                  f"{off['p95_ms'] / on['p95_ms']:.1f}x |")  # fmt: skip
 
 
 def report(results: dict[str, Any], args: argparse.Namespace) -> None:

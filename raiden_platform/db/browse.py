@@ -12,7 +12,7 @@ from typing import Any
 
 from sqlalchemy import ColumnElement, false, func, literal, not_, select, true, tuple_
 from sqlalchemy.orm import Session, aliased
-from sqlalchemy.sql import Select
+from sqlalchemy.sql import Select, literal_column
 
 from raiden_platform.db.models import Episode, Rig, Task, Teacher, ValidationCheck
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
@@ -38,6 +38,12 @@ class EpisodeQuery:
     descending: bool = True
 
 
+# The constants are SQL text, not bound parameters: only an ORDER BY that spells the
+# expression as an index does (`ix_episodes_sort_frames`, `..._duration`) can use it.
+FRAMES_KEY = func.coalesce(Episode.processed_frame_count, literal_column("-1"))
+DURATION_KEY = func.coalesce(Episode.duration_s, literal_column("-1.0"))
+
+
 def _sort_keys() -> dict[str, tuple[Any, ...]]:
     # No NULLs in a key, so "before" and "after" an episode are plain tuple comparisons.
     return {
@@ -48,8 +54,8 @@ def _sort_keys() -> dict[str, tuple[Any, ...]]:
         "rig": (Rig.name, Episode.created_at),
         "verdict": (Episode.verdict, Episode.created_at),
         "state": (Episode.processing_state, Episode.created_at),
-        "frames": (func.coalesce(Episode.processed_frame_count, -1),),
-        "duration": (func.coalesce(Episode.duration_s, -1.0),),
+        "frames": (FRAMES_KEY,),
+        "duration": (DURATION_KEY,),
     }
 
 
@@ -155,6 +161,15 @@ def _ordered(query: Select[Any], key: tuple[Any, ...], descending: bool) -> Sele
     return query.order_by(*(k.desc() if descending else k.asc() for k in key))
 
 
+def page_ids(q: EpisodeQuery, *, offset: int = 0, limit: int = 50) -> Select[Any]:
+    """The ids of one page of list `q`, sorted and cut on the episodes table alone (joining
+    the catalogue only when the sort or a filter names it)."""
+    ids = select(Episode.id).where(*_conditions(q))
+    if q.sort in ("task", "teacher", "rig") or q.task or q.teacher or q.rig:
+        ids = _joined(ids)
+    return _ordered(ids, _key(q), q.descending).offset(offset).limit(limit)
+
+
 def list_episodes(
     session: Session, q: EpisodeQuery, *, offset: int = 0, limit: int = 50
 ) -> list[EpisodeRow]:
@@ -163,11 +178,7 @@ def list_episodes(
     Two steps: the page's ids, sorted and cut on the episodes table alone (joining the
     catalogue only when the sort or a filter names it), then their rows. A sort no index
     serves then orders narrow rows instead of every episode's whole joined row."""
-    key = _key(q)
-    ids = select(Episode.id).where(*_conditions(q))
-    if q.sort in ("task", "teacher", "rig") or q.task or q.teacher or q.rig:
-        ids = _joined(ids)
-    page = list(session.scalars(_ordered(ids, key, q.descending).offset(offset).limit(limit)))
+    page = list(session.scalars(page_ids(q, offset=offset, limit=limit)))
     if not page:
         return []
     query = _joined(select(*_ROW_COLUMNS)).where(Episode.id.in_(page))

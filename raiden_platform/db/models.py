@@ -123,6 +123,9 @@ class Episode(Base):
             "processing_state",
             "created_at",
         ),
+        # The console's list sorted by frames or duration (db.browse's sort keys).
+        Index("ix_episodes_sort_frames", text("coalesce(processed_frame_count, -1)"), "id"),
+        Index("ix_episodes_sort_duration", text("coalesce(duration_s, -1.0)"), "id"),
     )
 
     id: Mapped[uuid.UUID] = mapped_column(primary_key=True, default=uuid.uuid4)

@@ -1,8 +1,11 @@
 from __future__ import annotations
 
+import warnings
+
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import Column, Integer, MetaData, Table, inspect
+from sqlalchemy.exc import SAWarning
 
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import make_engine
@@ -23,7 +26,13 @@ TABLES = {
 
 
 def _diff(engine, metadata: MetaData) -> list[object]:  # type: ignore[no-untyped-def]
-    with engine.connect() as conn:
+    # SQLite's reflection skips expression indexes (with a warning), and so the comparison
+    # does on both sides; tests/db/test_sort_indexes.py checks those of migration 0005.
+    with engine.connect() as conn, warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Skipped unsupported reflection of expression-based",
+                                SAWarning)  # fmt: skip
+        warnings.filterwarnings("ignore", "autogenerate skipping metadata-specified expression",
+                                UserWarning)  # fmt: skip
         context = MigrationContext.configure(conn, opts={"compare_type": True})
         return list(compare_metadata(context, metadata))
 
