@@ -14,6 +14,7 @@ from raiden_platform.cli.output import info
 from raiden_platform.cli.state import CliState
 from raiden_platform.db import episodes
 from raiden_platform.db.engine import session_scope
+from raiden_platform.db.states import RecordingState
 from raiden_platform.errors import UserError
 
 
@@ -43,8 +44,12 @@ def view_command(
         label = f"{found.task.name}/{found.episode_index:04d}"
         processed = found.processed_path
         episode_id = str(found.id)
+        recording = found.recording_state
         keys = view_fetch.stored_keys(session, found.id)
     if processed is None and not keys:
+        if recording is not RecordingState.RECORDED:  # never processed: no advice to process
+            raise UserError(f"episode {label} is {recording.value}: it has no processed files "
+                            "to view (only recorded episodes are processed)")  # fmt: skip
         raise UserError(f"episode {label} has not been processed: run `raiden process {label}`")
     directory = (data_dir / processed).resolve() if processed else None
     local = (

@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 from raiden_platform.conversion import layout
 from raiden_platform.db import reviews, runs
 from raiden_platform.db.models import Episode, ProcessingRun, ValidationCheck
+from raiden_platform.db.states import RecordingState
 from raiden_platform.errors import InvalidNameError, NotFoundError, StorageError
 from raiden_platform.web import images, plots
 from raiden_platform.web.processed import ProcessedFiles, ProcessedLocation
@@ -111,7 +112,12 @@ def load(
     raw = files.data_dir / episode.raw_path
     view.raw_dir = raw if files.inside(raw) is not None else None
     if episode.processed_path is None and not where.in_store:
-        view.problem = f"not processed yet (processing state {episode.processing_state.value})"
+        recording = episode.recording_state
+        view.problem = (
+            f"not processed yet (processing state {episode.processing_state.value})"
+            if recording is RecordingState.RECORDED
+            else f"{recording.value}: never processed, so there are no frames or plots to show"
+        )
         return view
     if not where.available:
         view.problem = (

@@ -138,6 +138,25 @@ def test_an_unprocessed_episode_says_what_to_do(viewed: Path, tmp_path: Path) ->
     assert bad.exit_code == 2 and "must end in .rrd" in bad.stderr
 
 
+def test_a_discarded_episode_is_not_sent_to_processing(viewed: Path, tmp_path: Path) -> None:
+    """`raiden process` never takes a discarded episode: the error does not advise it."""
+    import os
+
+    engine = make_engine(os.environ["RAIDEN_DATABASE_URL"])
+    with session_scope(make_session_factory(engine)) as session:
+        episode_id = str(add_episode(session, 1, cameras=CAMERAS).id)  # recorded, unprocessed
+    engine.dispose()
+    save = ["--save", str(tmp_path / "x.rrd")]
+    unprocessed = CliRunner().invoke(cli, ["view", episode_id, *save])
+    assert unprocessed.exit_code == 2
+    assert "run `raiden process pick_cube/0001`" in unprocessed.stderr
+    assert CliRunner().invoke(cli, ["discard", episode_id, "--yes"]).exit_code == 0
+    discarded = CliRunner().invoke(cli, ["view", episode_id, *save])
+    assert discarded.exit_code == 2
+    assert "is discarded: it has no processed files" in discarded.stderr
+    assert "raiden process" not in discarded.stderr
+
+
 def test_files_gone_from_the_data_dir_come_from_the_object_store(
     viewed: Path, tmp_path: Path
 ) -> None:

@@ -198,7 +198,14 @@ def test_unknown_episodes_and_gone_files(console: Console) -> None:
     for ref in ("00000000-0000-4000-8000-00000000dead", "not-a-uuid"):
         response = console.client.get(f"/episodes/{ref}")
         assert response.status_code == 404 and "Unknown episode" in response.text
-    assert console.client.get(f"/episodes/{console.others[0]}").status_code == 200  # unprocessed
+    unprocessed = console.client.get(f"/episodes/{console.others[0]}")
+    assert unprocessed.status_code == 200 and "not processed yet (processing state none)" in (
+        unprocessed.text
+    )
+    with session_scope(console.sessions) as session:
+        session.get(Episode, console.others[0]).recording_state = RecordingState.DISCARDED  # type: ignore[union-attr]
+    discarded = console.client.get(f"/episodes/{console.others[0]}").text
+    assert "discarded: never processed" in discarded and "not processed yet" not in discarded
     shutil.rmtree(console.data_dir / "processed")
     page = console.client.get(f"/episodes/{console.episode_id}")
     assert page.status_code == 200
