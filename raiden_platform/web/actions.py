@@ -84,5 +84,5 @@ async def _refused(request: Request, config: WebConfig, renderer: Renderer, reas
                    status: int, form: dict[str, str]) -> Response:  # fmt: skip
     return await run_in_threadpool(
         lambda: pages.episode_page(request, config, renderer, error=reason, status_code=status,
-                                   list_text=form.get("list", ""))
+                                   list_text=form.get("list", ""), sent=form)
     )  # fmt: skip

@@ -126,8 +126,10 @@ def unknown_episode(request: Request, renderer: Renderer, ref: str) -> Response:
 
 def episode_page(
     request: Request, config: WebConfig, renderer: Renderer, *, error: str | None = None,
-    status_code: int = 200, list_text: str | None = None,
+    status_code: int = 200, list_text: str | None = None, sent: dict[str, str] | None = None,
 ) -> Response:  # fmt: skip
+    """The episode page; after a refused review (`error`) its form holds what was `sent`
+    (the note, keep-ranges and exclusion typed), so nothing typed is lost."""
     ref = request.path_params["episode_id"]
     episode_id = parse_episode_id(ref)
     if episode_id is None:
@@ -151,7 +153,21 @@ def episode_page(
         back="/episodes" + (f"?{list_string}" if list_string else ""),
         error=error, saved=saved, verdicts=[v.value for v in Verdict],
         prefect_ui=config.prefect_ui_url, data_dir=config.files.data_dir,
+        form=_form_values(episode, page, sent),
     )  # fmt: skip
+
+
+def _form_values(
+    episode: Episode, page: episode_view.EpisodeView, sent: dict[str, str] | None
+) -> dict[str, object]:
+    """The review form's fields: as stored, or as sent when a review was refused."""
+    if sent is None:
+        return {"note": "", "keep_ranges": page.keep_ranges_text, "excluded": episode.excluded}
+    return {
+        "note": sent.get("note", "")[:4000],
+        "keep_ranges": sent.get("keep_ranges", page.keep_ranges_text)[:512],
+        "excluded": "excluded" in sent if "excluded_shown" in sent else episode.excluded,
+    }
 
 
 def next_unreviewed(request: Request, config: WebConfig, renderer: Renderer) -> Response:

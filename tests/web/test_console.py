@@ -194,6 +194,20 @@ def test_bad_review_input_is_refused(console: Console) -> None:
     assert console.episode().review_revision == 0
 
 
+def test_a_refused_review_keeps_what_was_typed(console: Console) -> None:
+    """A typo in the keep-ranges, or a stale form, does not lose the note being written."""
+    note = "the cube slides <out> of the grip"
+    refused = console.review(verdict="failure", note=note, keep_ranges="0:99", excluded="on")
+    assert refused.status_code == 400
+    html = refused.text
+    assert f">{note.replace('<', '&lt;').replace('>', '&gt;')}</textarea>" in html
+    assert 'name="keep_ranges" value="0:99"' in html
+    assert re.search(r'name="excluded" checked', html)
+    assert console.episode().review_revision == 0  # nothing saved
+    fresh = console.client.get(f"/episodes/{console.episode_id}").text
+    assert "></textarea>" in fresh and 'name="excluded" checked' not in fresh
+
+
 def test_unknown_episodes_and_gone_files(console: Console) -> None:
     for ref in ("00000000-0000-4000-8000-00000000dead", "not-a-uuid"):
         response = console.client.get(f"/episodes/{ref}")
