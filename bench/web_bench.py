@@ -153,6 +153,9 @@ def index_ab(client: Any, engine: Any, iterations: int, rounds: int = 5) -> dict
     samples: dict[str, dict[str, list[float]]] = {
         state: {case: [] for case in AB_URLS} for state in ("without", "with")
     }
+    cpu: dict[str, dict[str, list[float]]] = {
+        state: {case: [] for case in AB_URLS} for state in ("without", "with")
+    }
     per_round = max(1, iterations // rounds)
     for _ in range(rounds):
         for state in ("without", "with"):
@@ -162,17 +165,19 @@ def index_ab(client: Any, engine: Any, iterations: int, rounds: int = 5) -> dict
                 for _ in range(3):
                     run()  # warm-up after the change
                 for _ in range(per_round):
-                    start = time.perf_counter()
+                    start, start_cpu = time.perf_counter(), time.process_time()
                     run()
                     samples[state][case].append((time.perf_counter() - start) * 1000)
+                    cpu[state][case].append((time.process_time() - start_cpu) * 1000)
     set_sort_indexes(engine, True)
 
-    def summary(values: list[float]) -> dict[str, float]:
+    def summary(values: list[float], cpu_ms: list[float]) -> dict[str, float]:
         values = sorted(values)
         return {"p50_ms": statistics.median(values),
-                "p95_ms": values[min(len(values) - 1, int(len(values) * 0.95))]}  # fmt: skip
+                "p95_ms": values[min(len(values) - 1, int(len(values) * 0.95))],
+                "cpu_p50_ms": statistics.median(cpu_ms)}  # fmt: skip
 
-    return {state: {case: summary(v) for case, v in by_case.items()}
+    return {state: {case: summary(v, cpu[state][case]) for case, v in by_case.items()}
             for state, by_case in samples.items()}  # fmt: skip
 
 
@@ -231,16 +236,19 @@ def main() -> None:
 
 def report_ab(results: dict[str, Any], args: argparse.Namespace) -> None:
     print(f"\n{args.episodes} episodes, {args.iterations} iterations a case and state (ms)\n")
-    print("| backend | case | without p50 / p95 | with p50 / p95 | p95 ratio |")
+    print("| backend | case | without p50 / p95 (CPU p50) | with p50 / p95 (CPU p50) "
+          "| with / without: p95, CPU |")  # fmt: skip
     print("|---|---|---|---|---|")
     for backend, by_state in results.items():
         if backend == "plots_900_frames":
             continue
         for case in AB_URLS:
             off, on = by_state["without"][case], by_state["with"][case]
-            print(f"| {backend} | {case} | {off['p50_ms']:.1f} / {off['p95_ms']:.1f} | "
-                  f"{on['p50_ms']:.1f} / {on['p95_ms']:.1f} | "
-                  f"{off['p95_ms'] / on['p95_ms']:.1f}x |")  # fmt: skip
+            cells = [f"{r['p50_ms']:.1f} / {r['p95_ms']:.1f} ({r['cpu_p50_ms']:.1f})"
+                     for r in (off, on)]  # fmt: skip
+            print(f"| {backend} | {case} | {cells[0]} | {cells[1]} | "
+                  f"{on['p95_ms'] / off['p95_ms']:.2f}, "
+                  f"{on['cpu_p50_ms'] / off['cpu_p50_ms']:.2f} |")  # fmt: skip
 
 
 def report(results: dict[str, Any], args: argparse.Namespace) -> None:
