@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from typing import Annotated
+from urllib.parse import urlencode
 
 import typer
 
@@ -24,17 +25,20 @@ def web_command(
     """Serve the review console: browse and filter episodes, look at frames, depth, joints and
     checks, set verdicts, notes, exclusion and keep-ranges (with a history). Ctrl-C stops it."""
     # Starlette, Jinja2 and uvicorn load only for this command, not for every `raiden` call.
-    from raiden_platform.web.server import check_bind, serve
+    from raiden_platform.web.server import check_bind, listen, serve
 
     cli: CliState = ctx.obj
     settings = cli.settings
     token = settings.web_token.get_secret_value() if settings.web_token else None
     check_bind(host, token)
     sessions = cli.sessions()
+    sock = listen(host, port)
     shown = f"[{host}]" if ":" in host else host
-    address = f"http://{shown}:{port}/" + ("?token=..." if token else "")
+    # The whole address, token included (as Jupyter prints its own): with a token made by
+    # `$(openssl rand -hex 16)` this line is where the operator learns it.
+    address = f"http://{shown}:{port}/" + (f"?{urlencode({'token': token})}" if token else "")
     info(f"review console at {address} as {settings.reviewer} (Ctrl-C stops it)")
-    serve(settings, sessions, host, port)
+    serve(settings, sessions, sock)
 
 
 def register(app: typer.Typer) -> None:

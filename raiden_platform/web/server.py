@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import logging
+import socket
 import tempfile
 from pathlib import Path
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from raiden_platform.errors import ConfigError
+from raiden_platform.errors import ConfigError, UserError
 from raiden_platform.settings import Settings
 from raiden_platform.storage.configured import store_for
 from raiden_platform.web import DEFAULT_HOST
@@ -60,13 +62,28 @@ def build_app(settings: Settings, sessions: sessionmaker[Session], cache_dir: Pa
     return create_app(config)
 
 
-def serve(settings: Settings, sessions: sessionmaker[Session], host: str, port: int) -> None:
-    """Run the console until interrupted."""
+def listen(host: str, port: int) -> socket.socket:
+    """The console's listening socket, bound before anything says it is up: a port another
+    program holds is a one-line error, not uvicorn's traceback after the address was shown."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError as exc:
+        sock.close()
+        reason = "is in use (another raiden web?)" if exc.errno == errno.EADDRINUSE else (
+            f"cannot be opened: {exc.strerror or exc}")  # fmt: skip
+        raise UserError(f"port {port} on {host} {reason}: choose another with --port") from None
+    return sock
+
+
+def serve(settings: Settings, sessions: sessionmaker[Session], sock: socket.socket) -> None:
+    """Run the console on the socket from `listen` until interrupted."""
     import uvicorn
 
-    token = settings.web_token.get_secret_value() if settings.web_token else None
-    check_bind(host, token)
-    with tempfile.TemporaryDirectory(prefix="raiden-web-") as cache:
+    with sock, tempfile.TemporaryDirectory(prefix="raiden-web-") as cache:
         app = build_app(settings, sessions, Path(cache))
-        uvicorn.run(app, host=host, port=port, log_level="warning", server_header=False,
-                    access_log=False)  # fmt: skip
+        config = uvicorn.Config(app, log_level="warning", server_header=False, access_log=False)
+        uvicorn.Server(config).run(sockets=[sock])

@@ -4,6 +4,7 @@ changes without a POST and its CSRF token, paths out of the data dir, oversized 
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,6 +14,7 @@ from typer.testing import CliRunner
 from raiden_platform.cli.app import app as cli
 from raiden_platform.errors import ConfigError
 from raiden_platform.web.server import check_bind, is_loopback
+from tests.web.browser import free_port
 from tests.web.conftest import Console, make_console
 
 TOKEN = "s3cret-token-for-tests"
@@ -40,6 +42,41 @@ def test_raiden_web_refuses_to_start_on_another_address() -> None:
     assert result.exit_code == 2
     assert result.stderr.strip().startswith("error: raiden web will not listen on 0.0.0.0")
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_a_port_in_use_is_one_line_and_nothing_is_announced(console: Console) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        result = CliRunner().invoke(cli, ["web", "--port", str(port)])
+    assert result.exit_code == 2 and "review console at" not in result.stdout
+    assert result.stderr.strip() == (
+        f"error: port {port} on 127.0.0.1 is in use (another raiden web?): choose another "
+        "with --port"
+    )
+
+
+def test_the_address_shown_carries_the_token(
+    console: Console, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`RAIDEN_WEB_TOKEN=$(openssl rand -hex 16) raiden web --host ...`: the printed line is
+    where the operator learns the token, so it is the whole address to open."""
+    from raiden_platform.web import server
+
+    served: list[int] = []
+
+    def serve(settings: object, sessions: object, sock: socket.socket) -> None:
+        with sock:
+            served.append(sock.getsockname()[1])
+
+    monkeypatch.setattr(server, "serve", serve)
+    monkeypatch.setenv("RAIDEN_WEB_TOKEN", TOKEN)
+    port = free_port()
+    result = CliRunner().invoke(cli, ["web", "--port", str(port)])
+    assert result.exit_code == 0, result.stderr
+    assert f"review console at http://127.0.0.1:{port}/?token={TOKEN} as " in result.stdout
+    assert served == [port]  # the socket it was handed is bound, before the line was shown
 
 
 def test_every_request_needs_the_token(guarded: Console) -> None:
