@@ -20,7 +20,7 @@ from raiden_platform.cli.app import app as cli
 from raiden_platform.db import runs
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.runs import CheckRecord, RunOutcome
-from tests.fixtures.rows import validation_run
+from tests.fixtures.rows import add_episode, validation_run
 from tests.web.browser import Held, serve_app
 from tests.web.conftest import FRAMES, Console, make_console
 
@@ -227,3 +227,36 @@ def test_long_messages_wrap_inside_the_window(served: Served, browser: Any) -> N
     finally:
         page.close()
     assert widths[0] <= widths[1], f"the page is {widths[0]} px wide in a {widths[1]} px window"
+
+
+def test_the_pages_load_cleanly_and_page_links_stand_apart(served: Served, browser: Any) -> None:
+    """No request of either page fails (the browser asks for a favicon too), no script
+    error, and on a list of several pages 'previous page' and 'next page' are two links
+    with space between them."""
+    from playwright.sync_api import expect
+
+    console, url, _ = served
+    with session_scope(console.sessions) as session:
+        for index in range(3, 103):  # stack/0000..0002 are the fixture's
+            add_episode(session, index, task="stack", teacher="ada")
+    problems: list[str] = []
+    page = browser.new_page()
+    page.on("console", lambda m: m.type == "error" and problems.append(m.text))
+    page.on("pageerror", lambda e: problems.append(str(e)))
+    page.on("requestfailed", lambda r: problems.append(f"failed {r.url}"))
+    try:
+        page.goto(f"{url}/episodes?page=2")
+        pages = page.get_by_role("navigation", name="pages")
+        previous, following = (
+            pages.get_by_role("link", name="previous page"),
+            pages.get_by_role("link", name="next page"),
+        )
+        expect(following).to_be_visible()
+        left, right = previous.bounding_box(), following.bounding_box()
+        assert left is not None and right is not None
+        assert right["x"] - (left["x"] + left["width"]) >= 8, (left, right)
+        page.goto(f"{url}/episodes/{console.episode_id}")
+        page.wait_for_load_state("networkidle")
+    finally:
+        page.close()
+    assert problems == []
