@@ -194,11 +194,32 @@ def test_bad_review_input_is_refused(console: Console) -> None:
     assert console.episode().review_revision == 0
 
 
+def test_a_refused_review_keeps_what_was_typed(console: Console) -> None:
+    """A typo in the keep-ranges, or a stale form, does not lose the note being written."""
+    note = "the cube slides <out> of the grip"
+    refused = console.review(verdict="failure", note=note, keep_ranges="0:99", excluded="on")
+    assert refused.status_code == 400
+    html = refused.text
+    assert f">{note.replace('<', '&lt;').replace('>', '&gt;')}</textarea>" in html
+    assert 'name="keep_ranges" value="0:99"' in html
+    assert re.search(r'name="excluded" checked', html)
+    assert console.episode().review_revision == 0  # nothing saved
+    fresh = console.client.get(f"/episodes/{console.episode_id}").text
+    assert "></textarea>" in fresh and 'name="excluded" checked' not in fresh
+
+
 def test_unknown_episodes_and_gone_files(console: Console) -> None:
     for ref in ("00000000-0000-4000-8000-00000000dead", "not-a-uuid"):
         response = console.client.get(f"/episodes/{ref}")
         assert response.status_code == 404 and "Unknown episode" in response.text
-    assert console.client.get(f"/episodes/{console.others[0]}").status_code == 200  # unprocessed
+    unprocessed = console.client.get(f"/episodes/{console.others[0]}")
+    assert unprocessed.status_code == 200 and "not processed yet (processing state none)" in (
+        unprocessed.text
+    )
+    with session_scope(console.sessions) as session:
+        session.get(Episode, console.others[0]).recording_state = RecordingState.DISCARDED  # type: ignore[union-attr]
+    discarded = console.client.get(f"/episodes/{console.others[0]}").text
+    assert "discarded: never processed" in discarded and "not processed yet" not in discarded
     shutil.rmtree(console.data_dir / "processed")
     page = console.client.get(f"/episodes/{console.episode_id}")
     assert page.status_code == 200
