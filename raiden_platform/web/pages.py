@@ -152,6 +152,7 @@ def episode_page(
             {"list": list_string, "after": str(episode_id)}),
         back="/episodes" + (f"?{list_string}" if list_string else ""),
         error=error, saved=saved, verdicts=[v.value for v in Verdict],
+        unchanged=request.query_params.get("saved") == "nothing",
         prefect_ui=config.prefect_ui_url, data_dir=config.files.data_dir,
         form=_form_values(episode, page, sent),
     )  # fmt: skip

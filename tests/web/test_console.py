@@ -194,6 +194,14 @@ def test_bad_review_input_is_refused(console: Console) -> None:
     assert console.episode().review_revision == 0
 
 
+def test_saving_an_unchanged_form_says_so(console: Console) -> None:
+    response = console.review(verdict="", keep_ranges="")
+    assert response.status_code == 303 and response.headers["location"].endswith("saved=nothing")
+    page = console.client.get(response.headers["location"]).text
+    assert "Nothing to save: the form said what the episode already has." in page
+    assert console.episode().review_revision == 0
+
+
 def test_a_refused_review_keeps_what_was_typed(console: Console) -> None:
     """A typo in the keep-ranges, or a stale form, does not lose the note being written."""
     note = "the cube slides <out> of the grip"
