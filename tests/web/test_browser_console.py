@@ -260,3 +260,30 @@ def test_the_pages_load_cleanly_and_page_links_stand_apart(served: Served, brows
     finally:
         page.close()
     assert problems == []
+
+
+def test_keep_frames_from_the_scrubber(served: Served, browser: Any) -> None:
+    """Trim an idle start and end without typing: scrub to frame 3, 'start here'; scrub to
+    15, ']' (end here, frame 15 kept); s saves the verdict and the range."""
+    from playwright.sync_api import expect
+
+    console, url, _ = served
+    page = browser.new_page()
+    page.set_default_timeout(10_000)
+    try:
+        page.goto(f"{url}/episodes/{console.episode_id}")
+        slider = page.get_by_role("slider", name="scene frame")
+        keep = page.get_by_label("Keep frames")
+        slider.fill("3")
+        page.get_by_role("button", name="start here").click()
+        expect(keep).to_have_value("3:")
+        slider.fill("15")
+        page.keyboard.press("]")
+        expect(keep).to_have_value("3:16")
+        page.keyboard.press("s")
+        saved = page.get_by_role("status").filter(has_text="Saved")
+        expect(saved).to_have_text("Saved: verdict, keep_ranges.")
+        expect(page.locator("#curation")).to_have_text("included, keeping frames 3:16")
+    finally:
+        page.close()
+    assert console.episode().keep_ranges == [[3, 16]]

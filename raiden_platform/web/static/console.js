@@ -76,6 +76,23 @@
     return slider ? Number(slider.value) : 0;
   }
 
+  // "start here" / "end here": the keep-range from the scrubber's frame, so trimming an
+  // idle start or end needs no typing. The first range's START or the last range's STOP
+  // (exclusive: the frame shown is kept) changes; the others stay as typed.
+  function setKeep(which) {
+    var field = document.querySelector("input[name=keep_ranges]");
+    if (!field) { return; }
+    var frame = currentFrame();
+    var ranges = field.value.split(",").map(function (r) { return r.trim(); }).filter(Boolean);
+    if (ranges.length === 0) { ranges = [":"]; }
+    var index = which === "start" ? 0 : ranges.length - 1;
+    var parts = ranges[index].split(":");
+    if (parts.length !== 2) { parts = ["", ""]; }
+    if (which === "start") { parts[0] = String(frame); } else { parts[1] = String(frame + 1); }
+    ranges[index] = parts[0] + ":" + parts[1];
+    field.value = ranges.join(", ");
+  }
+
   function follow(id) {
     var link = document.getElementById(id);
     if (link) { window.location.href = link.href; }
@@ -95,6 +112,10 @@
       thumb.addEventListener("click", function () { showFrame(Number(thumb.dataset.frame)); });
     });
     if (document.querySelector("section.camera")) { showFrame(0); }
+    var start = document.getElementById("keep-start");
+    var stop = document.getElementById("keep-stop");
+    if (start) { start.addEventListener("click", function () { setKeep("start"); }); }
+    if (stop) { stop.addEventListener("click", function () { setKeep("stop"); }); }
   });
 
   // Keys that are not typing: a scrubber, a checkbox or a button keeps the shortcuts (a
@@ -116,6 +137,8 @@
       case "u": follow("next-unreviewed"); break;
       case "s": press("mark-success"); break;
       case "f": press("mark-failure"); break;
+      case "[": setKeep("start"); break;
+      case "]": setKeep("stop"); break;
       case "ArrowRight": if (target.type !== "range") { showFrame(currentFrame() + 1); } return;
       case "ArrowLeft": if (target.type !== "range") { showFrame(currentFrame() - 1); } return;
       default: return;
