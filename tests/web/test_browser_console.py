@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -164,8 +165,11 @@ def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) 
         page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
         held.hold(r"/rgb/scene/1\.png$")
         slider = scene.get_by_role("slider", name="scene frame")
+        started = time.monotonic()
         for frame in range(1, 13):
             slider.fill(str(frame))
+        # Past 10 s the page gives up waiting on frame 1 (a stalled load) and asks again.
+        assert time.monotonic() - started < 10, "the machine is too slow for this test"
         expect(scene.get_by_text("frame 12 of 20")).to_be_visible()
         expect(main).to_have_attribute("aria-busy", "true")
         assert main.evaluate("img => img.dataset.frame") == "1"

@@ -17,7 +17,7 @@
     if (wanted && wanted !== img.getAttribute("src")) { request(img, wanted, img.dataset.wantedFrame); }
   }
 
-  var STALLED_MS = 5000;  // a load that never ends does not freeze the scrubber
+  var STALLED_MS = 10000;  // a load that never ends does not freeze the scrubber
 
   function request(img, url, frame) {
     img.setAttribute("aria-busy", "true");
