@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -164,8 +165,11 @@ def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) 
         page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
         held.hold(r"/rgb/scene/1\.png$")
         slider = scene.get_by_role("slider", name="scene frame")
+        started = time.monotonic()
         for frame in range(1, 13):
             slider.fill(str(frame))
+        # Past 10 s the page gives up waiting on frame 1 (a stalled load) and asks again.
+        assert time.monotonic() - started < 10, "the machine is too slow for this test"
         expect(scene.get_by_text("frame 12 of 20")).to_be_visible()
         expect(main).to_have_attribute("aria-busy", "true")
         assert main.evaluate("img => img.dataset.frame") == "1"
@@ -260,3 +264,30 @@ def test_the_pages_load_cleanly_and_page_links_stand_apart(served: Served, brows
     finally:
         page.close()
     assert problems == []
+
+
+def test_keep_frames_from_the_scrubber(served: Served, browser: Any) -> None:
+    """Trim an idle start and end without typing: scrub to frame 3, 'start here'; scrub to
+    15, ']' (end here, frame 15 kept); s saves the verdict and the range."""
+    from playwright.sync_api import expect
+
+    console, url, _ = served
+    page = browser.new_page()
+    page.set_default_timeout(10_000)
+    try:
+        page.goto(f"{url}/episodes/{console.episode_id}")
+        slider = page.get_by_role("slider", name="scene frame")
+        keep = page.get_by_label("Keep frames")
+        slider.fill("3")
+        page.get_by_role("button", name="start here").click()
+        expect(keep).to_have_value("3:")
+        slider.fill("15")
+        page.keyboard.press("]")
+        expect(keep).to_have_value("3:16")
+        page.keyboard.press("s")
+        saved = page.get_by_role("status").filter(has_text="Saved")
+        expect(saved).to_have_text("Saved: verdict, keep_ranges.")
+        expect(page.locator("#curation")).to_have_text("included, keeping frames 3:16")
+    finally:
+        page.close()
+    assert console.episode().keep_ranges == [[3, 16]]
