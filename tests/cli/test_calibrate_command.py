@@ -109,19 +109,25 @@ def test_a_good_calibration_is_written_and_stored(
 
 
 def test_a_board_never_seen_names_the_poses_and_stores_nothing(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, synthetic: SyntheticRig
-) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, synthetic: SyntheticRig,
+    migrated_sqlite_url: str,
+) -> None:  # fmt: skip
     blind = [type(o)(o.name, o.base_from_grasp, {**o.views, "right_wrist": None})
              for o in synthetic.observations]  # fmt: skip
     _fake_rig(monkeypatch, synthetic, blind)
+    monkeypatch.setenv("RAIDEN_DATABASE_URL", migrated_sqlite_url)
     out = tmp_path / "calibration_results.json"
     result = runner.invoke(app, ["calibrate", "--poses", str(_poses_file(tmp_path, 6)),
-                                 "--output", str(out), "--no-store"])  # fmt: skip
+                                 "--output", str(out)])  # fmt: skip
     assert result.exit_code == 2
     assert "right_wrist: saw the board at 0 poses" in result.output
     assert "did not: pose_0, pose_1" in result.output
     assert "Traceback" not in result.output
     assert not out.exists()
+    from sqlalchemy import create_engine
+
+    with create_engine(migrated_sqlite_url).connect() as connection:  # --store is the default
+        assert connection.execute(select(Calibration.id)).all() == []
 
 
 def test_reprojection_over_the_limit_is_an_error(

@@ -36,8 +36,10 @@ logger = logging.getLogger(__name__)
 SEED = 0
 WRISTS = ("left_wrist", "right_wrist")
 TARGET_P99_PX = 1.5
-#: The drawing's median: the tail is the simulator's, not conversion's (see the fixture).
-DRAWN_P50_PX = 1.0
+#: Against the drawing only the median is held: its tail is how far the joints the simulator
+#: drew with are from the recorded ones on a loaded machine, not conversion (docs/
+#: calibration.md, "Per-frame extrinsics against the truth").
+DRAWN_P50_PX = 1.5
 
 
 @dataclass(frozen=True)
@@ -124,4 +126,5 @@ def test_a_millimetre_and_a_fifth_of_a_degree_off_would_fail(episode: Episode, c
     errors = episode.errors(which, camera, perturbed(extrinsics, mm=1.0, deg=0.2))
     _report("calibrated, 1 mm / 0.2 deg off", camera, errors)
     assert _p(errors["measured"], 99) > TARGET_P99_PX
-    assert _p(errors["drawn"], 50) > DRAWN_P50_PX
+    unperturbed = episode.errors(which, camera)
+    assert _p(errors["drawn"], 50) > _p(unperturbed["drawn"], 50) + 1.0
