@@ -64,6 +64,7 @@ def restore_package_logger() -> Iterator[None]:
 REALTIME_TESTS = (
     "tests/recording/", "tests/devices/", "tests/cli/test_record", "tests/test_rig_devices.py",
     "tests/cli/test_first_hour_recording.py", "tests/flows/test_work_pool.py",
+    "tests/conversion/test_extrinsics_truth.py",
 )  # fmt: skip
 ROOT = Path(__file__).resolve().parents[1]
 
