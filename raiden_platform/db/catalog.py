@@ -11,7 +11,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from raiden_platform.db.models import Calibration, CameraConfig, Episode, Rig, Task, Teacher
+from raiden_platform.db.episode_models import Calibration, CameraConfig, Episode, Rig, Task, Teacher
 from raiden_platform.errors import AlreadyExistsError, InvalidNameError, NotFoundError, UserError
 
 SLUG = re.compile(r"[A-Za-z0-9_-]{1,64}")

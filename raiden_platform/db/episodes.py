@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from raiden_platform import episode_ref
 from raiden_platform.db import catalog, states
-from raiden_platform.db.models import Episode, Task
+from raiden_platform.db.episode_models import Episode, Task
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.db.types import utcnow
 from raiden_platform.errors import ConcurrentUpdateError, NotFoundError

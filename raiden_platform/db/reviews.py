@@ -23,7 +23,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from raiden_platform.db import states
-from raiden_platform.db.models import Episode, EpisodeReview
+from raiden_platform.db.episode_models import Episode, EpisodeReview
 from raiden_platform.db.states import Verdict
 from raiden_platform.db.types import utcnow
 from raiden_platform.errors import NotFoundError, StaleReviewError, UserError

@@ -12,7 +12,7 @@ from sqlalchemy import Float, Integer, String, column, func, select, table, text
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
-from raiden_platform.db.models import Episode, Task
+from raiden_platform.db.episode_models import Episode, Task
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.db.types import UtcDateTime, UuidString
 

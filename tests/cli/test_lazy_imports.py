@@ -22,7 +22,8 @@ from tests.fixtures.rows import add_episode, seed_catalog
 HEAVY = ("prefect", "cv2", "pyrealsense2", "alembic")
 #: What a SQLite database never needs (the models name no PostgreSQL-only keyword at import).
 POSTGRESQL = ("sqlalchemy.dialects.postgresql", "psycopg")
-WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy", "rich.table")
+#: The processing and dataset models: status and label map only `db.episode_models`.
+WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy", "rich.table", "raiden_platform.db.models")
 #: Not a module: set when the ORM's mappers were configured (status reads tables, not classes).
 MAPPERS = "mappers-configured"
 
@@ -37,7 +38,7 @@ def _loaded_after(args: list[str], cwd: Path) -> set[str]:
         f"    app({args!r})\n"
         "except SystemExit as exc:\n"
         "    assert not exc.code, exc.code\n"
-        "models = sys.modules.get('raiden_platform.db.models')\n"
+        "models = sys.modules.get('raiden_platform.db.episode_models')\n"
         "mapped = models is not None and any(m.configured for m in models.Base.registry.mappers)\n"
         f"print('LOADED', *(m for m in {WATCHED!r} if m in sys.modules), *[{MAPPERS!r}][:mapped])\n"
     )
