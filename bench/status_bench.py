@@ -214,13 +214,19 @@ def prepare(backend: str, workdir: Path) -> tuple[str, Callable[[], None]]:
     return make_url(PG_ADMIN).set(database=name).render_as_string(False), drop
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def bench_parser(doc: str) -> argparse.ArgumentParser:
+    """The options this bench and web_bench.py share, described by the first line of `doc`:
+    how many episodes to seed, timed iterations, which backends, where results go."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=100_000)
     parser.add_argument("--iterations", type=int, default=200)
     parser.add_argument("--backends", default="sqlite,postgresql")
     parser.add_argument("--workdir", type=Path, default=Path("bench/results"))
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = bench_parser(__doc__).parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, Any]] = {}
     for backend in args.backends.split(","):

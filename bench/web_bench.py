@@ -36,7 +36,7 @@ import numpy as np
 from sqlalchemy import text, update
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from status_bench import fill, prepare
+from status_bench import bench_parser, fill, prepare
 
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import make_engine, make_session_factory
@@ -193,11 +193,7 @@ def main() -> None:
     warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
     from starlette.testclient import TestClient
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=100_000)
-    parser.add_argument("--iterations", type=int, default=200)
-    parser.add_argument("--backends", default="sqlite,postgresql")
-    parser.add_argument("--workdir", type=Path, default=Path("bench/results"))
+    parser = bench_parser(__doc__)
     parser.add_argument(
         "--index-ab",
         action="store_true",
