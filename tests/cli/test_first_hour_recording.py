@@ -32,6 +32,14 @@ def _scripted(monkeypatch: pytest.MonkeyPatch, answers: list[str]) -> list[str]:
     return printed
 
 
+def _upgraded_data_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A fresh data directory under `tmp_path`, its default SQLite database upgraded."""
+    data = tmp_path / "data"
+    monkeypatch.setenv("RAIDEN_DATA_DIR", str(data))
+    assert runner.invoke(app, ["db", "upgrade"]).exit_code == 0
+    return data
+
+
 def test_a_task_typo_is_asked_again_with_the_closest_name(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -87,9 +95,7 @@ def test_register_names_every_unknown_name_at_once(
     fixture_episodes: RecordedEpisodes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Episodes saved while the database was away, whose task and teacher it never knew."""
-    data = tmp_path / "data"
-    monkeypatch.setenv("RAIDEN_DATA_DIR", str(data))
-    assert runner.invoke(app, ["db", "upgrade"]).exit_code == 0
+    data = _upgraded_data_dir(tmp_path, monkeypatch)
     fixture_episodes.copy_to(data)
     result = runner.invoke(app, ["register"])
     assert result.exit_code == 2, result.output
@@ -105,9 +111,7 @@ def test_register_names_every_unknown_name_at_once(
 def test_an_import_whose_index_is_taken_is_one_line_and_can_go_under_another_task(
     fixture_episodes: RecordedEpisodes, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    data = tmp_path / "data"
-    monkeypatch.setenv("RAIDEN_DATA_DIR", str(data))
-    assert runner.invoke(app, ["db", "upgrade"]).exit_code == 0
+    data = _upgraded_data_dir(tmp_path, monkeypatch)
     engine = make_engine(f"sqlite:///{data / 'raiden.db'}")
     register_copies(fixture_episodes, data, make_session_factory(engine))
     engine.dispose()
@@ -127,8 +131,7 @@ def test_an_import_whose_index_is_taken_is_one_line_and_can_go_under_another_tas
 
 
 def test_an_empty_import_adds_no_teacher(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("RAIDEN_DATA_DIR", str(tmp_path / "data"))
-    assert runner.invoke(app, ["db", "upgrade"]).exit_code == 0
+    _upgraded_data_dir(tmp_path, monkeypatch)
     (tmp_path / "empty").mkdir()
     result = runner.invoke(app, ["register", "--import", str(tmp_path / "empty")])
     assert result.exit_code == 0 and "no upstream episodes" in result.stdout

@@ -26,19 +26,12 @@ from raiden_platform.kinematics.calibration import (
     rotation_vector,
     write_calibration,
 )
-
-
-def _rigid(rvec: list[float], t: list[float]) -> NDArray[np.float64]:
-    out = np.eye(4)
-    out[:3, :3] = cv2.Rodrigues(np.array(rvec, dtype=float))[0]
-    out[:3, 3] = t
-    return out
-
+from tests.fixtures.calibration_files import rigid
 
 #: The right arm's base 0.62 m along the left base's x, turned (172 deg about z) to face it.
-LEFT_FROM_RIGHT = _rigid([0, 0, 3.0], [0.62, 0.03, 0.01])
-WRIST = _rigid([0.1, -0.2, 1.5], [0.03, -0.01, -0.06])
-SCENE = _rigid([2.0, 0.3, -0.2], [0.3, 0.7, 0.55])
+LEFT_FROM_RIGHT = rigid([0, 0, 3.0], [0.62, 0.03, 0.01])
+WRIST = rigid([0.1, -0.2, 1.5], [0.03, -0.01, -0.06])
+SCENE = rigid([2.0, 0.3, -0.2], [0.3, 0.7, 0.55])
 
 
 def _upstream_file() -> dict[str, Any]:
