@@ -5,30 +5,17 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import func, select
-from typer.testing import CliRunner, Result
+from typer.testing import CliRunner
 
 from raiden_platform.cli.app import app
 from raiden_platform.db import migrate
 from raiden_platform.db.engine import make_engine, make_session_factory, session_scope
 from raiden_platform.db.models import Task
 from raiden_platform.errors import UserError
+from tests.fixtures.cli import one_line_error, run
 from tests.fixtures.rows import add_episode, seed_catalog
 
 runner = CliRunner()
-
-
-def run(*args: str) -> Result:
-    return runner.invoke(app, list(args), catch_exceptions=False)
-
-
-def assert_one_line_error(result: Result, *fragments: str, exit_code: int = 2) -> None:
-    assert result.exit_code == exit_code, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: ")
-    assert "Traceback" not in result.output
-    for fragment in fragments:
-        assert fragment in lines[0]
 
 
 @pytest.fixture
@@ -48,7 +35,7 @@ def _task_count(url: str) -> int:
 
 def test_new_user_walkthrough_on_the_default_sqlite() -> None:
     database = Path.cwd() / "data" / "raiden.db"
-    assert_one_line_error(run("status"), "raiden db upgrade")
+    one_line_error(run("status"), "raiden db upgrade")
     assert not database.exists(), "a failed status must not create an empty database"
 
     head = migrate.head_revision()  # every engineer's branch adds revisions
@@ -92,13 +79,13 @@ def test_status_and_label(cli_db: str) -> None:
 def test_user_errors_are_one_line_and_change_nothing(cli_db: str) -> None:
     assert run("task", "add", "pick_cube", "-i", "first").exit_code == 0
     before = _task_count(cli_db)
-    assert_one_line_error(run("task", "add", "pick_cube", "-i", "again"), "already exists")
-    assert_one_line_error(run("task", "add", "bad name", "-i", "x"), "invalid task name")
+    one_line_error(run("task", "add", "pick_cube", "-i", "again"), "already exists")
+    one_line_error(run("task", "add", "bad name", "-i", "x"), "invalid task name")
     assert _task_count(cli_db) == before
-    assert_one_line_error(run("status", "--task", "nope"), "unknown task 'nope'")
-    assert_one_line_error(run("status", "--state", "done"), "unknown state 'done'")
-    assert_one_line_error(run("label", "pick_cube/7", "success"), "unknown episode")
-    assert_one_line_error(run("label", "deadbeef", "success"), "unknown episode")
+    one_line_error(run("status", "--task", "nope"), "unknown task 'nope'")
+    one_line_error(run("status", "--state", "done"), "unknown state 'done'")
+    one_line_error(run("label", "pick_cube/7", "success"), "unknown episode")
+    one_line_error(run("label", "deadbeef", "success"), "unknown episode")
 
 
 def test_usage_errors_exit_non_zero(cli_db: str) -> None:
@@ -111,7 +98,7 @@ def test_unreachable_database_names_host_not_password(monkeypatch: pytest.Monkey
         "RAIDEN_DATABASE_URL", "postgresql+psycopg://raiden:hunter2@127.0.0.1:1/raiden"
     )
     result = run("status")
-    assert_one_line_error(result, "127.0.0.1:1", "raiden:***@")
+    one_line_error(result, "127.0.0.1:1", "raiden:***@")
     assert "hunter2" not in result.output
 
 
@@ -125,7 +112,7 @@ def test_database_without_schema_says_upgrade(
     if empty_db_url.startswith("sqlite"):
         make_engine(empty_db_url).dispose()
         Path(empty_db_url.removeprefix("sqlite:///")).touch()
-    assert_one_line_error(run("task", "list"), "no schema yet", "raiden db upgrade")
+    one_line_error(run("task", "list"), "no schema yet", "raiden db upgrade")
     assert "no schema" in run("db", "current").stdout
 
 
@@ -133,28 +120,28 @@ def test_database_behind_the_code_says_upgrade(
     cli_db: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(migrate, "head_revision", lambda: "0002")
-    assert_one_line_error(run("task", "list"), "behind 0002", "raiden db upgrade")
+    one_line_error(run("task", "list"), "behind 0002", "raiden db upgrade")
 
 
 def test_unwritable_data_dir(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     monkeypatch.setenv("RAIDEN_DATA_DIR", str(blocker / "data"))
-    assert_one_line_error(run("db", "upgrade"), str(blocker), "RAIDEN_DATA_DIR")
+    one_line_error(run("db", "upgrade"), str(blocker), "RAIDEN_DATA_DIR")
 
 
 def test_bad_config_file(tmp_path: Path) -> None:
     config = tmp_path / "raiden.toml"
     config.write_text("colour = 'blue'\n")
-    assert_one_line_error(run("--config", str(config), "status"), "unknown setting 'colour'")
+    one_line_error(run("--config", str(config), "status"), "unknown setting 'colour'")
 
 
 def test_downgrade_needs_confirmation(cli_db: str) -> None:
-    assert_one_line_error(run("db", "downgrade", "base"), "--yes")
+    one_line_error(run("db", "downgrade", "base"), "--yes")
     assert "up to date" in run("db", "current").stdout
     assert f"{migrate.head_revision()} -> empty" in run("db", "downgrade", "base", "--yes").stdout
-    assert_one_line_error(run("task", "list"), "raiden db upgrade")
-    assert_one_line_error(run("db", "downgrade", "nonsense", "--yes"), "nonsense")
+    one_line_error(run("task", "list"), "raiden db upgrade")
+    one_line_error(run("db", "downgrade", "nonsense", "--yes"), "nonsense")
 
 
 def test_debug_shows_the_exception() -> None:

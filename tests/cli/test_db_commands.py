@@ -3,16 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from typer.testing import CliRunner, Result
 
-from raiden_platform.cli.app import app
 from raiden_platform.db import migrate
-
-runner = CliRunner()
-
-
-def run(*args: str) -> Result:
-    return runner.invoke(app, list(args), catch_exceptions=False)
+from tests.fixtures.cli import run
 
 
 @pytest.fixture

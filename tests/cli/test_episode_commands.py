@@ -7,7 +7,7 @@ import json
 import uuid
 
 import pytest
-from typer.testing import CliRunner, Result
+from typer.testing import CliRunner
 
 from raiden_platform.cli import output
 from raiden_platform.cli.app import app
@@ -15,24 +15,12 @@ from raiden_platform.db import episodes, runs
 from raiden_platform.db.engine import make_engine, make_session_factory, session_scope
 from raiden_platform.db.models import EpisodeFile
 from raiden_platform.db.states import FileKind, ProcessingState
+from tests.fixtures.cli import one_line_error, run
 from tests.fixtures.rows import add_episode, seed_catalog, validation_run
 
 runner = CliRunner()
 TRUNCATED = ("raw/pick_cube/0001/cameras/scene.db3: is 100000 bytes, the manifest says "
              "11571200: truncated or changed since recording")  # fmt: skip
-
-
-def run(*args: str) -> Result:
-    return runner.invoke(app, list(args), catch_exceptions=False)
-
-
-def one_line_error(result: Result, *fragments: str, exit_code: int = 2) -> str:
-    assert result.exit_code == exit_code, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
 
 
 @pytest.fixture

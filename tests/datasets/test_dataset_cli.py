@@ -8,33 +8,20 @@ from typing import TYPE_CHECKING
 
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
-from typer.testing import CliRunner, Result
 
 from flows import dataset_store
-from raiden_platform.cli.app import app
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
 from raiden_platform.datasets.parts import EpisodePart
 from raiden_platform.db import releases
 from raiden_platform.db.engine import session_scope
 from raiden_platform.storage.s3 import S3ObjectStore
 from tests.datasets.db_rows import add_uploaded
+from tests.fixtures.cli import one_line_error, run
 from tests.fixtures.rows import seed_catalog
 from tests.fixtures.s3 import ACCESS_KEY_ID, SECRET_ACCESS_KEY
 
 if TYPE_CHECKING:
     from mypy_boto3_s3 import S3Client
-
-runner = CliRunner()
-
-
-def run(*args: str) -> Result:
-    return runner.invoke(app, list(args), catch_exceptions=False)
-
-
-def _one_line_error(result: Result, fragment: str) -> None:
-    assert result.exit_code == 2, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], lines
 
 
 @pytest.fixture
@@ -76,22 +63,22 @@ def test_create_list_show_diff(cli_db: sessionmaker[Session]) -> None:
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
 def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) -> None:
-    _one_line_error(run("dataset", "show", "nope"), "unknown dataset 'nope'")
-    _one_line_error(run("dataset", "create", "x", "-t", "nope"), "unknown task 'nope'")
-    _one_line_error(run("dataset", "create", "bad name", "-t", "pick_cube"), "invalid dataset")
-    _one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--since", "soon"),
+    one_line_error(run("dataset", "show", "nope"), "unknown dataset 'nope'")
+    one_line_error(run("dataset", "create", "x", "-t", "nope"), "unknown task 'nope'")
+    one_line_error(run("dataset", "create", "bad name", "-t", "pick_cube"), "invalid dataset")
+    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--since", "soon"),
                     "--since 'soon'")  # fmt: skip
-    _one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--depth-max", "scene"),
+    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--depth-max", "scene"),
                     "CAMERA=METRES")  # fmt: skip
     assert run("dataset", "create", "x", "-t", "pick_cube").exit_code == 0
-    _one_line_error(run("dataset", "create", "x", "-t", "pick_cube"), "already exists")
-    _one_line_error(run("dataset", "diff", "x@1", "y@2"), "two releases of one dataset")
-    _one_line_error(run("dataset", "show", "x@3"), "unknown release 'x@3'")
+    one_line_error(run("dataset", "create", "x", "-t", "pick_cube"), "already exists")
+    one_line_error(run("dataset", "diff", "x@1", "y@2"), "two releases of one dataset")
+    one_line_error(run("dataset", "show", "x@3"), "unknown release 'x@3'")
     # The rows are there, the processed files are not: one line, nothing published.
-    _one_line_error(run("dataset", "build", "x", "--local", str(tmp_path / "out")),
+    one_line_error(run("dataset", "build", "x", "--local", str(tmp_path / "out")),
                     "not a complete processed episode")  # fmt: skip
-    _one_line_error(run("dataset", "verify", str(tmp_path / "nowhere")), "no such directory")
-    _one_line_error(run("dataset", "verify", str(tmp_path)), "not a LeRobot dataset")
+    one_line_error(run("dataset", "verify", str(tmp_path / "nowhere")), "no such directory")
+    one_line_error(run("dataset", "verify", str(tmp_path)), "not a LeRobot dataset")
     with session_scope(cli_db) as session:
         assert releases.get_release(session, "x", 1).state == "failed"
     assert not (tmp_path / "out" / "x" / "v1").exists()

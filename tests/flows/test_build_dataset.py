@@ -11,12 +11,10 @@ import time
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner, Result
 
 from flows import build_dataset as build_module
 from flows import dataset_store
 from flows.build_dataset import build_dataset
-from raiden_platform.cli.app import app
 from raiden_platform.datasets.verify import verify_dataset
 from raiden_platform.db import releases
 from raiden_platform.db.engine import session_scope
@@ -24,14 +22,10 @@ from raiden_platform.errors import DatasetError, StorageError, UserError
 from raiden_platform.storage import LocalObjectStore
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
 from tests.datasets.db_rows import convert_as_uploaded
+from tests.fixtures.cli import run
 from tests.flows.conftest import Processing, latest_artifact
 
-runner = CliRunner()
 pytestmark = pytest.mark.slow
-
-
-def run(*args: str) -> Result:
-    return runner.invoke(app, list(args), catch_exceptions=False)
 
 
 def _store(processing: Processing) -> LocalObjectStore:

@@ -24,28 +24,16 @@ from prefect.client.schemas.objects import State
 from prefect.client.schemas.responses import DeploymentResponse
 from prefect.deployments import run_deployment
 from prefect.events import emit_event
-from typer.testing import CliRunner, Result
 
-from raiden_platform.cli.app import app
 from raiden_platform.db.states import ProcessingState
 from raiden_platform.recording.after_commit import RECORDED_EVENT
+from tests.fixtures.cli import one_line_error, run
 from tests.flows.conftest import Processing
 
 if TYPE_CHECKING:
     from raiden_platform.devices.camera import RecordingSummary
 
 REPO = Path(__file__).resolve().parents[2]
-runner = CliRunner()
-
-
-def run(*args: str) -> Result:
-    return runner.invoke(app, list(args), catch_exceptions=False)
-
-
-def _one_line_error(result: Result, fragment: str) -> None:
-    assert result.exit_code == 2, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], lines
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the CLI's part
@@ -74,10 +62,10 @@ def test_process_exits_1_when_an_episode_fails(processing: Processing) -> None:
 
 
 def test_process_mistakes_are_one_line(processing: Processing) -> None:
-    _one_line_error(run("process"), "give episodes to process, or --pending")
-    _one_line_error(run("process", "pick_cube/0", "--pending"), "not both")
-    _one_line_error(run("process", "pick_cube/99"), "unknown episode 'pick_cube/99'")
-    _one_line_error(run("process", "--pending", "--reconvert"), "--reconvert needs episodes")
+    one_line_error(run("process"), "give episodes to process, or --pending")
+    one_line_error(run("process", "pick_cube/0", "--pending"), "not both")
+    one_line_error(run("process", "pick_cube/99"), "unknown episode 'pick_cube/99'")
+    one_line_error(run("process", "--pending", "--reconvert"), "--reconvert needs episodes")
 
 
 @pytest.mark.parametrize("backend", ["sqlite"], indirect=True)  # the CLI's part
@@ -317,11 +305,11 @@ def test_serve_and_process_with_no_server_at_prefect_api_url_are_one_line(
     url = f"http://127.0.0.1:{closed_port()}/api"
     monkeypatch.setenv("PREFECT_API_URL", url)
     served = run("serve", "--wait", "0.5")
-    _one_line_error(served, f"the Prefect API at {url} does not answer after 0.5 s")
+    one_line_error(served, f"the Prefect API at {url} does not answer after 0.5 s")
     assert "prefect server start" in served.stderr
     assert f"waiting up to 0.5 s for the Prefect API at {url}" in served.stdout
     processed = run("process", "pick_cube/0")
-    _one_line_error(processed, f"the Prefect API at {url} does not answer: connection refused")
+    one_line_error(processed, f"the Prefect API at {url} does not answer: connection refused")
     assert processing.episode(processing.episodes[0]).processing_state is ProcessingState.NONE
 
 
@@ -330,7 +318,7 @@ def test_serve_to_a_missing_pool_says_how_to_create_it(
     processing: Processing, prefect_api: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("PREFECT_API_URL", prefect_api)
-    _one_line_error(
+    one_line_error(
         run("serve", "--pool", "nosuchpool"),
         "no work pool 'nosuchpool' at the Prefect API http://127.0.0.1:",  # the session's API
     )
