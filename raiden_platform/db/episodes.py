@@ -115,15 +115,18 @@ def resolve_episode(session: Session, ref: str) -> Episode:
     return matches[0]
 
 
-def _get_episode(session: Session, episode_id: uuid.UUID) -> Episode:
-    episode = session.get(Episode, episode_id)
+def get_episode(session: Session, episode_id: uuid.UUID, *, refresh: bool = False) -> Episode:
+    """The episode with this id, or NotFoundError. `refresh` reloads its columns from the
+    database even when the session holds it already (for checks of a state that another
+    session may have changed since)."""
+    episode = session.get(Episode, episode_id, populate_existing=refresh)
     if episode is None:
         raise NotFoundError("episode", str(episode_id), "see `raiden status`")
     return episode
 
 
 def set_verdict(session: Session, episode_id: uuid.UUID, verdict: Verdict) -> Episode:
-    episode = _get_episode(session, episode_id)
+    episode = get_episode(session, episode_id)
     states.check_verdict(episode.recording_state, str(episode_id))
     episode.verdict = verdict
     session.flush()
@@ -133,7 +136,7 @@ def set_verdict(session: Session, episode_id: uuid.UUID, verdict: Verdict) -> Ep
 def set_recording_state(
     session: Session, episode_id: uuid.UUID, requested: RecordingState
 ) -> Episode:
-    episode = _get_episode(session, episode_id)
+    episode = get_episode(session, episode_id)
     states.check_recording(episode.recording_state, requested, str(episode_id))
     _compare_and_set(
         session,
@@ -158,7 +161,7 @@ def set_processing_state(
     with `failed` and cleared otherwise; other keyword arguments set episode columns. With
     `worker`, the change only happens while that worker still holds the claim: a worker whose
     stale claim was taken over gets ConcurrentUpdateError instead of overwriting."""
-    episode = _get_episode(session, episode_id)
+    episode = get_episode(session, episode_id)
     states.check_processing(episode.processing_state, requested, str(episode_id))
     values: dict[str, Any] = {"processing_state": requested, "processing_error": error, **columns}
     claim = (Episode.claimed_by == worker,) if worker is not None else ()

@@ -20,11 +20,11 @@ from sqlalchemy.orm import Session
 
 from raiden_platform.db import states
 from raiden_platform.db.claims import claim_values, ready_for_processing
+from raiden_platform.db.episodes import get_episode
 from raiden_platform.db.models import Episode, ProcessingRun, Task
 from raiden_platform.db.runs import abandon_runs
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.db.types import utcnow
-from raiden_platform.errors import NotFoundError
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,13 +63,6 @@ def _work(episode: Episode) -> EpisodeWork:
         episode.claimed_by,
         episode.attempt_count,
     )
-
-
-def _get(session: Session, episode_id: uuid.UUID) -> Episode:
-    episode = session.get(Episode, episode_id, populate_existing=True)
-    if episode is None:
-        raise NotFoundError("episode", str(episode_id), "see `raiden status`")
-    return episode
 
 
 def _label(episode: Episode) -> str:
@@ -145,7 +138,7 @@ def claim_episode(
         .values(claim_values(worker, now))
         .execution_options(synchronize_session=False)
     )
-    episode = _get(session, episode_id)
+    episode = get_episode(session, episode_id, refresh=True)
     if result.rowcount != 1:  # type: ignore[attr-defined]
         return ClaimOutcome(None, why_not_ready(episode, converter_version), _label(episode))
     abandon_runs(session, episode_id, f"taken over by {worker}")
@@ -170,7 +163,7 @@ def not_ready(
     )
     taken = set(session.scalars(select(Episode.id).where(Episode.id.in_(episode_ids), ready)))
     return {
-        episode_id: why_not_ready(_get(session, episode_id), converter_version)
+        episode_id: why_not_ready(get_episode(session, episode_id, refresh=True), converter_version)
         for episode_id in episode_ids
         if episode_id not in taken
     }
@@ -185,7 +178,7 @@ def any_ready(session: Session, *, stale_after_s: float, converter_version: str)
 def adopt_claim(session: Session, episode_id: uuid.UUID, worker: str) -> ClaimOutcome:
     """Take up an episode that `claims.claim_episodes` queued for `worker` (the sweep claims a
     batch, then processes each)."""
-    episode = _get(session, episode_id)
+    episode = get_episode(session, episode_id, refresh=True)
     if episode.claimed_by != worker or episode.processing_state is not ProcessingState.QUEUED:
         return ClaimOutcome(
             None,

@@ -23,10 +23,11 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from raiden_platform.db import states
+from raiden_platform.db.episodes import get_episode
 from raiden_platform.db.models import Episode, EpisodeReview
 from raiden_platform.db.states import Verdict
 from raiden_platform.db.types import utcnow
-from raiden_platform.errors import NotFoundError, StaleReviewError, UserError
+from raiden_platform.errors import StaleReviewError, UserError
 
 MAX_NOTE_CHARS = 4000
 MAX_REVIEWER_CHARS = 128
@@ -124,13 +125,6 @@ def _entry(row: EpisodeReview) -> ReviewEntry:
                        row.new_value, row.reviewer, row.created_at)  # fmt: skip
 
 
-def _get(session: Session, episode_id: uuid.UUID) -> Episode:
-    episode = session.get(Episode, episode_id, populate_existing=True)
-    if episode is None:
-        raise NotFoundError("episode", str(episode_id), "see `raiden status`")
-    return episode
-
-
 def _check_reviewer(reviewer: str) -> str:
     reviewer = reviewer.strip()
     if not reviewer or len(reviewer) > MAX_REVIEWER_CHARS:
@@ -151,7 +145,7 @@ def review(
     form was loaded at), a newer review makes it StaleReviewError and nothing changes; without
     it, the change compares-and-sets against the revision read here."""
     reviewer = _check_reviewer(reviewer)
-    episode = _get(session, episode_id)
+    episode = get_episode(session, episode_id, refresh=True)
     revision = episode.review_revision
     if expected_revision is not None and expected_revision != revision:
         raise _stale(session, episode)

@@ -109,25 +109,25 @@ def test_the_compare_and_set_holds_against_a_writer_in_between(
     with session_scope(sessions) as session:
         episode = session.get(Episode, episode_id)
         assert episode is not None
-    real_get = reviews._get
+    real_get = reviews.get_episode
 
-    def get_then_interfere(session: Session, wanted):  # type: ignore[no-untyped-def]
-        found = real_get(session, wanted)
-        reviews._get = real_get  # type: ignore[assignment]  # once
+    def get_then_interfere(session: Session, wanted, **options):  # type: ignore[no-untyped-def]
+        found = real_get(session, wanted, **options)
+        reviews.get_episode = real_get  # type: ignore[assignment]  # once
         with session_scope(sessions) as other:
             reviews.review(other, wanted, ReviewChange(note="first"), reviewer="bob")
         return found
 
     if sessions.kw["bind"].dialect.name == "sqlite":
         pytest.skip("SQLite's write lock (BEGIN IMMEDIATE) serialises the two transactions")
-    reviews._get = get_then_interfere  # type: ignore[assignment]
+    reviews.get_episode = get_then_interfere  # type: ignore[assignment]
     try:
         with pytest.raises(StaleReviewError), session_scope(sessions) as session:
             reviews.review(
                 session, episode_id, ReviewChange(verdict=Verdict.SUCCESS), reviewer="ada"
             )
     finally:
-        reviews._get = real_get  # type: ignore[assignment]
+        reviews.get_episode = real_get  # type: ignore[assignment]
     with session_scope(sessions) as session:
         assert [e.new_value for e in reviews.history(session, episode_id)] == ["first"]
         episode = session.get(Episode, episode_id)
