@@ -6,12 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
-from raiden_platform.cli.app import app
+from tests.fixtures.cli import run
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
-
-runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
@@ -26,21 +23,21 @@ def test_convert_all_reports_checks_and_goes_on_past_a_bad_episode(
     raws = recorded.copy_to(data)
     (raws[1] / "cameras" / "left_wrist.db3").unlink()
     monkeypatch.setenv("RAIDEN_DATA_DIR", str(data))
-    result = runner.invoke(app, ["convert", "--all"], catch_exceptions=False)
+    result = run("convert", "--all")
     assert result.exit_code == 1, result.output
     assert "left_wrist.db3: missing" in result.stdout
     assert "2 of 3 episodes converted and valid" in result.stdout
     assert "17/17 passed" in result.stdout
     processed = data / "processed" / "pick_cube"
     assert sorted(p.name for p in processed.iterdir()) == [raws[0].name, raws[2].name]
-    again = runner.invoke(app, ["convert", "pick_cube/0", str(raws[2])], catch_exceptions=False)
+    again = run("convert", "pick_cube/0", str(raws[2]))
     assert again.exit_code == 0, again.output
     assert again.stdout.count("up to date") == 3  # each row, and the sum
     assert "2 of 2 episodes valid (0 converted, 2 already up to date)" in again.stdout
     assert "converted and valid" not in again.stdout
     # The id `raiden status` shows first names the episode here too (no database needed).
     prefix = json.loads((raws[0] / "metadata.json").read_text())["episode_id"][:8]
-    by_id = runner.invoke(app, ["convert", prefix], catch_exceptions=False)
+    by_id = run("convert", prefix)
     assert by_id.exit_code == 0 and "up to date" in by_id.stdout, by_id.output
 
 
@@ -48,13 +45,13 @@ def test_convert_needs_exactly_one_selection(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("RAIDEN_DATA_DIR", str(tmp_path))
-    result = runner.invoke(app, ["convert"], catch_exceptions=False)
+    result = run("convert")
     assert result.exit_code == 2 and "exactly one" in result.stderr
-    result = runner.invoke(app, ["convert", "--task", "pick_cube"], catch_exceptions=False)
+    result = run("convert", "--task", "pick_cube")
     assert result.exit_code == 2 and "no committed raw episodes" in result.stderr
-    result = runner.invoke(app, ["convert", "pick_cube/7"], catch_exceptions=False)
+    result = run("convert", "pick_cube/7")
     assert result.exit_code == 2 and "unknown episode 'pick_cube/7'" in result.stderr
-    result = runner.invoke(app, ["convert", "8"], catch_exceptions=False)
+    result = run("convert", "8")
     assert result.exit_code == 2 and "at least 4 hex digits" in result.stderr
 
 

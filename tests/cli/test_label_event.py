@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
-from typer.testing import CliRunner
 
-from raiden_platform.cli.app import app
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import RecordingState, Verdict
 from raiden_platform.recording import after_commit
+from tests.fixtures.cli import run
 from tests.fixtures.rows import add_episode, seed_catalog
 
 
@@ -29,7 +28,7 @@ def test_labelling_success_announces_the_episode(
     monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:9/api")
 
     def label(ref: str, verdict: str) -> None:
-        result = CliRunner().invoke(app, ["label", ref, verdict], catch_exceptions=False)
+        result = run("label", ref, verdict)
         assert result.exit_code == 0, result.output
 
     label("pick_cube/0", "success")
