@@ -148,13 +148,16 @@ def build(lab: Lab, work: Path, workers: int, name: str) -> dict[str, Any]:
     cpu = {w: round(reaped_cpu_s(lab.processes[w].pid), 1) for w in names}
     controller = reaped_cpu_s(lab.processes["controller"].pid) - controller
     lab.stop(*names)
+    lab.services.difference_update(names)  # stopped on purpose: not a failure of the lab
     logs = {worker: lab.log(worker) for worker in names}
     if said["state"] != "COMPLETED":
         raise SystemExit(f"{name}: the build ended {said['state']}; see {lab.root}")
     runs = export_runs(lab, said["id"])
     starts = [_seconds(r["start_time"]) for r in runs if r.get("start_time")]
     ends = [_seconds(r["end_time"]) for r in runs if r.get("end_time")]
-    taken = {w: sum(r["id"] in text for r in runs) for w, text in logs.items()}
+    # A flow-run process logs to its worker's output; every worker may try to submit a run.
+    taken = {w: sum(f"Beginning subflow run '{r['name']}'" in text for r in runs)
+             for w, text in logs.items()}  # fmt: skip
     return {
         "workers": workers,
         "dataset": name,
