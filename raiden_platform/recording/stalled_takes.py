@@ -59,9 +59,10 @@ def on_reference_clock(metadata: RawMetadata, camera: str, camera_ns: int) -> in
 def common_window_ns(metadata: RawMetadata, robot_ns: np.ndarray) -> tuple[int, int] | None:
     """Where every camera and the joints all have data, on the reference camera's clock (as
     the converter's sync finds it); None for a take that did not record its cameras' first
-    and last frames (before 2026-12-18)."""
+    and last frames (before 2026-12-18), or whose joints or cameras hold no span at all
+    (`missing_data` names those)."""
     spans = metadata.camera_frame_span_ns
-    if not metadata.cameras or any(camera not in spans for camera in metadata.cameras):
+    if not spans or len(robot_ns) < 2 or any(c not in spans for c in metadata.cameras):
         return None
     starts, ends = [int(robot_ns[0])], [int(robot_ns[-1])]
     for camera in metadata.cameras:
@@ -71,9 +72,19 @@ def common_window_ns(metadata: RawMetadata, robot_ns: np.ndarray) -> tuple[int, 
     return max(starts), min(ends)
 
 
+def missing_data(metadata: RawMetadata, robot_ns: np.ndarray) -> list[str]:
+    """What a take recorded nothing of: joints (fewer than two samples) or, for a take that
+    records its cameras' spans, a camera without one (it delivered no frame)."""
+    found = [] if len(robot_ns) >= 2 else [f"{len(robot_ns)} joint sample(s)"]
+    if metadata.camera_frame_span_ns:  # an older take records no spans at all
+        found += [f"no frames from {camera}" for camera in metadata.cameras
+                  if camera not in metadata.camera_frame_span_ns]  # fmt: skip
+    return found
+
+
 def _window_problem(metadata: RawMetadata, robot_ns: np.ndarray) -> str | None:
     window = common_window_ns(metadata, robot_ns)
-    if window is None or len(robot_ns) < 2:
+    if window is None:
         return None
     length_ns, joints_ns = window[1] - window[0], int(robot_ns[-1]) - int(robot_ns[0])
     period_ns = 1e9 / metadata.fps(metadata.reference_camera)
@@ -96,6 +107,7 @@ def stall_problems(directory: Path, max_gap_ms: float, max_lost_frames: int) -> 
     for camera, lost in sorted(metadata.grab_errors.items()):
         if lost > max_lost_frames:
             problems.append(f"{camera} lost {lost} frames (limit {max_lost_frames})")
+    problems += missing_data(metadata, times)
     if (window := _window_problem(metadata, times)) is not None:
         problems.append(window)
     return problems

@@ -113,11 +113,13 @@ def load(
     view.raw_dir = raw if files.inside(raw) is not None else None
     if episode.processed_path is None and not where.in_store:
         recording = episode.recording_state
-        view.problem = (
-            f"not processed yet (processing state {episode.processing_state.value})"
-            if recording is RecordingState.RECORDED
-            else f"{recording.value}: never processed, so there are no frames or plots to show"
-        )
+        if recording is RecordingState.RECORDED:
+            view.problem = f"not processed yet (processing state {episode.processing_state.value})"
+        elif recording is RecordingState.RECORDING:
+            view.problem = "still recording: it is processed once it is recorded"
+        else:
+            view.problem = (f"{recording.value}: never processed, so there are no frames or "
+                            "plots to show")  # fmt: skip
         return view
     if not where.available:
         view.problem = (

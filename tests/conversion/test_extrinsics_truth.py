@@ -111,7 +111,12 @@ def test_true_mounts_put_the_corners_on_the_measured_arm(episode: Episode, camer
 
 
 @pytest.mark.parametrize("camera", WRISTS)
-def test_calibrated_extrinsics_land_within_the_target(episode: Episode, camera: str) -> None:
+def test_calibrated_extrinsics_match_the_recorded_joints_within_1_5_px(
+    episode: Episode, camera: str
+) -> None:
+    """p99 <= 1.5 px against the board drawn at the recorded joints of each frame's capture
+    time; against the simulator's own drawing only the median is held (its tail depends on
+    load, and the issue's p99 target against it is not met: docs/unverified.md)."""
     errors = episode.errors(episode.calibrated, camera)
     _report("calibrated", camera, errors)
     assert _p(errors["measured"], 99) <= TARGET_P99_PX

@@ -97,6 +97,23 @@ def test_a_camera_whose_frames_end_early(
     assert stall_problems(raw, 50.0, 3) == []
 
 
+def test_a_camera_that_delivered_nothing_or_no_joints_is_spoiled(
+    fixture_episodes: RecordedEpisodes, tmp_path: Path
+) -> None:
+    """A camera without a span (no frame at all) is a problem, not a reason to skip the
+    window check; a take without joints is named, not an IndexError."""
+    raw = _take(fixture_episodes, tmp_path)
+    metadata = json.loads((raw / "metadata.json").read_text())
+    camera = metadata["cameras"][-1]
+    del metadata["camera_frame_span_ns"][camera]
+    (raw / "metadata.json").write_text(json.dumps(metadata))
+    assert stall_problems(raw, 50.0, 3) == [f"no frames from {camera}"]
+    with np.load(raw / "robot_data.npz") as robot:
+        arrays = {key: robot[key][:0] for key in robot.files}
+    np.savez(raw / "robot_data.npz", **arrays)
+    assert stall_problems(raw, 50.0, 3) == ["0 joint sample(s)", f"no frames from {camera}"]
+
+
 def test_a_gap_in_the_joints_or_lost_frames(
     fixture_episodes: RecordedEpisodes, tmp_path: Path
 ) -> None:

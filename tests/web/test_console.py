@@ -228,6 +228,10 @@ def test_unknown_episodes_and_gone_files(console: Console) -> None:
         session.get(Episode, console.others[0]).recording_state = RecordingState.DISCARDED  # type: ignore[union-attr]
     discarded = console.client.get(f"/episodes/{console.others[0]}").text
     assert "discarded: never processed" in discarded and "not processed yet" not in discarded
+    with session_scope(console.sessions) as session:
+        session.get(Episode, console.others[0]).recording_state = RecordingState.RECORDING  # type: ignore[union-attr]
+    recording = console.client.get(f"/episodes/{console.others[0]}").text
+    assert "still recording: it is processed once it is recorded" in recording
     shutil.rmtree(console.data_dir / "processed")
     page = console.client.get(f"/episodes/{console.episode_id}")
     assert page.status_code == 200
