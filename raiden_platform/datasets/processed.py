@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,10 @@ class CameraInfo:
     width: int
     height: int
     has_depth: bool
+    #: cameras.json's `K` (3x3) and `extrinsics` entry (`{"calibrated": false, ...}` without
+    #: a calibration; see docs/kinematics.md)
+    K: tuple[tuple[float, ...], ...] | None = None
+    extrinsics: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,18 @@ class ProcessedEpisode:
     def depth_file(self, camera: str, slot: int) -> Path:
         return self.path / layout.DEPTH_DIR / camera / layout.frame_file(slot)
 
+    def base_from_camera(self, camera: CameraInfo, frames: Int64Array) -> npt.NDArray[Any] | None:
+        """(len(frames), 4, 4) camera -> left arm base at those frames (a wrist camera's per
+        frame file, a scene camera's static transform); None when it is not calibrated."""
+        entry = camera.extrinsics
+        if not entry.get("calibrated"):
+            return None
+        if entry.get("per_frame"):
+            per_frame = np.load(self.path / str(entry["file"]), allow_pickle=False)
+            return np.asarray(per_frame, np.float64)[frames]
+        static = np.asarray(entry["T_base_from_camera"], np.float64).reshape(4, 4)
+        return np.repeat(static[None], len(frames), axis=0)
+
 
 def check_manifest(path: Path, *, threads: int = 4) -> Manifest:
     """Every file the manifest lists has its size and SHA-256; no file is missing."""
@@ -104,6 +120,18 @@ def check_manifest(path: Path, *, threads: int = 4) -> Manifest:
     return manifest
 
 
+def _camera(entry: dict[str, Any]) -> CameraInfo:
+    K = entry.get("K")
+    return CameraInfo(
+        entry["name"],
+        int(entry["width"]),
+        int(entry["height"]),
+        bool(entry["depth"]),
+        None if K is None else tuple(tuple(float(v) for v in row) for row in K),
+        dict(entry.get("extrinsics") or {}),
+    )
+
+
 def load_processed(path: Path, *, check: bool = True) -> ProcessedEpisode:
     """Read a processed episode (after `check_manifest` unless `check` is False)."""
     if check:
@@ -113,10 +141,7 @@ def load_processed(path: Path, *, check: bool = True) -> ProcessedEpisode:
         cameras_json = json.loads((path / layout.CAMERAS_FILE).read_text())["cameras"]
         with np.load(path / layout.LOWDIM_FILE, allow_pickle=False) as npz:
             lowdim = {key: npz[key] for key in npz.files}
-        cameras = [
-            CameraInfo(c["name"], int(c["width"]), int(c["height"]), bool(c["depth"]))
-            for c in cameras_json
-        ]
+        cameras = [_camera(c) for c in cameras_json]
         capture = {
             c.name: np.load(path / layout.TIMESTAMPS_DIR / f"{c.name}.npy").astype(np.int64)
             for c in cameras

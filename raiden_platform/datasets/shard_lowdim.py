@@ -32,8 +32,9 @@ from raiden_platform.kinematics.poses import POSE_VECTOR_DIMS, invert, poses_fro
 
 ROBOT = "yam"
 JOINTS_PER_ARM = 7
-#: Arrays of a sample that statistics leave out (as upstream: masks; and our frame times).
-NOT_IN_STATS = ("past_mask", "future_mask", "capture_time_ns.")
+#: Arrays of a sample that statistics leave out (as upstream: masks, intrinsics, extrinsics;
+#: and our frame times).
+NOT_IN_STATS = ("past_mask", "future_mask", "capture_time_ns.", "intrinsics.", "extrinsics.")
 
 
 def follower_sides(episode: ProcessedEpisode) -> list[str]:

@@ -15,7 +15,9 @@ reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
                                    joints measured and commanded (T,7), end-effector
                                    poses measured and commanded (xyz, rot_6d, gripper,
                                    and relative to the anchor's measured pose); past_mask,
-                                   future_mask (T,); capture_time_ns.<camera> (T,)
+                                   future_mask (T,); capture_time_ns.<camera> (T,);
+                                   intrinsics.<camera> (len(image_offsets), 3, 3) and,
+                                   calibrated only, extrinsics.<camera> (..., 4, 4)
     <key>.metadata.json            episode, anchor, window, padding, cameras, length
     <key>.language_instructions.json   {"original": [instruction]}
 
@@ -43,7 +45,7 @@ import numpy.typing as npt
 from raiden_platform.datasets import SHARD_WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.parts import staged, write_manifest
-from raiden_platform.datasets.processed import ProcessedEpisode
+from raiden_platform.datasets.processed import CameraInfo, ProcessedEpisode
 from raiden_platform.datasets.shard_lowdim import LowdimStats, window_arrays
 from raiden_platform.errors import DatasetError
 
@@ -127,6 +129,22 @@ def _jpeg(path: Path, quality: int) -> bytes:
     return bytes(data.tobytes())
 
 
+def _camera_arrays(
+    episode: ProcessedEpisode, camera: CameraInfo, frames: npt.NDArray[np.int64]
+) -> dict[str, npt.NDArray[np.float32]]:
+    """`intrinsics.<camera>` (len(frames), 3, 3), the K of the stored image, and, when the
+    camera is calibrated, `extrinsics.<camera>` (len(frames), 4, 4) camera -> left arm base at
+    those frames; an uncalibrated camera has no extrinsics key (never an identity)."""
+    out = {}
+    if camera.K is not None:
+        K = np.asarray(camera.K, np.float32)
+        out[f"intrinsics.{camera.name}"] = np.repeat(K[None], len(frames), axis=0)
+    extrinsics = episode.base_from_camera(camera, frames)
+    if extrinsics is not None:
+        out[f"extrinsics.{camera.name}"] = extrinsics.astype(np.float32)
+    return out
+
+
 def _sample(
     episode: ProcessedEpisode, sample: Sample, options: ExportOptions, stats: LowdimStats
 ) -> dict[str, bytes]:
@@ -146,14 +164,18 @@ def _sample(
     for camera in episode.cameras:
         arrays[f"capture_time_ns.{camera.name}"] = episode.capture_ns[camera.name][steps]
     stats.add(arrays)
+    frames = np.array(
+        [min(max(sample.anchor + k, sample.start), last) for k in options.image_offsets], np.int64
+    )
+    for camera in episode.cameras:
+        arrays.update(_camera_arrays(episode, camera, frames))
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     out = {f"{key}.lowdim.npz": buffer.getvalue()}
     for camera in episode.cameras:
-        for offset in options.image_offsets:
-            frame = min(max(sample.anchor + offset, sample.start), last)
+        for offset, frame in zip(options.image_offsets, frames, strict=True):
             out[f"{key}.{camera.name}_t{offset}.jpg"] = _jpeg(
-                episode.rgb_file(camera.name, frame), options.jpeg_quality
+                episode.rgb_file(camera.name, int(frame)), options.jpeg_quality
             )
     metadata = {
         "episode_id": episode.episode_id,

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import webdataset as wds
 
+from raiden_platform.conversion.pipeline import convert_episode
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.processed import load_processed
 from raiden_platform.datasets.webdataset import (
@@ -25,6 +26,8 @@ from raiden_platform.datasets.webdataset import (
 )
 from raiden_platform.errors import DatasetError
 from tests.datasets.conftest import ProcessedSet
+from tests.fixtures.calibration_files import SCENE, calibrate_raw
+from tests.fixtures.episodes import RecordedEpisodes
 
 
 def test_window_clamps_and_pads() -> None:
@@ -141,3 +144,56 @@ def test_samples_carry_upstreams_end_effector_poses(
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert len(stats["robot__action__poses__right::yam__rot_6d_relative"]["mean"]) == 6
     assert "past_mask" not in stats and not any(k.startswith("capture_time") for k in stats)
+
+
+def _first_sample(root: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    fields = next(iter(read_shard_samples(next(root.glob("shard-*.tar"))).values()))
+    with np.load(io.BytesIO(fields["lowdim.npz"])) as npz:
+        return {k: npz[k] for k in npz.files}, json.loads(fields["metadata.json"])
+
+
+def test_samples_carry_intrinsics_and_extrinsics(
+    fixture_episodes: RecordedEpisodes, tmp_path: Path
+) -> None:
+    """rd shardify's `intrinsics.<cam>` (one K per image offset) and `extrinsics.<cam>`
+    (camera -> left arm base at each image's frame: per frame for a wrist camera, static for a
+    scene camera), from a calibrated episode's cameras.json and extrinsics/<camera>.npy."""
+    raw = fixture_episodes.copy_to(tmp_path / "data")[0]
+    calibrate_raw(raw)
+    convert_episode(raw, tmp_path / "processed")
+    episode = load_processed(tmp_path / "processed")
+    options = ExportOptions(format="webdataset", future_steps=4, image_offsets=(-4, 0))
+    write_shards([episode], tmp_path / "shards", options, {})
+    lowdim, meta = _first_sample(tmp_path / "shards")
+    anchor = int(meta["anchor_timestep"])  # type: ignore[call-overload]
+    frames = [max(anchor - 4, 0), anchor]
+    cameras = json.loads((tmp_path / "processed/cameras.json").read_text())["cameras"]
+    wrists = 0
+    for camera in cameras:
+        name = camera["name"]
+        assert lowdim[f"intrinsics.{name}"].shape == (2, 3, 3)
+        assert np.allclose(lowdim[f"intrinsics.{name}"], np.array(camera["K"])[None])
+        extrinsics = lowdim[f"extrinsics.{name}"]
+        assert extrinsics.shape == (2, 4, 4) and extrinsics.dtype == np.float32
+        if camera["extrinsics"]["per_frame"]:
+            wrists += 1
+            per_frame = np.load(tmp_path / "processed" / camera["extrinsics"]["file"])
+            assert np.allclose(extrinsics, per_frame[frames], atol=1e-6)
+        else:
+            assert np.allclose(extrinsics, SCENE[None], atol=1e-6)
+    assert wrists and wrists < len(cameras)
+    stats = json.loads((tmp_path / "shards/stats.json").read_text())
+    assert not any(k.startswith(("intrinsics.", "extrinsics.")) for k in stats)
+
+
+def test_uncalibrated_cameras_have_intrinsics_and_no_extrinsics(
+    processed_set: ProcessedSet, tmp_path: Path
+) -> None:
+    episode = load_processed(processed_set.processed[0])
+    assert not any(c.extrinsics.get("calibrated") for c in episode.cameras)
+    write_shards([episode], tmp_path, ExportOptions(format="webdataset", future_steps=4), {})
+    lowdim, _ = _first_sample(tmp_path)
+    assert {k for k in lowdim if k.startswith("intrinsics.")} == {
+        f"intrinsics.{c.name}" for c in episode.cameras
+    }
+    assert not any(k.startswith("extrinsics.") for k in lowdim)  # never an identity
