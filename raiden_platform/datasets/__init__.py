@@ -13,8 +13,8 @@ records which episodes and conversions a release holds (`raiden_platform.db.rele
 
 WRITER_VERSION = "1"  # LeRobot: bump when the export of the same inputs would change
 #: WebDataset shards (2: upstream's per-side joint keys and the end-effector poses;
-#: 3: intrinsics.<camera> and extrinsics.<camera> per image).
-SHARD_WRITER_VERSION = "3"
+#: 3: intrinsics.<camera> and extrinsics.<camera> per image; 4: upstream's stats.json).
+SHARD_WRITER_VERSION = "4"
 
 
 def writer_version(fmt: str) -> str:

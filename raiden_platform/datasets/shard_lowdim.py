@@ -1,5 +1,5 @@
 """The lowdim arrays of one WebDataset sample, in upstream's `rd shardify` keys (upstream
-study §8.1), and their statistics.
+study §8.1); their statistics are `shard_stats`.
 
 Per follower side (`left`, `right`; only the sides the rig has), over the window's T steps:
 
@@ -32,9 +32,6 @@ from raiden_platform.kinematics.poses import POSE_VECTOR_DIMS, invert, poses_fro
 
 ROBOT = "yam"
 JOINTS_PER_ARM = 7
-#: Arrays of a sample that statistics leave out (as upstream: masks, intrinsics, extrinsics;
-#: and our frame times).
-NOT_IN_STATS = ("past_mask", "future_mask", "capture_time_ns.", "intrinsics.", "extrinsics.")
 
 
 def follower_sides(episode: ProcessedEpisode) -> list[str]:
@@ -86,36 +83,3 @@ def window_arrays(
             out[f"{name}__xyz_relative"] = relative[:, :3, 3]
             out[f"{name}__rot_6d_relative"] = rot_6d(relative[:, :3, :3])
     return {k: v.astype(np.float32) for k, v in out.items()}
-
-
-class LowdimStats:
-    """Per key over every sample and step: mean, std (population), min, max, count, from
-    running float64 sums in the order samples are added (so a rerun gives the same bytes)."""
-
-    def __init__(self) -> None:
-        self._sums: dict[str, list[Any]] = {}
-
-    def add(self, arrays: dict[str, npt.NDArray[Any]]) -> None:
-        for key, array in arrays.items():
-            if key.startswith(NOT_IN_STATS) or array.dtype.kind != "f":
-                continue
-            values = array.reshape(len(array), -1).astype(np.float64)
-            entry = self._sums.get(key)
-            if entry is None:
-                self._sums[key] = [len(values), values.sum(0), (values**2).sum(0),
-                                   values.min(0), values.max(0)]  # fmt: skip
-                continue
-            entry[0] += len(values)
-            entry[1] = entry[1] + values.sum(0)
-            entry[2] = entry[2] + (values**2).sum(0)
-            entry[3] = np.minimum(entry[3], values.min(0))
-            entry[4] = np.maximum(entry[4], values.max(0))
-
-    def result(self) -> dict[str, dict[str, Any]]:
-        out = {}
-        for key, (count, total, squares, low, high) in sorted(self._sums.items()):
-            mean = total / count
-            std = np.sqrt(np.maximum(squares / count - mean**2, 0.0))
-            out[key] = {"mean": mean.tolist(), "std": std.tolist(), "min": low.tolist(),
-                        "max": high.tolist(), "count": int(count)}  # fmt: skip
-        return out

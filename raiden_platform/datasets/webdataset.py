@@ -22,9 +22,9 @@ reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
     <key>.language_instructions.json   {"original": [instruction]}
 
 Beside the shards: manifest.jsonl ({"shard", "num_sequences"} per line, as upstream),
-stats.json (per float lowdim key: mean, std, min, max, count over every sample and
-step), and
-processing_metadata.json (the options and counts); manifest.json is written last.
+stats.json (per float lowdim key: upstream's global and per-step mean, std, min, max and
+its percentiles, `shard_stats`), and processing_metadata.json (the options and counts);
+manifest.json is written last.
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ from raiden_platform.datasets import SHARD_WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.parts import staged, write_manifest
 from raiden_platform.datasets.processed import CameraInfo, ProcessedEpisode
-from raiden_platform.datasets.shard_lowdim import LowdimStats, window_arrays
+from raiden_platform.datasets.shard_lowdim import window_arrays
+from raiden_platform.datasets.shard_stats import LowdimStats
 from raiden_platform.errors import DatasetError
 
 SHARD = "shard-{index:06d}.tar"
@@ -213,7 +214,7 @@ def write_shards(
             "no sample fits the window and padding limits; lower "
             "future_steps/stride or raise max_padding_right"
         )
-    stats = LowdimStats()
+    stats = LowdimStats(options.seed)
     with staged(target) as staging:
         lines = []
         for index, start in enumerate(range(0, len(samples), options.samples_per_shard)):
