@@ -41,8 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.conversion_bench import _raiden  # noqa: E402
 from bench.dataset_bench import bench_env, clone, record_and_convert, setup  # noqa: E402
-from tests.flows.lab import Lab, free_port  # noqa: E402
-from tests.flows.test_work_pool import LAB_SETTINGS  # noqa: E402
+from tests.flows.lab import LAB_SETTINGS, Lab, free_port  # noqa: E402
 
 PREFECT = str(Path(sys.executable).with_name("prefect"))
 POOL = "dataset-bench"

@@ -62,3 +62,23 @@ def test_the_indexes_come_and_go_with_the_migration(empty_db_url: str) -> None:
         assert "TEMP B-TREE" not in _plan(engine, "frames", True)
     finally:
         engine.dispose()
+
+
+def test_the_models_declare_the_migrations_very_expressions() -> None:
+    """The schema comparison of test_migrations cannot read expression indexes, so this one
+    holds the models' text to migration 0005's: a drift would leave one of them unused."""
+    import importlib.util
+
+    from raiden_platform.db.models import Episode
+
+    path = migrate.migrations_dir() / "versions" / "0005_episode_sort_indexes.py"
+    spec = importlib.util.spec_from_file_location("migration_0005", path)
+    assert spec is not None and spec.loader is not None
+    migration = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(migration)
+    declared = {
+        index.name: [str(e) for e in index.expressions]
+        for index in Episode.__table__.indexes  # type: ignore[attr-defined]
+        if index.name in migration.INDEXES
+    }
+    assert declared == {name: [text, "episodes.id"] for name, text in migration.INDEXES.items()}

@@ -20,6 +20,21 @@ import httpx
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
+
+#: The lab's raiden.toml. The simulated rig's recorder can stall on a loaded machine (a joint
+#: gap, a dropped frame, a slow loop); how such a recording is judged is tested elsewhere, so
+#: here those checks warn instead of failing the episode (docs/processing.md says so).
+LAB_SETTINGS = """\
+[validation]
+max_robot_gap_ms = 1000.0
+
+[validation.severity]
+dropped_frames = "warning"
+sync_error_p99_ms = "warning"
+sync_error_max_ms = "warning"
+robot_rate_hz = "warning"
+joint_coverage = "warning"
+"""
 T = TypeVar("T")
 
 #: Runs a command with SIGINT at its default. A worker stops on SIGTERM by sending itself

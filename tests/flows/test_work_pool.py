@@ -46,7 +46,7 @@ from raiden_platform.db.models import Episode
 from raiden_platform.db.states import FileKind, ProcessingState
 from tests.fixtures.database import PostgresServer
 from tests.fixtures.s3 import ACCESS_KEY_ID, SECRET_ACCESS_KEY
-from tests.flows.lab import REPO, Lab, free_port
+from tests.flows.lab import LAB_SETTINGS, REPO, Lab, free_port
 
 if TYPE_CHECKING:
     from mypy_boto3_s3 import S3Client
@@ -60,21 +60,6 @@ WORKERS = ("w1", "w2")
 EPISODES = 4
 SLOTS = 2  # RAIDEN_EPISODE_CONCURRENCY: the lab's raiden-episodes slots
 PREFIX = "lab"
-
-#: The lab's raiden.toml. The simulated rig's recorder can stall on a loaded machine (a joint
-#: gap, a dropped frame, a slow loop); how such a recording is judged is tested elsewhere, so
-#: here those checks warn instead of failing the episode (docs/processing.md says so).
-LAB_SETTINGS = """\
-[validation]
-max_robot_gap_ms = 1000.0
-
-[validation.severity]
-dropped_frames = "warning"
-sync_error_p99_ms = "warning"
-sync_error_max_ms = "warning"
-robot_rate_hz = "warning"
-joint_coverage = "warning"
-"""
 
 
 def _rig_file(path: Path) -> Path:

@@ -26,7 +26,7 @@ from raiden_platform.db.models import ProcessingRun, ValidationCheck
 from raiden_platform.web.prefect_links import flow_run_url
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.processing_episodes import register_copies
-from tests.flows.test_work_pool import LAB_SETTINGS
+from tests.flows.lab import LAB_SETTINGS
 from tests.web.browser import free_port
 
 pytestmark = pytest.mark.slow
