@@ -5,7 +5,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy import engine_from_config, pool
 
-from raiden_platform.db.models import Base
+from raiden_platform.db.models import Base, use_postgresql
 
 config = context.config
 target_metadata = Base.metadata
@@ -20,6 +20,8 @@ def run_migrations_online() -> None:
         if url:
             section["sqlalchemy.url"] = url
         engine = engine_from_config(section, prefix="sqlalchemy.", poolclass=pool.NullPool)
+    if engine.dialect.name == "postgresql":
+        use_postgresql()  # the models' partial-index WHERE, as make_engine gives it
     with engine.connect() as connection:
         context.configure(
             connection=connection,

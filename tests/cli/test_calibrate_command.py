@@ -15,6 +15,7 @@ from sqlalchemy import select
 from typer.testing import CliRunner
 
 from raiden_platform.cli.app import app
+from raiden_platform.db.engine import make_engine
 from raiden_platform.db.models import Calibration
 from raiden_platform.kinematics.calibration import read_calibration
 from raiden_platform.optics import Intrinsics
@@ -124,10 +125,12 @@ def test_a_board_never_seen_names_the_poses_and_stores_nothing(
     assert "did not: pose_0, pose_1" in result.output
     assert "Traceback" not in result.output
     assert not out.exists()
-    from sqlalchemy import create_engine
-
-    with create_engine(migrated_sqlite_url).connect() as connection:  # --store is the default
-        assert connection.execute(select(Calibration.id)).all() == []
+    engine = make_engine(migrated_sqlite_url)
+    try:
+        with engine.connect() as connection:  # --store is the default
+            assert connection.execute(select(Calibration.id)).all() == []
+    finally:
+        engine.dispose()
 
 
 def test_reprojection_over_the_limit_is_an_error(

@@ -38,6 +38,4 @@ def test_reprocess_takes_a_date_as_the_parameters_of_a_deployment_run_give_it(
     monkeypatch.setenv("RAIDEN_DATABASE_URL", db_url)
     state = reprocess(task="pick_cube", since="2099-01-01", return_state=True)  # type: ignore[arg-type]
     assert state.is_completed(), state.message
-    # _sync: Prefect picks sync or async by the run context, which an earlier test in the
-    # same worker may leave behind; a coroutine here would never be awaited.
-    assert state_result(state) == {}
+    assert state_result(state) == {}  # read sync whatever run context a test left behind
