@@ -2,8 +2,10 @@
 
 Each case is paired with its floor (a `python -c "import ..."` of the libraries the command
 cannot do without) and the two run alternately, so a busy machine slows both alike; the
-figure is the ratio of the medians. Targets (issue 17): `raiden status` <= 1.2x the status
-floor, `raiden --help` <= 1.3x the help floor, `raiden label` <= 1.2x the status floor.
+figure is the ratio of the medians of wall time (the `cpu` column: of CPU time, user plus
+system, which load changes less, as it adds waiting rather than work). Targets (issue 17):
+`raiden status` <= 1.2x the status floor, `raiden --help` <= 1.3x the help floor, `raiden
+label` <= 1.2x the status floor.
 
     .venv/bin/python bench/cli_bench.py --runs 15      # prints a table and JSON
 
@@ -41,11 +43,16 @@ def _floor(code: str) -> list[str]:
     return [sys.executable, "-c", code]
 
 
-def _seconds(command: list[str], env: dict[str, str]) -> float:
+def _seconds(command: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """The process's wall time and its CPU time (user + system, children included)."""
     began = time.perf_counter()
-    subprocess.run(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                   check=True)  # fmt: skip
-    return time.perf_counter() - began
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)  # fmt: skip
+    _, status, usage = os.wait4(process.pid, 0)
+    process.returncode = os.waitstatus_to_exitcode(status)
+    if process.returncode:
+        raise subprocess.CalledProcessError(process.returncode, command)
+    return time.perf_counter() - began, usage.ru_utime + usage.ru_stime
 
 
 def _prepare(env: dict[str, str]) -> None:
@@ -91,24 +98,26 @@ def main() -> None:
         load_before = os.getloadavg()[0]
         results = []
         for name, command, floor_name, floor, target in CASES:
-            _seconds(command, env), _seconds(floor, env)  # warm the page cache
-            times: list[float] = []
-            floors: list[float] = []
-            for _ in range(args.runs):
-                times.append(_seconds(command, env))
-                floors.append(_seconds(floor, env))
+            _seconds(command, env), _seconds(floor, env)  # warm the page and bytecode caches
+            pairs = [(_seconds(command, env), _seconds(floor, env)) for _ in range(args.runs)]
+            times, floors = ([p[i][0] for p in pairs] for i in (0, 1))
+            cpus, floor_cpus = ([p[i][1] for p in pairs] for i in (0, 1))
             ratio = statistics.median(times) / statistics.median(floors)
             results.append({
                 "case": name, "median_s": round(statistics.median(times), 3),
                 "floor": floor_name, "floor_median_s": round(statistics.median(floors), 3),
                 "ratio": round(ratio, 2), "target": target, "met": ratio <= target,
+                # CPU time: what a loaded machine changes least (it adds waiting, not work)
+                "cpu_ratio": round(statistics.median(cpus) / statistics.median(floor_cpus), 2),
             })  # fmt: skip
         load_after = os.getloadavg()[0]
-    print(f"{'case':36} {'median':>8} {'floor':>14} {'floor med':>10} {'ratio':>6} target")
+    header = f"{'case':34} {'median':>7} {'floor':>13} {'floor med':>9} {'ratio':>5} {'cpu':>5}"
+    print(f"{header} target")
     for r in results:
         print(
-            f"{r['case']:36} {r['median_s']:8.3f} {r['floor']:>14} {r['floor_median_s']:10.3f} "
-            f"{r['ratio']:6.2f} <= {r['target']}{'' if r['met'] else '  NOT MET'}"
+            f"{r['case']:34} {r['median_s']:7.3f} {r['floor']:>13} {r['floor_median_s']:9.3f} "
+            f"{r['ratio']:5.2f} {r['cpu_ratio']:5.2f} <= {r['target']}"
+            f"{'' if r['met'] else '  NOT MET'}"
         )
     print(
         f"load average (1 min) {load_before:.1f} before, {load_after:.1f} after, "
