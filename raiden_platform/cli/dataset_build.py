@@ -18,7 +18,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from raiden_platform.cli.output import info, stdout
 from raiden_platform.cli.state import CliState
-from raiden_platform.datasets import WRITER_VERSION
+from raiden_platform.datasets import writer_version
 from raiden_platform.datasets.options import ExportOptions, parse_options
 from raiden_platform.db import release_trust, releases
 from raiden_platform.db.datasets import get_dataset
@@ -41,7 +41,7 @@ def build(cli: CliState, name: str, fmt: str | None, local: Path | None) -> None
     options = _options(cli, name, fmt)
     with session_scope(cli.sessions()) as session:
         current = releases.published_for(
-            session, name, options.format, options.parameters(), WRITER_VERSION
+            session, name, options.format, options.parameters(), writer_version(options.format)
         )
     if current is not None:
         info(
@@ -61,17 +61,18 @@ def build(cli: CliState, name: str, fmt: str | None, local: Path | None) -> None
     prepare_prefect_environment(cli.config_file, quiet_console=True)
     info(f"building {name} with {describe_api()}")
     from flows.build_dataset import build_dataset
+    from flows.states import state_result
 
     with progress_bars():
         state = build_dataset(name, fmt=fmt, return_state=True)
     if not state.is_completed():
         try:
-            state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
+            state_result(state)
         except RaidenError:
             raise
         except Exception as exc:
             raise DatasetError(f"{name}: the build failed: {exc}") from None
-    result = state.result(_sync=True)  # type: ignore[call-overload]  # sync, as in flows/retry.py
+    result = state_result(state)
     info(
         f"{result['release']} {result['outcome']} at {result['uri']} "
         f"({result.get('encoded', 0)} of {result.get('episodes', 0)} episodes encoded, "
@@ -119,7 +120,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
     data_dir = cli.settings.data_dir
     with session_scope(cli.sessions()) as session:
         plan = releases.plan_release(
-            session, name, options.format, options.parameters(), WRITER_VERSION
+            session, name, options.format, options.parameters(), writer_version(options.format)
         )
     target = root.absolute() / name / f"v{plan.version}"
     if options.format == "webdataset":
