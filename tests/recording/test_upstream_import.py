@@ -155,10 +155,14 @@ def test_an_imported_episode_converts_and_validates_like_a_native_one(
     assert report.passed, report.summary()
     assert report.result("raw_manifest").passed and report.result("container_integrity").passed
     assert _files(source) == before
-    # Against the same recording converted natively: as many frames; the joints are upstream's
-    # robot data (host time) on the grid, which is host time too.
+    # Against the same recording converted natively: as many frames, but for one at each end
+    # (upstream's rule picks another reference camera, here left_wrist for our scene: its frames
+    # are out of phase with the scene's, so the common window, the same length both ways, can
+    # hold one more of its frames at each end) and the frames a camera lost. The joints are
+    # upstream's robot data (host time) on the grid, which is host time too.
     mine = convert_episode(native, tmp_path / "native")
-    assert abs(converted.frames - mine.frames) <= 1
+    lost = sum(json.loads((native / "metadata.json").read_text())["grab_errors"].values())
+    assert abs(converted.frames - mine.frames) <= 2 + lost
     with (
         np.load(tmp_path / "out" / "lowdim.npz") as lowdim,
         np.load(source / "robot_data.npz") as robot,
