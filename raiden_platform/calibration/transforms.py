@@ -9,6 +9,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from raiden_platform.kinematics.poses import invert as invert  # the one rigid inverse
+
 Transform = npt.NDArray[np.float64]
 
 
@@ -22,13 +24,6 @@ def from_rvec(rvec: npt.ArrayLike, tvec: npt.ArrayLike) -> Transform:
 def to_rvec(t: Transform) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     rvec = np.asarray(cv2.Rodrigues(np.ascontiguousarray(t[:3, :3]))[0], dtype=np.float64)
     return rvec.reshape(3), t[:3, 3].copy()
-
-
-def invert(t: Transform) -> Transform:
-    out = np.eye(4)
-    out[:3, :3] = t[:3, :3].T
-    out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
-    return out
 
 
 def mean_transform(transforms: Sequence[Transform]) -> Transform:

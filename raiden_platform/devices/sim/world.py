@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from raiden_platform.charuco import DEFAULT_BOARD, BoardSpec
+from raiden_platform.kinematics.poses import invert as invert  # the one rigid inverse
 
 Transform = npt.NDArray[np.float64]  # 4 x 4
 SIDES = ("left", "right")
@@ -48,13 +49,6 @@ def transform(rotation: npt.ArrayLike, translation: npt.ArrayLike) -> Transform:
         rot = np.asarray(cv2.Rodrigues(rot.reshape(3, 1))[0], dtype=np.float64)
     out = np.eye(4)
     out[:3, :3], out[:3, 3] = rot, np.asarray(translation, dtype=np.float64)
-    return out
-
-
-def invert(t: Transform) -> Transform:
-    out = np.eye(4)
-    out[:3, :3] = t[:3, :3].T
-    out[:3, 3] = -t[:3, :3].T @ t[:3, 3]
     return out
 
 
