@@ -85,26 +85,25 @@ class Task(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
-class CameraConfig(Base):
+class _Snapshot:
+    """The columns of a JSON snapshot deduplicated by its content hash."""
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    data: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class CameraConfig(_Snapshot, Base):
     """A snapshot of a rig's camera configuration, deduplicated by content hash."""
 
     __tablename__ = "camera_configs"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    sha256: Mapped[str] = mapped_column(String(64), unique=True)
-    data: Mapped[dict[str, Any]] = mapped_column(JSON)
-    created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
-
-class Calibration(Base):
+class Calibration(_Snapshot, Base):
     """A snapshot of a calibration result, deduplicated by content hash."""
 
     __tablename__ = "calibrations"
-
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    sha256: Mapped[str] = mapped_column(String(64), unique=True)
-    data: Mapped[dict[str, Any]] = mapped_column(JSON)
-    created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
 class Episode(Base):
