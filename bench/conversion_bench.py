@@ -268,7 +268,7 @@ def png_table(pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[dict[str, floa
 def sync_figures(raw: Path, out: Path, every: int = 10) -> dict[str, float]:
     """Cam-to-cam sync error from lowdim.npz, and how far each output timestamp is from the
     true capture time the simulated camera drew into the frame (sampled every `every`)."""
-    from raiden_platform.conversion.clocks import fit_clock
+    from raiden_platform.clocks import fit_clock
     from raiden_platform.devices.timecode import read_timecode
 
     metadata = json.loads((raw / "metadata.json").read_text())

@@ -27,8 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ is a package there
 
+from raiden_platform.clocks import fit_clock
 from raiden_platform.conversion import layout
-from raiden_platform.conversion.clocks import fit_clock
 from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode
 from raiden_platform.devices.sim.rig_scene import rig_geometry
 from tests.fixtures.calibration_files import calibrate_raw

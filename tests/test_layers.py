@@ -42,7 +42,7 @@ SHARED = {
     "raiden_platform", "raiden_platform.errors", "raiden_platform.settings",
     "raiden_platform.pacing", "raiden_platform.atomic_files", "raiden_platform.optics",
     "raiden_platform.zed_sdk", "raiden_platform.manifest_paths", "raiden_platform.prefect_api",
-    "raiden_platform.episode_ref", "raiden_platform.charuco",
+    "raiden_platform.episode_ref", "raiden_platform.charuco", "raiden_platform.clocks",
 }  # fmt: skip
 # The pure core never touches a database, an object store or the orchestrator.
 FORBIDDEN_EXTERNAL = {

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from raiden_platform.clocks import ClockFit, fit_clock, host_clock, to_reference
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.align import align, robot_problems
-from raiden_platform.conversion.clocks import ClockFit, fit_clock, host_clock, to_reference
 from raiden_platform.conversion.extract import COLOR, DEPTH, ExtractedCamera
 from raiden_platform.conversion.frames import Intrinsics
 from raiden_platform.conversion.inputs import RawEpisode, RobotArrays, joint_keys

@@ -3,7 +3,7 @@
 A reader turns one native recording (`.db3`/`.bag` RealSense, `.svo2` ZED) into
 `CameraFrame`s: RGB colour and, where the camera has it, depth in uint16 millimetres already
 aligned to the colour image (same size, same pixel grid). Timestamps stay on the source clock;
-`conversion.clocks` maps them onto the episode's reference clock.
+`raiden_platform.clocks` maps them onto the episode's reference clock.
 """
 
 from __future__ import annotations

@@ -28,9 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from raiden_platform.atomic_files import fsync_dir
+from raiden_platform.clocks import ClockFit, fit_clock, host_clock
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.assemble import assemble
-from raiden_platform.conversion.clocks import ClockFit, fit_clock, host_clock
 from raiden_platform.conversion.extract import ExtractedCamera, extract_camera
 from raiden_platform.conversion.extract_process import extract_in_child
 from raiden_platform.conversion.inputs import (

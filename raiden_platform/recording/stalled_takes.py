@@ -18,13 +18,14 @@ itself is not the take that was asked for.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from raiden_platform import episode as layout
+from raiden_platform.clocks import ClockFit, fit_clock, host_clock, to_reference
 from raiden_platform.episode import RawMetadata
 from raiden_platform.recording.after_commit import CommittedEpisode
 
@@ -34,26 +35,17 @@ MIN_WINDOW_SHARE = 0.5
 MIN_GRID_TIMES = 2
 
 
-def _offset_at(samples: Sequence[tuple[int, int]], at_ns: int, *, by_camera: bool) -> int:
-    """camera - host at `at_ns` (a camera time if `by_camera`, else a host time), interpolated
-    between the (host, camera) samples and held beyond them; 0 without samples (host time)."""
-    if not samples:
-        return 0
-    ordered = sorted(samples, key=lambda sample: sample[1] if by_camera else sample[0])
-    base_key = ordered[0][1] if by_camera else ordered[0][0]
-    base_offset = ordered[0][1] - ordered[0][0]
-    # Relative to the first sample: float64 keeps nanoseconds only below 2**53.
-    keys = [(c if by_camera else h) - base_key for h, c in ordered]
-    offsets = [c - h - base_offset for h, c in ordered]
-    return base_offset + round(float(np.interp(at_ns - base_key, keys, offsets)))
+def _clock(metadata: RawMetadata, camera: str) -> ClockFit:
+    """The camera's clock fitted to host time as the converter fits it; host time when the
+    take holds no samples for it (a ZED's clock is host time)."""
+    samples = metadata.clock_offset_samples.get(camera)
+    return fit_clock([(int(h), int(c)) for h, c in samples]) if samples else host_clock()
 
 
 def on_reference_clock(metadata: RawMetadata, camera: str, camera_ns: int) -> int:
     """A time on `camera`'s clock as a time on the reference camera's, through host time."""
-    samples = metadata.clock_offset_samples
-    host_ns = camera_ns - _offset_at(samples.get(camera, []), camera_ns, by_camera=True)
-    reference = samples.get(metadata.reference_camera, [])
-    return host_ns + _offset_at(reference, host_ns, by_camera=False)
+    reference = _clock(metadata, metadata.reference_camera)
+    return int(to_reference([camera_ns], _clock(metadata, camera), reference)[0])
 
 
 def common_window_ns(metadata: RawMetadata, robot_ns: np.ndarray) -> tuple[int, int] | None:

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from raiden_platform.clocks import fit_clock, host_clock, to_reference
 from raiden_platform.conversion.align import align, robot_problems
-from raiden_platform.conversion.clocks import fit_clock, host_clock, to_reference
 from raiden_platform.conversion.readers.realsense_reader import read_realsense_frames
 from raiden_platform.conversion.sync import MissingPolicy, sync_cameras
 from raiden_platform.devices.sim.camera import SimCamera

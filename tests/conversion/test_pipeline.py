@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
+from raiden_platform.clocks import fit_clock
 from raiden_platform.conversion import layout
-from raiden_platform.conversion.clocks import fit_clock
 from raiden_platform.conversion.inputs import load_raw_episode, load_robot_data
 from raiden_platform.conversion.pipeline import (
     ConversionOptions,

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
+from raiden_platform.clocks import fit_clock
 from raiden_platform.conversion import layout
-from raiden_platform.conversion.clocks import fit_clock
 from raiden_platform.conversion.pipeline import convert_episode, prepare
 from tests.fixtures.episodes import RecordedEpisodes, record_episodes
 from tests.fixtures.pyzed_fake import FAKES, add_zed_recording
