@@ -1,5 +1,6 @@
 """The geometric scene draws what its camera's true pose says: the board's corners where a
-pinhole projection puts them, the table's depth where the ray meets the plane."""
+pinhole projection puts them, the table's depth where the ray meets the plane, and the room's
+walls beyond it."""
 
 from __future__ import annotations
 
@@ -7,8 +8,14 @@ import numpy as np
 import pytest
 
 from raiden_platform.calibration.detection import BoardDetector
-from raiden_platform.devices.sim.projection import GeometricScene, focal_px
-from raiden_platform.devices.sim.world import RigGeometry, SimWorld, invert, look_at
+from raiden_platform.devices.sim.projection import WALL_RGB, GeometricScene, focal_px
+from raiden_platform.devices.sim.world import (
+    ROOM_PLANES,
+    RigGeometry,
+    SimWorld,
+    invert,
+    look_at,
+)
 
 SIZE = (320, 240)
 
@@ -44,7 +51,21 @@ def test_table_depth_is_the_ray_plane_distance() -> None:
         world_ray = pose[:3, :3] @ ray  # z along the optical axis is 1
         z = -pose[2, 3] / world_ray[2]  # metres along the optical axis to z = 0
         assert abs(int(depth[v, u]) - z * 1000) <= 1
-    assert depth[0, 160] == 0  # above the horizon: the wall, out of range
+    # Above the horizon: the first of the room's walls and ceiling the ray meets.
+    for u, v in ((160, 10), (10, 40), (310, 10)):
+        world_ray = pose[:3, :3] @ np.linalg.solve(k, [u, v, 1.0])
+        hits = [(offset - np.dot(normal, pose[:3, 3])) / np.dot(normal, world_ray)
+                for normal, offset in ROOM_PLANES if np.dot(normal, world_ray) < 0]  # fmt: skip
+        assert abs(int(depth[v, u]) - min(hits) * 1000) <= 1
+
+
+def test_a_camera_looking_up_sees_the_room() -> None:
+    """A wrist camera turned away from the table still gets depth, as in a real lab."""
+    pose = look_at((0.3, 0.3, 0.4), (0.3, 1.0, 1.5))
+    scene = GeometricScene(RigGeometry(SimWorld(), {}), _k(), SIZE, lambda _: pose, static=False)
+    colour, depth = scene.render(np.zeros(14))
+    assert np.all(depth > 0)
+    assert np.all(colour == WALL_RGB)  # no table in view
 
 
 def test_a_wrist_camera_follows_its_pose() -> None:

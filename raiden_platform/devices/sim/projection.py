@@ -30,7 +30,13 @@ from raiden_platform.devices.sim.scene import (
     JOINTS_PER_ARM,
     NOISE_VARIANTS,
 )
-from raiden_platform.devices.sim.world import SIDES, RigGeometry, Transform, invert
+from raiden_platform.devices.sim.world import (
+    ROOM_PLANES,
+    SIDES,
+    RigGeometry,
+    Transform,
+    invert,
+)
 
 TABLE_RGB = (150, 128, 104)
 WALL_RGB = (200, 205, 210)
@@ -146,26 +152,44 @@ class GeometricScene:
 
     # --- the table and the board --------------------------------------------------------------
 
-    def _table_depth(self, camera_from_world: Transform) -> tuple[Depth, Mask]:
-        """Depth (mm) of the table plane z = 0, and where the table is seen (mask)."""
-        normal = camera_from_world[:3, 2]  # the world's z axis in camera coordinates
-        distance = float(normal @ camera_from_world[:3, 3])  # n . p for the world origin
+    def _inverse_depth(self, camera_from_world: Transform, normal_world: npt.ArrayLike,
+                       offset: float) -> npt.NDArray[np.float32]:  # fmt: skip
+        """1/z (1/mm) on the coarse grid where each ray meets the plane n . x = offset (world);
+        negative where the plane is behind the camera."""
+        normal = camera_from_world[:3, :3] @ np.asarray(normal_world, dtype=np.float64)
+        distance = offset + float(normal @ camera_from_world[:3, 3])
         if abs(distance) < 1e-9:
-            return self._zeros16.copy(), np.zeros((self.height, self.width), np.uint8)
+            return np.zeros(self._u_coarse.shape, np.float32)
         fx, fy, cx, cy = self.k[0, 0], self.k[1, 1], self.k[0, 2], self.k[1, 2]
-        # 1/z = (n . ray) / (n . p), ray = ((u - cx) / fx, (v - cy) / fy, 1), in 1/mm.
+        # 1/z = (n . ray) / d, ray = ((u - cx) / fx, (v - cy) / fy, 1): affine in u and v.
         a = normal[0] / fx / distance / 1000.0
         b = normal[1] / fy / distance / 1000.0
         c = (normal[2] - normal[0] * cx / fx - normal[1] * cy / fy) / distance / 1000.0
-        # On a coarse grid, then resized: over DEPTH_STEP pixels z is affine to within 1e-5.
         inverse = cv2.addWeighted(self._u_coarse, a, self._v_coarse, b, c)
+        return np.asarray(inverse, dtype=np.float32)
+
+    def _table_depth(self, camera_from_world: Transform) -> tuple[Depth, Mask]:
+        """Depth (mm) of what each ray meets first, the table plane z = 0 or the room's walls
+        and ceiling, and where it is the table (mask)."""
+        table = self._inverse_depth(camera_from_world, (0.0, 0.0, 1.0), 0.0)
+        room = self._inverse_depth(camera_from_world, *ROOM_PLANES[0])
+        for normal, offset in ROOM_PLANES[1:]:
+            cv2.max(room, self._inverse_depth(camera_from_world, normal, offset), dst=room)
+        # From inside the room the nearest plane in front is the one with the largest 1/z.
+        on_table = np.greater_equal(table, room).view(np.uint8)
+        inverse = cv2.max(table, room)
+        # On a coarse grid, then resized: over DEPTH_STEP pixels z is affine to within 1e-5.
         # Beyond range or behind the camera: 0, which cv2.divide saturates, then no return.
         cv2.threshold(inverse, 1.0 / MAX_RANGE_MM, 0, cv2.THRESH_TOZERO, dst=inverse)
         coarse = cv2.divide(1.0, inverse, dtype=cv2.CV_16U)
         cv2.threshold(coarse, MAX_RANGE_MM, 0, cv2.THRESH_TOZERO_INV, dst=coarse)
         full = cv2.resize(coarse, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
         depth: Depth = np.asarray(full, dtype=np.uint16)
-        seen: Mask = np.greater(depth, 0).view(np.uint8)
+        cv2.threshold(table, 1.0 / MAX_RANGE_MM, 1, cv2.THRESH_BINARY, dst=table)
+        on_table &= table.astype(np.uint8)
+        # Resized smoothly and cut at half, so the table's far edge is not 4-pixel steps.
+        edge = cv2.resize(on_table * 255, (self.width, self.height), interpolation=cv2.INTER_LINEAR)
+        seen: Mask = np.greater(edge, 127).view(np.uint8)
         return depth, seen
 
     def _draw_board(self, colour: npt.NDArray[np.uint8], camera_from_world: Transform,

@@ -29,6 +29,16 @@ SIDES = ("left", "right")
 ARM_BODIES = ("link_2", "link_3", "link_4", "link_6")
 MOUNT_TRANSLATION_SIGMA_M = 0.003
 MOUNT_ROTATION_SIGMA_DEG = 2.0
+#: The room around the rig, as planes n . x = d (n pointing into the room): walls behind the
+#: arms, in front of the table and to either side, and a ceiling. A real lab has walls within
+#: a depth camera's range, so a wrist camera that looks up or away still gets depth.
+ROOM_PLANES = (
+    ((1.0, 0.0, 0.0), -1.2),
+    ((-1.0, 0.0, 0.0), -2.2),
+    ((0.0, -1.0, 0.0), -1.8),
+    ((0.0, 1.0, 0.0), -1.8),
+    ((0.0, 0.0, -1.0), -2.3),
+)
 
 
 class ArmModel(Protocol):
