@@ -11,7 +11,7 @@ import typer
 from sqlalchemy.orm import Session, sessionmaker
 
 from raiden_platform import __version__
-from raiden_platform.cli.output import info, stdout, table
+from raiden_platform.cli.output import error_line, info, stdout, table
 from raiden_platform.cli.state import CliState
 from raiden_platform.errors import RaidenError, UserError
 from raiden_platform.recording import registration
@@ -144,6 +144,14 @@ def _import_upstream(sessions: sessionmaker[Session], root: Path, data_dir: Path
                       f"them out of {root}; nothing of them was registered")  # fmt: skip
         raise UserError(f"{len(refused)} of {len(imported)} episodes refused: "
                         f"{refused[0].reason}{advice}")  # fmt: skip
+    failed = [i for i in imported if i.outcome == "failed"]
+    if failed:
+        # Registered, so `raiden status` lists them with the reason, but they cannot convert.
+        first = failed[0]
+        error_line(f"{len(failed)} of {len(imported)} episodes registered as failed (cannot "
+                   f"convert): {first.task}/{first.index:04d}: {first.reason}; `raiden "
+                   "status` lists them with the reason")  # fmt: skip
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:

@@ -215,8 +215,11 @@ def test_import_and_convert_through_the_cli(
     result = runner.invoke(app, ["register", "--import", str(tmp_path / "up"),
                                  "--upstream-db", str(db_dir), "--teacher", "Ada Lovelace",
                                  "--reference-camera", "scene"])  # fmt: skip
-    assert result.exit_code == 0, result.output
+    # tidy_up/0 cannot convert: registered as failed, the others imported, exit 1 in a line.
+    assert result.exit_code == 1, result.output
     assert "pour_tea/0001" in result.stdout and "RealSense" in result.stdout
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith("error: 1 of 3 episodes registered as failed") and "tidy_up/0000" in line
     by_task = runner.invoke(app, ["convert", "--task", "pour_tea"])
     assert by_task.exit_code == 0, by_task.output
     assert "2 of 2 episodes converted and valid" in by_task.stdout
