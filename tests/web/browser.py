@@ -53,6 +53,20 @@ def chromium(profile: Path) -> Iterator[Any]:
 
 
 @contextmanager
+def open_page(browser: Any, url: str, *, timeout_ms: float | None = None) -> Iterator[Any]:
+    """A new page of `browser` at `url`, closed afterwards whatever the test does;
+    `timeout_ms` shortens Playwright's waits for actions (30 s by default)."""
+    page = browser.new_page()
+    if timeout_ms is not None:
+        page.set_default_timeout(timeout_ms)
+    try:
+        page.goto(url)
+        yield page
+    finally:
+        page.close()
+
+
+@contextmanager
 def serve_app(app: Any) -> Iterator[str]:
     """Serve an ASGI app with uvicorn on a free loopback port, in a thread; its base URL."""
     import uvicorn

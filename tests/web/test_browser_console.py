@@ -22,7 +22,7 @@ from raiden_platform.db import runs
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.runs import CheckRecord, RunOutcome
 from tests.fixtures.rows import add_episode, validation_run
-from tests.web.browser import Held, serve_app
+from tests.web.browser import Held, open_page, serve_app
 from tests.web.conftest import FRAMES, Console, make_console
 
 pytestmark = pytest.mark.slow
@@ -59,10 +59,7 @@ def test_review_an_episode_in_the_browser(served: Served, browser: Any, tmp_path
     from playwright.sync_api import expect
 
     console, url, held = served
-    page = browser.new_page()
-    page.set_default_timeout(10_000)
-    try:
-        page.goto(f"{url}/episodes")
+    with open_page(browser, f"{url}/episodes", timeout_ms=10_000) as page:
         expect(page.get_by_role("heading", name="Episodes")).to_be_visible()
         expect(page.get_by_text("4 episodes")).to_be_visible()
         page.screenshot(path=str(tmp_path / "episodes.png"), full_page=True)
@@ -110,8 +107,6 @@ def test_review_an_episode_in_the_browser(served: Served, browser: Any, tmp_path
         expect(history.get_by_text("the cube slides <out> of the grip")).to_be_visible()
         expect(page.locator("#verdict")).to_have_text("failure")
         page.screenshot(path=str(tmp_path / "episode-reviewed.png"), full_page=True)
-    finally:
-        page.close()
 
     with session_scope(console.sessions) as session:
         rows = session.execute(
@@ -134,9 +129,7 @@ def test_j_and_k_walk_the_list(served: Served, browser: Any) -> None:
 
     console, url, _ = served
     newest_first = list(reversed([console.episode_id, *console.others]))
-    page = browser.new_page()
-    try:
-        page.goto(f"{url}/episodes/{newest_first[0]}")
+    with open_page(browser, f"{url}/episodes/{newest_first[0]}") as page:
         page.keyboard.press("j")
         expect(page).to_have_url(re.compile(str(newest_first[1])))
         page.keyboard.press("j")
@@ -145,8 +138,6 @@ def test_j_and_k_walk_the_list(served: Served, browser: Any) -> None:
         expect(page).to_have_url(re.compile(str(newest_first[1])))
         page.keyboard.press("u")  # nobody has reviewed anything: the first after this one
         expect(page).to_have_url(re.compile(str(newest_first[2])))
-    finally:
-        page.close()
 
 
 def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) -> None:
@@ -155,11 +146,8 @@ def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) 
     from playwright.sync_api import expect
 
     console, url, held = served
-    page = browser.new_page()
-    page.set_default_timeout(10_000)
     scene_pictures = rf"/episodes/{console.episode_id}/rgb/scene/(\d+)\.png$"
-    try:
-        page.goto(f"{url}/episodes/{console.episode_id}")
+    with open_page(browser, f"{url}/episodes/{console.episode_id}", timeout_ms=10_000) as page:
         scene = page.get_by_role("region", name="camera scene")
         main = scene.locator("img.rgb-main")
         page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
@@ -177,8 +165,6 @@ def test_scrubbing_asks_for_the_latest_frame_only(served: Served, browser: Any) 
         expect(main).to_have_attribute("data-frame", "12")
         page.wait_for_function(MAIN_PICTURE_LOADED, arg=main.element_handle())
         assert main.evaluate("img => img.currentSrc").endswith("/rgb/scene/12.png")
-    finally:
-        page.close()
     asked = [int(re.search(scene_pictures, e)[1]) for e in held.requests(scene_pictures)]  # type: ignore[index]
     assert asked == [0, 1, 12]
 
@@ -189,10 +175,7 @@ def test_the_keys_work_after_the_scrubber_and_the_checkbox(served: Served, brows
     from playwright.sync_api import expect
 
     console, url, _ = served
-    page = browser.new_page()
-    page.set_default_timeout(10_000)
-    try:
-        page.goto(f"{url}/episodes/{console.episode_id}")
+    with open_page(browser, f"{url}/episodes/{console.episode_id}", timeout_ms=10_000) as page:
         slider = page.get_by_role("slider", name="scene frame")
         slider.fill("5")
         expect(slider).to_be_focused()
@@ -205,8 +188,6 @@ def test_the_keys_work_after_the_scrubber_and_the_checkbox(served: Served, brows
         page.keyboard.press("f")
         saved = page.get_by_role("status").filter(has_text="Saved")
         expect(saved).to_have_text("Saved: verdict, excluded.")
-    finally:
-        page.close()
     row = console.episode()
     assert (row.verdict.value, row.excluded) == ("failure", True)
 
@@ -223,13 +204,9 @@ def test_long_messages_wrap_inside_the_window(served: Served, browser: Any) -> N
         )  # fmt: skip
         error = f"validation failed: {sentence}"
         runs.finish_run(session, run_id, RunOutcome.FAILED, error=error)
-    page = browser.new_page()
-    try:
-        page.goto(f"{url}/episodes/{console.episode_id}")
+    with open_page(browser, f"{url}/episodes/{console.episode_id}") as page:
         page.get_by_role("cell", name=sentence.strip(), exact=True).wait_for()
         widths = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
-    finally:
-        page.close()
     assert widths[0] <= widths[1], f"the page is {widths[0]} px wide in a {widths[1]} px window"
 
 
@@ -272,10 +249,7 @@ def test_keep_frames_from_the_scrubber(served: Served, browser: Any) -> None:
     from playwright.sync_api import expect
 
     console, url, _ = served
-    page = browser.new_page()
-    page.set_default_timeout(10_000)
-    try:
-        page.goto(f"{url}/episodes/{console.episode_id}")
+    with open_page(browser, f"{url}/episodes/{console.episode_id}", timeout_ms=10_000) as page:
         slider = page.get_by_role("slider", name="scene frame")
         keep = page.get_by_label("Keep frames")
         slider.fill("3")
@@ -288,6 +262,4 @@ def test_keep_frames_from_the_scrubber(served: Served, browser: Any) -> None:
         saved = page.get_by_role("status").filter(has_text="Saved")
         expect(saved).to_have_text("Saved: verdict, keep_ranges.")
         expect(page.locator("#curation")).to_have_text("included, keeping frames 3:16")
-    finally:
-        page.close()
     assert console.episode().keep_ranges == [[3, 16]]

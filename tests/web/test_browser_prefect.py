@@ -27,7 +27,7 @@ from raiden_platform.web.prefect_links import flow_run_url
 from tests.fixtures.episodes import RecordedEpisodes
 from tests.fixtures.processing_episodes import register_copies
 from tests.flows.lab import LAB_SETTINGS
-from tests.web.browser import free_port
+from tests.web.browser import free_port, open_page
 
 pytestmark = pytest.mark.slow
 
@@ -128,11 +128,8 @@ def test_the_prefect_ui_shows_the_run_and_its_artifacts(
     sessions.kw["bind"].dispose()
     assert flow_run_id and len(checks) >= 10
 
-    page = browser.new_page()
-    page.set_default_timeout(30_000)
-    try:
-        # The link the console makes (the V2 UI, Prefect 3.9's default, is under /v2).
-        page.goto(flow_run_url(url, flow_run_id))
+    # The link the console makes (the V2 UI, Prefect 3.9's default, is under /v2).
+    with open_page(browser, flow_run_url(url, flow_run_id)) as page:
         expect(page.get_by_role("main").get_by_text("Completed").first).to_be_visible()
         page.get_by_role("tab", name="Artifacts").click()
         panel = page.get_by_role("tabpanel", name="Artifacts")
@@ -158,8 +155,6 @@ def test_the_prefect_ui_shows_the_run_and_its_artifacts(
         summary.click()
         review = page.get_by_role("link", name="review pick_cube/0000 in the console")
         expect(review).to_have_attribute("href", f"http://127.0.0.1:8765/episodes/{episode_id}")
-    finally:
-        page.close()
     assert set(checks) <= set(shown), (sorted(shown), sorted(checks))
     for name, row in shown.items():
         stored = checks[name]
