@@ -198,7 +198,12 @@ class StallAtTheStop:
     (SIGCONT) just after the take has asked it to stop: its thread then owes the last
     ~0.4 s of frames, fewer than it skips as lost by itself, and the stop cuts them off.
     That is a niced camera process on a loaded machine (CI: a take that converted to one
-    grid time, with no frame counted lost)."""
+    grid time, with no frame counted lost). If the timer wakes too late (after the take has
+    asked the camera to stop), the process is stopped there instead and held for the same
+    0.4 s, so a loaded machine cannot leave the retake unexercised."""
+
+    stop_after_s = 0.65
+    owed_s = 0.4
 
     def __init__(self, patch: pytest.MonkeyPatch, camera: str) -> None:
         from raiden_platform.devices.camera_process import CameraProcess
@@ -214,12 +219,16 @@ class StallAtTheStop:
             start(camera, path)
             if camera.name == self.camera and not self.pid and camera._child.pid:
                 self.pid = camera._child.pid
-                self._later(0.65, self._stop)
+                self._later(self.stop_after_s, self._stop)
 
         def stop_recording(camera: CameraProcess) -> RecordingSummary:
             with self._lock:
                 if camera.name == self.camera and self.pid and not self._threads[1:]:
-                    self._later(0.05, self.release)
+                    late = not self.stopped.is_set()
+                    if late:  # the timer has not fired: stall the process here
+                        os.kill(self.pid, signal.SIGSTOP)
+                        self.stopped.set()
+                    self._later(self.owed_s if late else 0.05, self.release)
             return stop(camera)
 
         patch.setattr(CameraProcess, "start_recording", start_recording)
