@@ -12,17 +12,14 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 
-import numpy as np
-import numpy.typing as npt
-
 from raiden_platform.devices.camera import Camera
 from raiden_platform.devices.camera_process import CameraProcess
 from raiden_platform.devices.config import ArmRole, CameraConfig, Side
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.devices.factory import make_camera
 from raiden_platform.devices.sim import motor_process as sim_motor_process
+from raiden_platform.devices.sim.follower_states import FollowerStates
 from raiden_platform.devices.sim.rig import MotorSimulator, RigSimulator
-from raiden_platform.devices.sim.scene import JOINTS_PER_ARM, MOTION_SIZE
 from raiden_platform.devices.yam_arm import YamArm
 from raiden_platform.errors import RaidenError
 from raiden_platform.recording.teleop import Teleop
@@ -44,37 +41,13 @@ RECORDER_PHASE_S = 0.008
 class RigDevices:
     config: RigConfig
     simulator: MotorSimulator | None
+    #: The simulated followers' states the sim cameras draw from (a simulated rig's arms).
+    follower_states: FollowerStates | None = None
     arms: dict[str, YamArm] = field(default_factory=dict)
     cameras: dict[str, Camera] = field(default_factory=dict)
 
     def followers(self) -> list[YamArm]:
         return [self.arms[p.follower.name] for p in self.config.pairs()]
-
-    def follower_joint_positions(self) -> npt.NDArray[np.float64]:
-        """All followers' joints and grippers, left first: what the sim cameras render."""
-        parts = []
-        for arm in self.followers():
-            observation = arm.get_observations()
-            parts.append(observation.joint_pos)
-            if observation.gripper_pos is not None:
-                parts.append(observation.gripper_pos)
-        return np.concatenate(parts) if parts else np.zeros(0)
-
-    def follower_motion(self) -> npt.NDArray[np.float64]:
-        """[t_ns, positions, velocities] of the followers (7 per arm, left first, zeros for a
-        missing arm or gripper; t_ns the readings' mean host time): the sim cameras
-        extrapolate it to each frame's capture time (sim/scene.py `joints_at`)."""
-        positions, velocities = np.zeros(2 * JOINTS_PER_ARM), np.zeros(2 * JOINTS_PER_ARM)
-        stamps = []
-        for arm in self.followers():
-            seen = arm.get_observations()
-            at = (0 if arm.config.side is Side.LEFT else 1) * JOINTS_PER_ARM
-            positions[at : at + 6], velocities[at : at + 6] = seen.joint_pos, seen.joint_vel
-            if seen.gripper_pos is not None and seen.gripper_vel is not None:
-                positions[at + 6], velocities[at + 6] = seen.gripper_pos[0], seen.gripper_vel[0]
-            stamps.append(seen.t_ns)
-        t_ns = float(np.mean(stamps)) if stamps else 0.0
-        return np.concatenate([[t_ns], positions, velocities])
 
     def handle_buttons(self) -> tuple[bool, bool]:
         """(top, bottom): whether each teaching-handle button is held on any leader, as last
@@ -123,17 +96,30 @@ class RigDevices:
         ]
 
 
-def start_motor_simulator(config: RigConfig) -> MotorSimulator | None:
-    """The simulated motors the config's buses ask for, answering; None on a real rig."""
+SIMULATED_INTERFACES = (sim_motor_process.INTERFACE, "virtual")
+
+
+def start_motor_simulator(config: RigConfig, states: FollowerStates | None = None
+                          ) -> MotorSimulator | None:  # fmt: skip
+    """The simulated motors the config's buses ask for, answering; None on a real rig.
+    `states`: where the simulated followers publish their joints for the sim cameras."""
     interfaces = {a.interface for a in config.arms}
     seed, latency_s = config.simulation.seed, config.simulation.motor_latency_ms / 1000
+    name = states.name if states is not None else None
     if sim_motor_process.INTERFACE in interfaces:
         return sim_motor_process.MotorSimulatorProcess(
-            config.arms, seed=seed, latency_s=latency_s
+            config.arms, seed=seed, latency_s=latency_s, states=name
         ).start()
     if "virtual" in interfaces:
-        return RigSimulator(config.arms, seed=seed, latency_s=latency_s).start()
+        return RigSimulator(config.arms, seed=seed, latency_s=latency_s, states=name).start()
     return None
+
+
+def _follower_states(config: RigConfig) -> FollowerStates | None:
+    """A block for the simulated followers' states, when the rig simulates a follower."""
+    simulated = any(a.role is ArmRole.FOLLOWER and a.interface in SIMULATED_INTERFACES
+                    for a in config.arms)  # fmt: skip
+    return FollowerStates.create() if simulated else None
 
 
 def _timed(what: str, began: float) -> str:
@@ -154,18 +140,22 @@ def open_rig(
     began = time.monotonic()
     with ExitStack() as stack:
         devices = RigDevices(config=config, simulator=None)
+        states = _follower_states(config) if arms else None
+        if states is not None:  # closed last, after everything that reads or writes it
+            stack.callback(states.close)
+        devices.follower_states = states
         pending: dict[str, Future[Camera]] = {}
         if cameras and config.cameras_in_own_process:
             # As many at once as there are CPUs: more only slows each child's start-up.
             workers = max(1, min(len(config.cameras), os.cpu_count() or 1))
             pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="open-camera")
             stack.callback(_close_cameras, devices, pending, pool)
-            pose_source = devices.follower_motion if arms else None
+            states_name = states.name if states is not None else None
             for camera_config in config.cameras:
                 pending[camera_config.name] = pool.submit(
-                    _open_camera_process, camera_config, config.simulation.seed, pose_source
+                    _open_camera_process, camera_config, config.simulation.seed, states_name
                 )
-        simulator = start_motor_simulator(config)
+        simulator = start_motor_simulator(config, states)
         if simulator is not None:
             stack.callback(simulator.stop)
             on_ready(_timed("motor simulator up", began))
@@ -189,7 +179,7 @@ def open_rig(
                 devices.cameras[name] = future.result()  # the first failure is raised
                 on_ready(_timed(f"camera {name} up", began))
         elif cameras:
-            pose_source = devices.follower_motion if arms else None
+            pose_source = states.captured_at if states is not None else None
             for camera_config in config.cameras:
                 camera = make_camera(camera_config, seed=config.simulation.seed,
                                      pose_source=pose_source)  # fmt: skip
@@ -200,11 +190,8 @@ def open_rig(
         yield devices
 
 
-def _open_camera_process(
-    config: CameraConfig, seed: int, pose_source: Callable[[], npt.NDArray[np.float64]] | None
-) -> Camera:
-    # Until the followers are up the pose source fails; the camera's proxy keeps the last pose.
-    camera = CameraProcess(config, seed=seed, pose_source=pose_source, pose_size=MOTION_SIZE)
+def _open_camera_process(config: CameraConfig, seed: int, follower_states: str | None) -> Camera:
+    camera = CameraProcess(config, seed=seed, follower_states=follower_states)
     camera.open()  # closes itself if it fails
     return camera
 

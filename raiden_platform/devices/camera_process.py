@@ -4,7 +4,8 @@ Camera SDK calls can hold Python's GIL for milliseconds (pushing a frame into py
 recorder measured up to 5 ms), which stalls the 100 Hz teleop and recording loops of the
 process that makes them. `CameraProcess` runs the real camera in a child process instead:
 control messages are JSON over a pipe (`pipe_child`: no pickled data), the child drains and
-counts frames itself, and a simulated camera's follower pose comes in through shared memory.
+counts frames itself, and a simulated camera draws the followers from the motor simulator's
+shared history of their states (sim/follower_states.py), attached by name.
 
 `timestamp_ns()` is local: host time plus the camera-minus-host offset that the child reports
 about once a second, which is how a RealSense reference clock is read (never a 30 Hz step);
@@ -20,11 +21,9 @@ import signal
 import threading
 import time
 from multiprocessing.connection import Connection
-from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
 from typing import Any, cast
 
-import numpy as np
 from pydantic import TypeAdapter
 
 from raiden_platform.devices.camera import (
@@ -42,7 +41,6 @@ from raiden_platform.devices.config import (
     SimCameraConfig,
     ZedCameraConfig,
 )
-from raiden_platform.devices.factory import PoseSource
 from raiden_platform.devices.pipe_child import PipeChild, report_started, serve_requests
 from raiden_platform.errors import CameraError, DeviceNotFoundError
 from raiden_platform.pacing import HELPER_PRIORITY, try_realtime_priority
@@ -56,7 +54,6 @@ _CONFIG: TypeAdapter[SimCameraConfig | RealSenseCameraConfig | ZedCameraConfig] 
 )
 _ERRORS: dict[str, type[Exception]] = {"DeviceNotFoundError": DeviceNotFoundError}
 OFFSET_REFRESH_S = 1.0
-POSE_PUBLISH_HZ = 60.0
 START_TIMEOUT_S = 60.0
 CAMERA_NICENESS = 10
 
@@ -115,24 +112,21 @@ class _Server:
         raise ValueError(f"unknown camera command {command!r}")
 
 
-def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | None,
-           pose_size: int) -> None:  # fmt: skip
+def _serve(conn: Connection, config_json: str, seed: int, follower_states: str | None) -> None:
     from raiden_platform.devices.factory import make_camera
 
     # Ctrl-C reaches the whole process group; the parent decides when a recording stops,
     # so the child must not die with its file half written.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    memory = SharedMemory(pose_memory) if pose_memory else None
-    pose_source = None
-    if memory is not None:
-        shared = np.ndarray((pose_size,), dtype=np.float64, buffer=memory.buf)
-
-        def pose_source() -> np.ndarray:
-            return shared.copy()
-
+    states = None
     server: _Server | None = None
     try:
         try:
+            if follower_states is not None:
+                from raiden_platform.devices.sim.follower_states import FollowerStates
+
+                states = FollowerStates.attach(follower_states)
+            pose_source = states.captured_at if states is not None else None
             server = _Server(make_camera(_CONFIG.validate_json(config_json), seed=seed,
                                          pose_source=pose_source))  # fmt: skip
         except Exception as exc:  # e.g. the SDK is missing: the parent raises it
@@ -150,8 +144,8 @@ def _serve(conn: Connection, config_json: str, seed: int, pose_memory: str | Non
     finally:
         if server is not None and not server.closed:
             server.handle("close", {})  # finishes a recording that is still running
-        if memory is not None:
-            memory.close()
+        if states is not None:
+            states.close()
 
 
 class CameraProcess(Camera):
@@ -159,14 +153,14 @@ class CameraProcess(Camera):
     grabs_in_own_process = True
 
     def __init__(self, config: CameraConfig, *, seed: int = 0,
-                 pose_source: PoseSource | None = None, pose_size: int = 14) -> None:  # fmt: skip
+                 follower_states: str | None = None) -> None:  # fmt: skip
+        """`follower_states`: the name of the `FollowerStates` block a simulated camera draws
+        the followers from (none: it draws its default motion)."""
         self.config = config
         self.name = config.name
         self.recording_extension = ".db3" if config.type != "zed" else ".svo2"
         self._seed = seed
-        self._pose_source = pose_source
-        self._pose_size = pose_size
-        self._memory: SharedMemory | None = None
+        self._follower_states = follower_states
         self._child = PipeChild(f"camera-{self.name}", self._error, _ERRORS)
         self._intrinsics: Intrinsics | None = None
         self._clock = ClockEstimate()  # from the child's (host_ns, camera_ns) readings
@@ -183,17 +177,12 @@ class CameraProcess(Camera):
         try:
             self._open()
         except BaseException:
-            self.close()  # no orphan process, no leaked shared memory
+            self.close()  # no orphan process
             raise
 
     def _open(self) -> None:
-        if self._pose_source is not None:
-            self._memory = SharedMemory(create=True, size=8 * self._pose_size)
-        self._child.start(
-            _serve, _CONFIG.dump_json(self.config).decode(), self._seed,
-            self._memory.name if self._memory else None, self._pose_size,
-            timeout_s=START_TIMEOUT_S,
-        )  # fmt: skip
+        self._child.start(_serve, _CONFIG.dump_json(self.config).decode(), self._seed,
+                          self._follower_states, timeout_s=START_TIMEOUT_S)  # fmt: skip
         opened = self._call("open")
         self.recording_extension = opened["extension"]
         fields = opened["intrinsics"]
@@ -209,21 +198,12 @@ class CameraProcess(Camera):
         self._clock.update(host_ns, camera_ns)
 
     def _background(self) -> None:
-        """Publish the follower pose for a simulated camera; refresh the clock offset."""
+        """Refresh the clock offset about once a second."""
         try_realtime_priority(HELPER_PRIORITY)
-        next_refresh = time.monotonic() + OFFSET_REFRESH_S
-        shared = None
-        if self._memory is not None:
-            shared = np.ndarray((self._pose_size,), dtype=np.float64, buffer=self._memory.buf)
-        while not self._stop.wait(1 / POSE_PUBLISH_HZ):
+        while not self._stop.wait(OFFSET_REFRESH_S):
             try:
-                if shared is not None and self._pose_source is not None:
-                    pose = self._pose_source()
-                    shared[: min(len(pose), self._pose_size)] = pose[: self._pose_size]
-                if time.monotonic() >= next_refresh:
-                    next_refresh += OFFSET_REFRESH_S
-                    self._refresh_offset()
-            except Exception as exc:  # the arms may be gone at shutdown; keep the last values
+                self._refresh_offset()
+            except Exception as exc:  # the child may be gone at shutdown; keep the last offset
                 logger.debug("camera %s proxy: %s", self.name, exc)
 
     def close(self) -> None:
@@ -231,10 +211,6 @@ class CameraProcess(Camera):
         if self._helper is not None:
             self._helper.join(timeout=2)
         self._child.stop("close", timeout_s=10)
-        if self._memory is not None:
-            self._memory.close()
-            self._memory.unlink()
-            self._memory = None
 
     def start_recording(self, path: Path) -> None:
         self._call("start_recording", path=str(path))

@@ -21,6 +21,20 @@ logger = logging.getLogger(__name__)
 DEFAULT_REPLY_TIMEOUT_S = 0.010
 DEFAULT_RETRIES = 3
 ENABLE_ATTEMPTS = 3
+#: A frame's own receive time further than this from the host clock is on another clock
+#: (an adapter's hardware time base): the time it was read is used instead.
+FRAME_TIME_TOLERANCE_NS = 1_000_000_000
+
+
+def frame_time_ns(message: can.Message) -> int:
+    """When `message` was read off the bus, host time (ns). SocketCAN stamps each frame in
+    the kernel as it arrives (`SO_TIMESTAMP`, the host's wall clock); python-can's `virtual`
+    bus stamps it when sent, `sim_link` when read. A frame without a usable stamp: now."""
+    now_ns = time.time_ns()
+    stamp_ns = round(message.timestamp * 1e9) if message.timestamp > 0 else 0
+    if abs(now_ns - stamp_ns) > FRAME_TIME_TOLERANCE_NS:
+        return now_ns
+    return min(stamp_ns, now_ns)
 
 
 class DmMotorBus:
@@ -42,6 +56,8 @@ class DmMotorBus:
         self.round_trips = 0
         self.timeouts = 0
         self.stale_replies = 0
+        #: reply id -> host time (ns) its latest frame was read off the bus (`frame_time_ns`).
+        self.received_ns: dict[int, int] = {}
         try:
             self._bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
         except (can.CanError, OSError, ValueError) as exc:
@@ -83,6 +99,7 @@ class DmMotorBus:
             if message is None:
                 return None
             if message.arbitration_id == expected_id:
+                self.received_ns[expected_id] = frame_time_ns(message)
                 return bytes(message.data)
 
     def _drop_stale(self) -> None:
@@ -237,6 +254,7 @@ class DmMotorBus:
                 break
             if message.arbitration_id in wanted:
                 replies[message.arbitration_id] = bytes(message.data)
+                self.received_ns[message.arbitration_id] = frame_time_ns(message)
         return replies
 
     # --- teaching handle -------------------------------------------------------------------

@@ -16,7 +16,8 @@ from raiden_platform.devices.config import (
     ZedCameraConfig,
 )
 
-PoseSource = Callable[[], npt.NDArray[np.float64]]
+#: The simulated followers' joints (7 per arm, left first) at a host time (ns).
+PoseSource = Callable[[int], npt.NDArray[np.float64]]
 
 
 def make_camera(

@@ -25,6 +25,8 @@ from raiden_platform.pacing import DeadlineLoop, PeriodStats, try_realtime_prior
 logger = logging.getLogger(__name__)
 
 Vector = npt.NDArray[np.float64]
+#: Observations kept for `observation_at`: 8 control cycles (32 ms at 250 Hz).
+HISTORY = 8
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,7 +38,8 @@ class HandleState:
 
 @dataclass(frozen=True, slots=True)
 class ArmObservation:
-    """One cycle's feedback. `t_ns` is host time (time.time_ns) at the end of the cycle."""
+    """One cycle's feedback. `t_ns` is when it was true: the host time (time.time_ns) the
+    six joints' reply frames were read off the bus, their mean (dm_bus `frame_time_ns`)."""
 
     t_ns: int
     joint_pos: Vector  # (6,)
@@ -59,6 +62,32 @@ class ArmObservation:
         return out
 
 
+def interpolated(before: ArmObservation, after: ArmObservation, t_ns: int) -> ArmObservation:
+    """The observation at `t_ns` between two of one arm: measured values linearly, the
+    handle's buttons and trigger as `before` reported them. Outside the two, the nearer."""
+    span = after.t_ns - before.t_ns
+    if t_ns <= before.t_ns or span <= 0:
+        return before
+    if t_ns >= after.t_ns:
+        return after
+    w = (t_ns - before.t_ns) / span
+
+    def mix(a: Vector | None, b: Vector | None) -> Vector | None:
+        return None if a is None or b is None else a + (b - a) * w
+
+    return ArmObservation(
+        t_ns=t_ns,
+        joint_pos=before.joint_pos + (after.joint_pos - before.joint_pos) * w,
+        joint_vel=before.joint_vel + (after.joint_vel - before.joint_vel) * w,
+        joint_eff=before.joint_eff + (after.joint_eff - before.joint_eff) * w,
+        gripper_pos=mix(before.gripper_pos, after.gripper_pos),
+        gripper_vel=mix(before.gripper_vel, after.gripper_vel),
+        gripper_eff=mix(before.gripper_eff, after.gripper_eff),
+        handle=before.handle,
+        rotor_temp_c=before.rotor_temp_c + (after.rotor_temp_c - before.rotor_temp_c) * w,
+    )
+
+
 def minimum_jerk(start: Vector, goal: Vector, fraction: float) -> Vector:
     s = min(max(fraction, 0.0), 1.0)
     return start + (goal - start) * (10 * s**3 - 15 * s**4 + 6 * s**5)
@@ -79,6 +108,8 @@ class YamArm:
         self._target: Vector = np.zeros(7 if self.has_gripper else 6)
         self._target_velocity: Vector = np.zeros(6)
         self._observation: ArmObservation | None = None
+        #: The latest observations, oldest first (`observation_at`).
+        self._history: deque[ArmObservation] = deque(maxlen=HISTORY)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._ready = threading.Event()
@@ -196,8 +227,10 @@ class YamArm:
         joints = feedback[:6]
         gripper = feedback[6] if self.has_gripper else None
         span = self.config.gripper_open_rad - self.config.gripper_closed_rad
+        received = [self.bus.received_ns.get(dm.reply_id(m)) for m in self.config.motor_ids[:6]]
+        stamps = [t for t in received if t is not None]
         observation = ArmObservation(
-            t_ns=time.time_ns(),
+            t_ns=round(sum(stamps) / len(stamps)) if stamps else time.time_ns(),
             joint_pos=np.array([f.position_rad for f in joints]),
             joint_vel=np.array([f.velocity_rad_s for f in joints]),
             joint_eff=np.array([f.torque_nm for f in joints]),
@@ -211,6 +244,7 @@ class YamArm:
         )  # fmt: skip
         with self._lock:
             self._observation = observation
+            self._history.append(observation)
 
     # --- API -------------------------------------------------------------------------------
 
@@ -222,6 +256,18 @@ class YamArm:
         if observation is None:
             raise DeviceError(f"arm {self.name} is not started", device=self.name)
         return observation
+
+    def observation_at(self, t_ns: int) -> ArmObservation:
+        """The arm's state at host time `t_ns`, interpolated between the two observations
+        around it (`interpolated`); never extrapolated: before the oldest kept, the oldest,
+        after the latest, the latest."""
+        latest = self.get_observations()
+        with self._lock:
+            history = list(self._history)
+        if not history or t_ns >= latest.t_ns:
+            return latest
+        after = next((i for i, o in enumerate(history) if o.t_ns >= t_ns), len(history) - 1)
+        return interpolated(history[max(after - 1, 0)], history[after], t_ns)
 
     def command_joint_pos(self, target: Vector, velocity: Vector | None = None) -> Vector:
         """Command 6 joints (+ the gripper on a follower, 0 closed .. 1 open), clipped to the

@@ -1,6 +1,16 @@
 """The robot recorder: every arm's observation and every follower's command at 100 Hz on a
 deadline schedule, stamped on the reference camera's clock, streamed to disk as it goes.
 
+A sample is stamped with when its feedback was true, not when the recorder read it: the
+arms' control threads cycle on their own (250 Hz, staggered phases), so the latest feedback
+is up to a cycle old when the recorder wakes. The stamp is the oldest of the arms' latest
+feedback times (dm_bus: the time the reply frames were read off the bus, on the host clock);
+every arm's state is taken at that instant, interpolated between the two of its own
+observations around it (`YamArm.observation_at`, never extrapolated). An arm whose feedback
+has not moved since the last sample (its bus stalled) does not hold the stamp back: its
+latest is recorded as it is. The host time is put on the reference camera's clock by the
+age it had when the clock was read.
+
 Keys are `<prefix>_<obs>`, the prefix being the seed recorder's name for the arm
 (`follower_l`, `leader_r`; `key_prefixes`), so upstream tools read robot_data.npz as theirs:
 joint/gripper observations float64, `<prefix>_joint_pos_7d` and `_joint_cmd` float32 (7,)."""
@@ -9,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -50,11 +61,14 @@ class RobotRecorder:
         self._thread = threading.Thread(target=self._run, name="robot-recorder", daemon=True)
         self._steal_at_start: float | None = None
         self._last_t_ns: int | None = None
+        self._last_host_ns: int | None = None
         #: Samples whose clock reading was not after the previous one, and the largest such
         #: step back (ns): a camera clock estimate that moves to a better host/camera pair
         #: can step back by a millisecond; the sample is stamped 1 ns after the previous.
         self.clock_steps_back = 0
         self.largest_step_back_ns = 0
+        #: Samples taken while no arm had feedback newer than the previous sample's.
+        self.stalled_samples = 0
 
     def start(self) -> None:
         self._steal_at_start = host_steal_s()
@@ -77,13 +91,28 @@ class RobotRecorder:
             largest_step_back_ms=round(self.largest_step_back_ns / 1e6, 3),
         )
 
+    def _feedback_time_ns(self, latest: list[int], now_ns: int) -> int:
+        """The host time a sample is taken at: the oldest of the arms' latest feedback times,
+        leaving out arms whose feedback is no newer than the previous sample's (no arms:
+        `now_ns`)."""
+        last = self._last_host_ns
+        fresh = [t for t in latest if last is None or t > last]
+        if not fresh and latest:  # every arm stalled: not a step back of the camera's clock
+            self.stalled_samples += 1
+        return min(fresh) if fresh else max(latest, default=now_ns)
+
     def sample(self) -> tuple[int, dict[str, np.ndarray]]:
-        # The timestamp is taken just before the observations are read.
-        t_ns = self._monotonic(self.clock_ns())
+        latest = [arm.get_observations().t_ns for arm in self.arms.values()]
+        host_now_ns = time.time_ns()
+        at_host_ns = self._feedback_time_ns(latest, host_now_ns)
+        self._last_host_ns = at_host_ns
+        stalled = self.stalled_samples
+        t_ns = self.clock_ns() - (host_now_ns - at_host_ns)
+        t_ns = self._monotonic(t_ns, count=self.stalled_samples == stalled)
         values: dict[str, np.ndarray] = {}
         for name, arm in self.arms.items():
             prefix = self.key_prefixes[name]
-            observation = arm.get_observations()
+            observation = arm.observation_at(at_host_ns)
             for key, array in observation.arrays().items():
                 values[f"{prefix}_{key}"] = array
             if observation.gripper_pos is not None:
@@ -93,11 +122,12 @@ class RobotRecorder:
                 values[f"{prefix}_joint_cmd"] = arm.commanded().astype(np.float32)
         return t_ns, values
 
-    def _monotonic(self, t_ns: int) -> int:
+    def _monotonic(self, t_ns: int, count: bool = True) -> int:
         last = self._last_t_ns
         if last is not None and t_ns <= last:
-            self.clock_steps_back += 1
-            self.largest_step_back_ns = max(self.largest_step_back_ns, last - t_ns)
+            if count:
+                self.clock_steps_back += 1
+                self.largest_step_back_ns = max(self.largest_step_back_ns, last - t_ns)
             t_ns = last + 1
         self._last_t_ns = t_ns
         return t_ns

@@ -6,9 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from raiden_platform.conversion.readers.realsense_reader import count_container_frames
+from raiden_platform.conversion.readers.realsense_reader import (
+    count_container_frames,
+    read_realsense_frames,
+)
 from raiden_platform.devices.camera_process import CameraProcess
 from raiden_platform.devices.config import SimCameraConfig
+from raiden_platform.devices.sim.follower_states import FollowerStates
 from raiden_platform.errors import CameraError
 
 
@@ -25,14 +29,15 @@ def _config(**overrides: object) -> SimCameraConfig:
     return SimCameraConfig(**values)  # type: ignore[arg-type]
 
 
+def _hold(states: FollowerStates, joints: float, at_ns: int) -> None:
+    for ring in range(14):
+        states.record(ring, at_ns, joints)
+
+
 def test_records_in_a_child_process_and_reads_its_clock(tmp_path: Path) -> None:
-    poses: list[int] = []
-
-    def pose() -> np.ndarray:
-        poses.append(1)
-        return np.full(14, 0.3)
-
-    camera = CameraProcess(_config(), pose_source=pose)
+    states = FollowerStates.create()
+    _hold(states, 0.3, time.time_ns())
+    camera = CameraProcess(_config(scene="planar"), follower_states=states.name)
     with camera:
         assert camera.recording_extension == ".db3"
         assert camera.intrinsics().width == 160
@@ -43,14 +48,22 @@ def test_records_in_a_child_process_and_reads_its_clock(tmp_path: Path) -> None:
         assert 0.4e9 < first < 10e9
         path = tmp_path / "scene.db3"
         camera.start_recording(path)
-        time.sleep(1.0)
+        time.sleep(0.5)
+        now_ns = time.time_ns()  # the arms jump: frames captured from now on show the new pose
+        _hold(states, 0.3, now_ns)
+        _hold(states, 1.2, now_ns + 1)
+        time.sleep(0.5)
         summary = camera.stop_recording()
         with pytest.raises(CameraError, match="own process"):
             camera.grab()
+    states.close()
     assert 25 <= summary.frames <= 35 and summary.grab_errors == 0
     assert len(summary.clock_samples) >= 2
     assert path.exists() and count_container_frames(path)["color"] == summary.frames
-    assert poses, "the pose source fed the simulated scene"
+    # Below the timecode (the top 4 rows of 8x8 blocks) a frame is the arms alone.
+    color = [f.data[32:] for f in read_realsense_frames(path) if f.stream == "color"]
+    assert np.array_equal(color[0], color[1]), "one pose, one picture"
+    assert not np.array_equal(color[0], color[-1]), "the shared follower states moved the arms"
 
 
 def test_a_failing_camera_reports_in_the_parent(tmp_path: Path) -> None:
@@ -89,8 +102,8 @@ def test_a_process_that_cannot_start_raises_its_own_error(monkeypatch: pytest.Mo
         raise OSError("no more processes")
 
     monkeypatch.setattr(SpawnProcess, "start", refuse)
-    camera = CameraProcess(_config(), pose_source=lambda: np.zeros(14))
-    # Not "can only join a started process" from close(); the shared memory is released.
+    camera = CameraProcess(_config())
+    # Not "can only join a started process" from close().
     with pytest.raises(OSError, match="no more processes"):
         camera.open()
-    assert camera._memory is None and camera._child.pid is None
+    assert camera._child.pid is None

@@ -35,7 +35,7 @@ class Arms:
     def __init__(self) -> None:
         self.joints = np.zeros(14)
 
-    def __call__(self) -> npt.NDArray[np.float64]:
+    def __call__(self, host_ns: int) -> npt.NDArray[np.float64]:
         return self.joints.copy()
 
 
@@ -188,10 +188,10 @@ class StallingArms(Arms):
         self.calls = 0
         self.stalls_s = stalls_s
 
-    def __call__(self) -> npt.NDArray[np.float64]:
+    def __call__(self, host_ns: int) -> npt.NDArray[np.float64]:
         self.calls += 1
         time.sleep(self.stalls_s.get(self.calls, 0.0))
-        return super().__call__()
+        return super().__call__(host_ns)
 
 
 def test_a_late_host_gets_frames_back_to_back_until_the_buffer_overflows(
@@ -224,12 +224,12 @@ class ArmsThatStallOnce(Arms):
         self.stall_s = 0.0
         self.stalled = threading.Event()
 
-    def __call__(self) -> npt.NDArray[np.float64]:
+    def __call__(self, host_ns: int) -> npt.NDArray[np.float64]:
         stall_s, self.stall_s = self.stall_s, 0.0
         if stall_s:
             self.stalled.set()
             time.sleep(stall_s)
-        return super().__call__()
+        return super().__call__(host_ns)
 
 
 def test_frames_a_stalled_thread_still_owes_at_the_stop_are_counted_lost(
@@ -324,7 +324,7 @@ def test_misuse_is_reported(tmp_path: Path) -> None:
 def test_a_failing_pose_source_is_counted_and_logged_once(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    def broken() -> npt.NDArray[np.float64]:
+    def broken(host_ns: int) -> npt.NDArray[np.float64]:
         raise RuntimeError("follower state unavailable")
 
     with SimCamera("scene", pose_source=broken) as camera:

@@ -56,13 +56,3 @@ def test_a_wrist_camera_follows_its_pose() -> None:
     assert detector.detect(scene.render(np.zeros(14))[0]) is not None
     current[0] = poses[1]
     assert detector.detect(scene.render(np.zeros(14))[0]) is None
-
-
-def test_joints_are_moved_on_to_the_capture_time() -> None:
-    from raiden_platform.devices.sim.scene import joints_at
-
-    positions, velocities = np.linspace(0.0, 1.3, 14), np.full(14, 2.0)
-    sample = np.concatenate([[1e18], positions, velocities])
-    assert np.allclose(joints_at(sample, int(1e18) + 10_000_000), positions + 0.02)
-    assert np.allclose(joints_at(sample, int(1e18) + 5_000_000_000), positions + 0.1)  # capped
-    assert np.allclose(joints_at(positions, 0), positions)  # positions alone: as given

@@ -26,7 +26,7 @@ from raiden_platform.devices.camera import (
     RecordingSummary,
 )
 from raiden_platform.devices.recording_file import prepare_recording, publish_recording
-from raiden_platform.devices.sim.scene import ArmScene, Renderer, default_pose, joints_at
+from raiden_platform.devices.sim.scene import ArmScene, Renderer, default_pose
 from raiden_platform.devices.timecode import stamp_timecode
 from raiden_platform.errors import CameraError
 
@@ -73,10 +73,11 @@ class _ActiveRecording:
 class SimCamera(Camera):
     """A simulated RealSense: colour rgb8 and depth z16 at `fps`, drawn from the arms' pose.
 
-    `pose_source()` gives the joint positions of the simulated follower arms (7 per arm) for
-    each frame. Its hardware clock is `clock_offset_ns + elapsed * (1 + clock_drift_ppm *
-    1e-6)` plus gaussian jitter per frame (clipped below half a period, so stamps keep
-    increasing), with `elapsed` the host time since open. Each frame's true host capture time
+    `pose_source(host_ns)` gives the joint positions of the simulated follower arms (7 per
+    arm) at a frame's capture instant (sim/follower_states.py on a simulated rig). Its
+    hardware clock is `clock_offset_ns + elapsed * (1 + clock_drift_ppm * 1e-6)` plus gaussian
+    jitter per frame (clipped below half a period, so stamps keep increasing), with
+    `elapsed` the host time since open. Each frame's true host capture time
     (its deadline) is drawn into the colour image as a timecode (devices/timecode.py). With
     `drop_rate` > 0, frames are lost at random but frame numbers advance as a real camera's
     would. Frame numbers (and `CameraFrame.index`) restart at 0 with each recording. `grab()`
@@ -102,7 +103,7 @@ class SimCamera(Camera):
         drop_rate: float = 0.0,
         trigger_sync: bool = False,
         sensor_noise: bool = False,
-        pose_source: Callable[[], npt.NDArray[np.float64]] | None = None,
+        pose_source: Callable[[int], npt.NDArray[np.float64]] | None = None,
         queue_size: int = 4,
         scene: Callable[[Intrinsics], Renderer] | None = None,
     ) -> None:
@@ -347,7 +348,7 @@ class SimCamera(Camera):
         camera_ns = self._clock.camera_ns(host_ns) + jitter_ns
         elapsed_s = (host_ns - self._clock.origin_host_ns) / 1e9
         if self._pose_source is not None:  # where the arms were at the capture moment
-            pose = joints_at(self._pose_source(), host_ns)
+            pose = self._pose_source(host_ns)
         else:
             pose = default_pose(elapsed_s)
         color, depth = self._scene.render(pose)

@@ -6,9 +6,13 @@ python-can's `virtual` bus only reaches buses in the same process, and its UDP m
 echoes every frame back to its sender and lets buses on one port hear each other. This link
 is point to point instead: per channel, two Unix datagram sockets in the abstract namespace
 (nothing on disk to clean up), one for the drivers' side ("host") and one for the
-simulator's ("device"), named after the host process so two rigs never meet. A frame is 14
-bytes: id, flags, length, data. As on a real bus, a frame nobody can take is lost (no node
-listening yet, or the receiver's queue full), and the driver's reply timeout says so.
+simulator's ("device"), named after the host process so two rigs never meet. A frame is 22
+bytes: id, flags, length, data, and when it went on the link (host ns: the message's own
+`timestamp` when the sender set one, else the time it was sent). The receiver's message
+carries that time, as SocketCAN stamps a frame in the kernel when it comes off the wire, not
+when the driver gets round to reading it. As on a real bus, a frame nobody can take is lost
+(no node listening yet, or the receiver's queue full), and the driver's reply timeout says
+so.
 
 Registered as a python-can interface in pyproject.toml, so a driver opens it as any other:
 `can.Bus(interface="sim_link", channel="can_leader_l")`.
@@ -24,7 +28,7 @@ from typing import Any
 
 import can
 
-FRAME = struct.Struct("<IBB8s")
+FRAME = struct.Struct("<IBB8sq")
 EXTENDED_ID = 0x1
 SIDES = ("host", "device")
 
@@ -72,7 +76,8 @@ class SimLinkBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         flags = EXTENDED_ID if msg.is_extended_id else 0
-        frame = FRAME.pack(msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
+        sent_ns = round(msg.timestamp * 1e9) if msg.timestamp > 0 else time.time_ns()
+        frame = FRAME.pack(msg.arbitration_id, flags, msg.dlc, bytes(msg.data), sent_ns)
         try:
             self._sender.sendto(frame, self._peer)
         except (ConnectionRefusedError, FileNotFoundError):
@@ -90,9 +95,9 @@ class SimLinkBus(can.BusABC):
             return None, False
         except OSError as exc:
             raise can.CanOperationError(f"{self.channel_info}: receive failed: {exc}") from exc
-        arbitration_id, flags, dlc, data = FRAME.unpack(frame)
+        arbitration_id, flags, dlc, data, sent_ns = FRAME.unpack(frame)
         message = can.Message(
-            timestamp=time.time(),
+            timestamp=sent_ns / 1e9,
             arbitration_id=arbitration_id,
             is_extended_id=bool(flags & EXTENDED_ID),
             dlc=dlc,

@@ -32,7 +32,8 @@ CALL_TIMEOUT_S = 5.0
 _ARMS: TypeAdapter[list[ArmConfig]] = TypeAdapter(list[ArmConfig])
 
 
-def _serve(conn: Connection, arms_json: str, seed: int, latency_s: float, host_pid: int) -> None:
+def _serve(conn: Connection, arms_json: str, seed: int, latency_s: float, host_pid: int,
+           states: str | None) -> None:  # fmt: skip
     from raiden_platform.devices.sim.rig import RigSimulator
     from raiden_platform.pacing import prepare_for_control_loops
 
@@ -43,6 +44,7 @@ def _serve(conn: Connection, arms_json: str, seed: int, latency_s: float, host_p
         simulator = RigSimulator(
             _ARMS.validate_json(arms_json), seed=seed, latency_s=latency_s,
             interface=INTERFACE, bus_options={"side": "device", "host_pid": host_pid},
+            states=states,
         ).start()  # fmt: skip
     except Exception as exc:
         report_started(conn, exc)
@@ -73,17 +75,20 @@ class MotorSimulatorProcess:
 
     in_this_process = False
 
-    def __init__(self, arms: Sequence[ArmConfig], *, seed: int = 0, latency_s: float = 0.0) -> None:
+    def __init__(self, arms: Sequence[ArmConfig], *, seed: int = 0, latency_s: float = 0.0,
+                 states: str | None = None) -> None:  # fmt: skip
+        """`states`: as RigSimulator's, a `FollowerStates` block's name."""
         self.arms = [a for a in arms if a.interface == INTERFACE]
         self.seed = seed
         self.latency_s = latency_s
+        self.states = states
         self._child = PipeChild("motor-simulator", _error)
 
     def start(self) -> MotorSimulatorProcess:
         arms_json = _ARMS.dump_json(self.arms).decode()
         try:
             self._child.start(_serve, arms_json, self.seed, self.latency_s, os.getpid(),
-                              timeout_s=START_TIMEOUT_S)  # fmt: skip
+                              self.states, timeout_s=START_TIMEOUT_S)  # fmt: skip
         except DeviceError as exc:
             self.stop()
             raise DeviceError(f"motor simulator failed to start: {_reason(exc)}") from exc

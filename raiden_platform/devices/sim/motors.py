@@ -22,6 +22,7 @@ import numpy as np
 
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.sim.demonstration import Demonstration
+from raiden_platform.devices.sim.follower_states import FollowerStateWriter
 from raiden_platform.pacing import try_realtime_priority
 
 logger = logging.getLogger(__name__)
@@ -143,20 +144,31 @@ class SimMotorBus:
         handle_device: int = 1,
         interface: str = "virtual",
         bus_options: dict[str, Any] | None = None,
+        states: FollowerStateWriter | None = None,
     ) -> None:
         """`interface`: "virtual" to answer drivers in this process, "sim_link" (with
-        `bus_options` side="device", host_pid=...) to answer them from a process of its own."""
+        `bus_options` side="device", host_pid=...) to answer them from a process of its own.
+        `states`: where a follower's motors publish their positions for the sim cameras."""
         self.channel = channel
         self.motors = {motor.motor_id: motor for motor in motors}
         self.demonstration = demonstration
         self.handle_device = handle_device
         self.handle_faults = MotorFaults()
         self.frames_answered = 0
+        self.states = states
         self._pose_cache: tuple[float, np.ndarray, np.ndarray] | None = None
         self.cpu_s = 0.0
         self._stop = threading.Event()
         self._started_s = time.monotonic()
-        self._bus = can.Bus(interface=interface, channel=channel, **(bus_options or {}))
+        #: Host time minus monotonic time, read once: an answer's host time comes from the
+        #: same clock reading as the time its motor is moved to, as the sim cameras' does.
+        self._host_minus_monotonic_ns = time.time_ns() - time.monotonic_ns()
+        #: The host time (ns) of the latest answer: when its motor held what it reported.
+        self.answered_host_ns = 0
+        options = dict(bus_options or {})
+        if interface == "virtual":  # replies keep the time the motor answered (see _run)
+            options.setdefault("preserve_timestamps", True)
+        self._bus = can.Bus(interface=interface, channel=channel, **options)
         self._thread = threading.Thread(target=self._run, name=f"sim-bus-{channel}", daemon=True)
 
     def start(self) -> SimMotorBus:
@@ -194,12 +206,26 @@ class SimMotorBus:
                 reply_id, payload, latency_s = reply
                 if latency_s > 0:
                     time.sleep(latency_s)
+                # Stamped when the motor answered (plus any latency injected): the time a
+                # real bus's kernel would stamp it on arrival, less its ~0.1 ms on the wire.
+                sent_ns = self.answered_host_ns + round(latency_s * 1e9)
                 self._bus.send(can.Message(arbitration_id=reply_id, data=payload,
-                                           is_extended_id=False))  # fmt: skip
+                                           is_extended_id=False,
+                                           timestamp=sent_ns / 1e9))  # fmt: skip
                 self.frames_answered += 1
 
+    def publish_states(self) -> None:
+        """Every motor's position now, to `states` (before the drivers' first frame)."""
+        if self.states is not None:
+            host_ns = time.time_ns()
+            for motor in self.motors.values():
+                self.states.record(motor.motor_id, host_ns,
+                                   motor.position_rad - motor.zero_offset_rad)  # fmt: skip
+
     def _answer(self, arbitration_id: int, data: bytes) -> tuple[int, bytes, float] | None:
-        now_s = self.elapsed_s()
+        monotonic_ns = time.monotonic_ns()
+        now_s = monotonic_ns / 1e9 - self._started_s
+        host_ns = self.answered_host_ns = monotonic_ns + self._host_minus_monotonic_ns
         if arbitration_id == dm.HANDLE_REQUEST_ID and self.demonstration is not None:
             return self._answer_handle(now_s)
         if arbitration_id == dm.REGISTER_ID:
@@ -216,6 +242,9 @@ class SimMotorBus:
             return None  # real motors do not answer clear-error
         if not self._moved_by_hand(motor):
             motor.advance(now_s)
+            if self.states is not None:  # where the arm is, for the sim cameras
+                self.states.record(motor.motor_id, host_ns,
+                                   motor.position_rad - motor.zero_offset_rad)  # fmt: skip
         if special is dm.SpecialCommand.ENABLE:
             motor.enabled = True
             motor.command = dm.MitCommand(position_rad=motor.position_rad)

@@ -15,6 +15,7 @@ import numpy as np
 
 from raiden_platform.devices.config import ArmConfig, ArmRole, Side
 from raiden_platform.devices.sim.demonstration import ButtonPress, Demonstration
+from raiden_platform.devices.sim.follower_states import FollowerStates, FollowerStateWriter
 from raiden_platform.devices.sim.motors import SimMotor, SimMotorBus
 
 logger = logging.getLogger(__name__)
@@ -50,7 +51,10 @@ class RigSimulator:
         buttons: tuple[ButtonPress, ...] = (),
         interface: str = "virtual",
         bus_options: dict[str, Any] | None = None,
+        states: str | None = None,
     ) -> None:
+        """`states`: the name of a `FollowerStates` block the followers' motors publish
+        their positions to (for the sim cameras)."""
         self.arms = [a for a in arms if a.interface == interface]
         self.interface = interface
         self.bus_options = bus_options
@@ -59,6 +63,8 @@ class RigSimulator:
         self.buttons = buttons
         self.buses: dict[str, SimMotorBus] = {}
         self.demonstrations: dict[Side, Demonstration] = {}
+        self._states_name = states
+        self.states: FollowerStates | None = None
 
     def _motors(self, arm: ArmConfig) -> list[SimMotor]:
         motors = []
@@ -80,8 +86,14 @@ class RigSimulator:
         return motors
 
     def start(self) -> RigSimulator:
+        if self._states_name is not None:
+            self.states = FollowerStates.attach(self._states_name)
         for index, arm in enumerate(self.arms):
             demonstration = None
+            writer = None
+            if arm.role is ArmRole.FOLLOWER and self.states is not None:
+                gripper = (arm.gripper_closed_rad, arm.gripper_open_rad)
+                writer = FollowerStateWriter(self.states, arm.side.value, gripper)
             if arm.role is ArmRole.LEADER:
                 side_seed = self.seed * 100 + (0 if arm.side is Side.LEFT else 1)
                 demonstration = Demonstration(
@@ -92,7 +104,8 @@ class RigSimulator:
                 self.demonstrations[arm.side] = demonstration
             bus = SimMotorBus(arm.channel, self._motors(arm), demonstration=demonstration,
                               handle_device=index + 1, interface=self.interface,
-                              bus_options=self.bus_options)  # fmt: skip
+                              bus_options=self.bus_options, states=writer)  # fmt: skip
+            bus.publish_states()
             self.buses[arm.name] = bus.start()
         logger.debug("simulator answering on %s", ", ".join(a.channel for a in self.arms))
         return self
@@ -101,6 +114,9 @@ class RigSimulator:
         for bus in self.buses.values():
             bus.stop()
         self.buses.clear()
+        if self.states is not None:
+            self.states.close()
+            self.states = None
 
     def cpu_s(self) -> float:
         """CPU time the simulator's responder threads spent answering frames."""

@@ -107,25 +107,6 @@ class ArmScene:
         return color, depth
 
 
-#: A pose source may give [t_ns, positions (14), velocities (14)] instead of positions only.
-MOTION_SIZE = 1 + 4 * JOINTS_PER_ARM
-MAX_EXTRAPOLATION_S = 0.05
-
-
-def joints_at(sample: npt.NDArray[np.float64], host_ns: int) -> npt.NDArray[np.float64]:
-    """The joints at `host_ns` (a frame's capture time): a [t_ns, positions, velocities]
-    sample moved on by its velocities (at most 50 ms either way); positions alone as given.
-    The followers are read every 10 ms and published every 16 ms, so without this a wrist
-    camera would be drawn where its arm was up to ~25 ms earlier."""
-    values = np.asarray(sample, dtype=np.float64).reshape(-1)
-    if len(values) != MOTION_SIZE or values[0] <= 0:
-        return values if len(values) != MOTION_SIZE else values[1 : 1 + 2 * JOINTS_PER_ARM]
-    n = 2 * JOINTS_PER_ARM
-    dt = min(max((host_ns - values[0]) / 1e9, -MAX_EXTRAPOLATION_S), MAX_EXTRAPOLATION_S)
-    moved: npt.NDArray[np.float64] = values[1 : 1 + n] + values[1 + n :] * dt
-    return moved
-
-
 def default_pose(elapsed_s: float) -> npt.NDArray[np.float64]:
     """A slow, smooth motion of both arms, for a sim camera without a pose source."""
     phases = np.arange(2 * JOINTS_PER_ARM, dtype=np.float64)
