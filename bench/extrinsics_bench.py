@@ -27,7 +27,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ is a package there
 
-from raiden_platform.clocks import fit_clock
 from raiden_platform.conversion import layout
 from raiden_platform.conversion.pipeline import ConversionOptions, convert_episode
 from raiden_platform.devices.sim.rig_scene import rig_geometry
@@ -40,28 +39,11 @@ from tests.fixtures.extrinsics_truth import (
     corner_errors,
     perturbed,
     pooled,
+    recorder_lag_ms,
 )
 from tests.fixtures.sim_calibration import solve_from_renders, true_calibration
 
 WRISTS = ("left_wrist", "right_wrist")
-
-
-def recorder_lag_ms(raw: Path, log: CaptureLog, side: str) -> float:
-    """The shift (ms) that best fits the recorded joints to the motor simulator's: positive
-    when the recorded samples are stamped later than the arm was there."""
-    metadata = json.loads((raw / "metadata.json").read_text())
-    reference = metadata["reference_camera"]
-    clock = fit_clock([tuple(s) for s in metadata["clock_offset_samples"][reference]])
-    with np.load(raw / "robot_data.npz") as robot:
-        host = clock.to_host(robot["timestamps"]).astype(np.float64)
-        recorded = robot[f"follower_{side[0]}_joint_pos"].astype(np.float64)
-    inner = slice(10, len(host) - 10)
-    best = (np.inf, 0.0)
-    for shift_ms in np.arange(-10.0, 10.01, 0.25):
-        truth = log.true_joints(side, host[inner] - shift_ms * 1e6)
-        error = float(np.median(np.abs(recorded[inner] - truth).max(axis=1)))
-        best = min(best, (error, float(shift_ms)))
-    return best[1]
 
 
 def main() -> None:

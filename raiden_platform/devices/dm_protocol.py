@@ -112,8 +112,10 @@ def float_to_uint(value: float, low: float, high: float, bits: int) -> int:
     return int((value - low) * ((1 << bits) - 1) / (high - low))
 
 
-def uint_to_float(raw: int, low: float, high: float, bits: int) -> float:
-    return raw * (high - low) / ((1 << bits) - 1) + low
+def uint_to_float(raw: int, low: float, high: float, bits: int, *, centre: bool = False) -> float:
+    """The value of `raw` (§4.2's decode); `centre`: the middle of the step a truncating
+    encoder put the value in, half an LSB up, so the reading has no bias."""
+    return (raw + (0.5 if centre else 0.0)) * (high - low) / ((1 << bits) - 1) + low
 
 
 def reply_id(motor_id: int) -> int:
@@ -193,6 +195,11 @@ def encode_feedback(feedback: MotorFeedback, limits: MotorLimits) -> bytes:
 
 
 def decode_feedback(data: bytes, limits: MotorLimits) -> MotorFeedback:
+    """A motor's reply. Position, velocity and torque are read at the centre of their step:
+    the motor truncates when it encodes them (§4.2's encode; the simulator's motors do), so
+    §4.2's decode alone reads every value half an LSB low on average (0.19 mrad of every
+    joint, the wrist cameras' extrinsics 0.2-0.3 px off). Whether a real DM motor's firmware
+    truncates or rounds is unverified (docs/unverified.md)."""
     if len(data) != 8:
         raise ValueError(f"feedback frame must be 8 bytes, got {len(data)}")
     p = (data[1] << 8) | data[2]
@@ -201,9 +208,9 @@ def decode_feedback(data: bytes, limits: MotorLimits) -> MotorFeedback:
     return MotorFeedback(
         motor_id=data[0] & 0xF,
         status=data[0] >> 4,
-        position_rad=uint_to_float(p, -limits.p_max, limits.p_max, POSITION_BITS),
-        velocity_rad_s=uint_to_float(v, -limits.v_max, limits.v_max, VELOCITY_BITS),
-        torque_nm=uint_to_float(t, -limits.t_max, limits.t_max, TORQUE_BITS),
+        position_rad=uint_to_float(p, -limits.p_max, limits.p_max, POSITION_BITS, centre=True),
+        velocity_rad_s=uint_to_float(v, -limits.v_max, limits.v_max, VELOCITY_BITS, centre=True),
+        torque_nm=uint_to_float(t, -limits.t_max, limits.t_max, TORQUE_BITS, centre=True),
         mos_temp_c=float(data[6]),
         rotor_temp_c=float(data[7]),
     )

@@ -27,8 +27,10 @@ from tests.fixtures.extrinsics_truth import (
     board_rig,
     calm_person,
     corner_errors,
+    drawn_against_true_rad,
     perturbed,
     pooled,
+    recorder_lag_ms,
 )
 from tests.fixtures.sim_calibration import solve_from_renders, true_calibration
 
@@ -36,10 +38,14 @@ logger = logging.getLogger(__name__)
 SEED = 0
 WRISTS = ("left_wrist", "right_wrist")
 TARGET_P99_PX = 1.5
-#: Against the drawing only the median is held: its tail is how far the joints the simulator
-#: drew with are from the recorded ones on a loaded machine, not conversion (docs/
-#: calibration.md, "Per-frame extrinsics against the truth").
-DRAWN_P50_PX = 1.5
+#: Against the drawing, the median too: what is left there is the joints' 16-bit encoding
+#: (0.09-0.11 px). Recorded joints stamped when read rather than when the motors answered,
+#: a camera drawing extrapolated feedback, or feedback read at the bottom of its encoder
+#: step all put it at 0.18-1.9 px (docs/benchmarks.md, "Per-frame wrist extrinsics").
+DRAWN_P50_PX = 0.2
+#: The recorded joints' best-fitting time shift against the motor simulator's (0.25 ms steps;
+#: 1.5-2.5 ms when a sample was stamped as the recorder read it).
+MAX_LAG_MS = 0.5
 
 
 @dataclass(frozen=True)
@@ -98,28 +104,49 @@ def test_every_frame_has_the_board_in_view(episode: Episode, camera: str) -> Non
     assert all(len(frame) >= 20 for frame in errors["drawn"]), [len(f) for f in errors["drawn"]]
 
 
+@pytest.mark.parametrize("side", ("left", "right"))
+def test_recorded_joints_are_stamped_when_the_arm_was_there(episode: Episode, side: str
+                                                            ) -> None:  # fmt: skip
+    lag_ms = recorder_lag_ms(episode.true_mounts.raw, episode.log, side)
+    assert abs(lag_ms) <= MAX_LAG_MS, f"recorded joints {lag_ms:+.2f} ms late"
+
+
 @pytest.mark.parametrize("camera", WRISTS)
-def test_true_mounts_put_the_corners_on_the_measured_arm(episode: Episode, camera: str) -> None:
+def test_the_simulator_draws_the_arm_where_it_was_at_the_capture(episode: Episode,
+                                                                 camera: str) -> None:  # fmt: skip
+    """The joints a frame was drawn with are the motor simulator's at the frame's capture
+    instant, however late the camera's thread ran (not feedback moved on by its velocity)."""
+    difference_rad = drawn_against_true_rad(episode.true_mounts.processed, camera, episode.log)
+    # 1 urad: the truth's float64 host times (256 ns steps) against the rings' int64 ones;
+    # extrapolated feedback was 0.5 mrad off at the median.
+    assert len(difference_rad) >= 20 and difference_rad.max() <= 1e-6, difference_rad.max()
+
+
+@pytest.mark.parametrize("camera", WRISTS)
+def test_true_mounts_put_the_corners_where_the_simulator_drew_them(
+    episode: Episode, camera: str
+) -> None:
     """With the true mounts, what is left against the recorded joints is conversion's own:
     the frame's time on the robot clock, the joints' interpolation there, the turn, the
     chain's composition. Against the simulator's drawing, also how far the recorded joints
-    and the drawn ones are from each other (docs/benchmarks.md has the figures)."""
+    are from the arm's true ones (their encoding; docs/benchmarks.md has the figures)."""
     errors = episode.errors(episode.true_mounts, camera)
     _report("true mounts", camera, errors)
     assert _p(errors["measured"], 99) <= 0.5
+    assert _p(errors["drawn"], 99) <= TARGET_P99_PX
     assert _p(errors["drawn"], 50) <= DRAWN_P50_PX
 
 
 @pytest.mark.parametrize("camera", WRISTS)
-def test_calibrated_extrinsics_match_the_recorded_joints_within_1_5_px(
+def test_calibrated_extrinsics_put_the_corners_within_1_5_px_of_the_drawing(
     episode: Episode, camera: str
 ) -> None:
-    """p99 <= 1.5 px against the board drawn at the recorded joints of each frame's capture
-    time; against the simulator's own drawing only the median is held (its tail depends on
-    load, and the issue's p99 target against it is not met: docs/unverified.md)."""
+    """Issue 14's target: p99 <= 1.5 px against where the simulator drew the board's corners
+    (and against the board drawn at the recorded joints of each frame's capture time)."""
     errors = episode.errors(episode.calibrated, camera)
     _report("calibrated", camera, errors)
     assert _p(errors["measured"], 99) <= TARGET_P99_PX
+    assert _p(errors["drawn"], 99) <= TARGET_P99_PX
     assert _p(errors["drawn"], 50) <= DRAWN_P50_PX
 
 

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -79,9 +80,24 @@ def test_feedback_round_trip(
     assert (got.motor_id, got.status, got.mos_temp_c, got.rotor_temp_c) == (
         motor_id, status, mos, rotor,
     )  # fmt: skip
-    assert abs(got.position_rad - sent.position_rad) <= _lsb(-limits.p_max, limits.p_max, 16)
-    assert abs(got.velocity_rad_s - sent.velocity_rad_s) <= _lsb(-limits.v_max, limits.v_max, 12)
-    assert abs(got.torque_nm - sent.torque_nm) <= _lsb(-limits.t_max, limits.t_max, 12)
+    # Read at the centre of the step the truncating encoder put it in: within half an LSB.
+    half = 0.5 + 1e-9
+    assert abs(got.position_rad - sent.position_rad) <= half * _lsb(-limits.p_max, limits.p_max, 16)
+    assert abs(got.velocity_rad_s - sent.velocity_rad_s) <= half * _lsb(
+        -limits.v_max, limits.v_max, 12
+    )
+    assert abs(got.torque_nm - sent.torque_nm) <= half * _lsb(-limits.t_max, limits.t_max, 12)
+
+
+def test_feedback_read_at_the_step_centre_has_no_bias() -> None:
+    """Over many positions the truncation's half-LSB bias is gone (plain §4.2 decode: -0.5)."""
+    limits = MOTOR_LIMITS[MotorModel.DM4340]
+    lsb = _lsb(-limits.p_max, limits.p_max, 16)
+    sent = np.random.default_rng(0).uniform(-2.0, 2.0, 2000)
+    frames = [dm.encode_feedback(dm.MotorFeedback(1, 1, p, 0.0, 0.0, 30, 30), limits)
+              for p in sent]  # fmt: skip
+    got = np.array([dm.decode_feedback(f, limits).position_rad for f in frames])
+    assert abs(np.mean(got - sent)) < 0.05 * lsb
 
 
 def test_feedback_byte_layout() -> None:
