@@ -73,12 +73,11 @@ class _ActiveRecording:
 class SimCamera(Camera):
     """A simulated RealSense: colour rgb8 and depth z16 at `fps`, drawn from the arms' pose.
 
-    `pose_source(host_ns)` gives the joint positions of the simulated follower arms (7 per
-    arm) at a frame's capture instant (sim/follower_states.py on a simulated rig). Its
-    hardware clock is `clock_offset_ns + elapsed * (1 + clock_drift_ppm * 1e-6)` plus gaussian
-    jitter per frame (clipped below half a period, so stamps keep increasing), with
-    `elapsed` the host time since open. Each frame's true host capture time
-    (its deadline) is drawn into the colour image as a timecode (devices/timecode.py). With
+    `pose_source(host_ns)` gives the follower arms' joints (7 per arm) at a frame's capture
+    instant (sim/follower_states.py). Its hardware clock is `clock_offset_ns + elapsed * (1 +
+    clock_drift_ppm * 1e-6)` plus gaussian jitter per frame (clipped below half a period, so
+    stamps keep increasing), with `elapsed` the host time since open. Each frame's true host
+    capture time (its deadline) is drawn into the colour image as a timecode (timecode.py). With
     `drop_rate` > 0, frames are lost at random but frame numbers advance as a real camera's
     would. Frame numbers (and `CameraFrame.index`) restart at 0 with each recording. `grab()`
     takes from a queue of `queue_size` frames that drops its oldest when full (`queue_drops`).
