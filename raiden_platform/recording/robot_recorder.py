@@ -97,17 +97,18 @@ class RobotRecorder:
         `now_ns`)."""
         last = self._last_host_ns
         fresh = [t for t in latest if last is None or t > last]
-        if not fresh and latest:  # every arm stalled: not a step back of the camera's clock
+        if not fresh and latest:  # every arm's bus stalled since the last sample
             self.stalled_samples += 1
         return min(fresh) if fresh else max(latest, default=now_ns)
 
     def sample(self) -> tuple[int, dict[str, np.ndarray]]:
         latest = [arm.get_observations().t_ns for arm in self.arms.values()]
         host_now_ns = time.time_ns()
+        stalled = self.stalled_samples
         at_host_ns = self._feedback_time_ns(latest, host_now_ns)
         self._last_host_ns = at_host_ns
-        stalled = self.stalled_samples
         t_ns = self.clock_ns() - (host_now_ns - at_host_ns)
+        # A stall repeats the previous stamp: not a step back of the camera's clock.
         t_ns = self._monotonic(t_ns, count=self.stalled_samples == stalled)
         values: dict[str, np.ndarray] = {}
         for name, arm in self.arms.items():

@@ -6,10 +6,11 @@ import itertools
 import time
 from collections.abc import Iterator
 
+import can
 import pytest
 
 from raiden_platform.devices import dm_protocol as dm
-from raiden_platform.devices.dm_bus import DmMotorBus
+from raiden_platform.devices.dm_bus import DmMotorBus, frame_time_ns
 from raiden_platform.devices.sim.demonstration import ButtonPress, Demonstration
 from raiden_platform.devices.sim.motors import SimMotor, SimMotorBus
 from raiden_platform.errors import CanBusError, DeviceTimeoutError, MotorFaultError
@@ -128,3 +129,30 @@ def test_handle_report(channel: str) -> None:
             assert first != second
     finally:
         sim.stop()
+
+
+def test_a_reply_is_dated_when_it_came_off_the_bus() -> None:
+    """The frame's own timestamp (SocketCAN's kernel stamp) when it is on the host clock;
+    otherwise, or without one, the time it was read."""
+    now_s = time.time()
+    arrived = can.Message(arbitration_id=0x11, data=b"\0" * 8, timestamp=now_s - 0.004)
+    assert abs(frame_time_ns(arrived) - round((now_s - 0.004) * 1e9)) < 1_000
+    for stamp in (0.0, 12.5, now_s - 5.0, now_s + 5.0):  # none, an adapter's clock, off
+        before = time.time_ns()
+        message = can.Message(arbitration_id=0x11, data=b"\0" * 8, timestamp=stamp)
+        assert before <= frame_time_ns(message) <= time.time_ns()
+
+
+def test_each_reply_keeps_when_the_motor_answered(driver: DmMotorBus, sim: SimMotorBus) -> None:
+    """The simulator dates a reply with the moment its motor held what it reports; the bus
+    keeps that per reply id, also for a pipelined cycle."""
+    driver.enable(1, LIMITS)
+    driver.enable(2, LIMITS)
+    driver.command(1, dm.MitCommand(), LIMITS)
+    # A frame's timestamp is float seconds: host nanoseconds to within 0.24 us.
+    assert abs(driver.received_ns[dm.reply_id(1)] - sim.answered_host_ns) < 1_000
+    before = time.time_ns()
+    driver.command_all([(m, dm.MitCommand(), LIMITS) for m in (1, 2)])
+    received = [driver.received_ns[dm.reply_id(m)] for m in (1, 2)]
+    assert before - 1_000 <= received[0] <= received[1] + 1_000
+    assert abs(received[1] - sim.answered_host_ns) < 1_000 and received[1] <= time.time_ns()

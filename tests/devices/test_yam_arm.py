@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
@@ -88,3 +89,20 @@ def test_emergency_stop_disables_every_motor() -> None:
         arm.emergency_stop()
         motors = next(iter(sim.buses.values())).motors
         assert not any(m.enabled for m in motors.values())
+
+
+def test_an_observation_is_dated_by_its_replies_and_found_between_two() -> None:
+    with simulated_arms(arm_config(ArmRole.FOLLOWER)) as (_sim, (arm,)):
+        arm.command_joint_pos(np.array([0.6, 0.6, 0.6, 0.6, 0.6, 0.6, 0.5]))
+        time.sleep(0.1)  # moving: consecutive observations differ
+        history = list(arm._history)
+        latest = arm.get_observations()
+        assert len(history) == 8 and latest.t_ns <= time.time_ns()
+        # One a cycle, dated by its replies (the control thread keeps cycling meanwhile).
+        assert all(b.t_ns < a.t_ns for b, a in itertools.pairwise(history))
+        before, after = history[-3], history[-2]
+        middle = arm.observation_at((before.t_ns + after.t_ns) // 2)
+        assert middle.joint_pos == pytest.approx((before.joint_pos + after.joint_pos) / 2)
+        assert arm.observation_at(latest.t_ns + 10**9).t_ns >= latest.t_ns  # never beyond
+        oldest = arm.observation_at(0)  # before everything kept: the oldest, as it was
+        assert history[0].t_ns <= oldest.t_ns < latest.t_ns
