@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 
@@ -10,6 +11,7 @@ import pytest
 
 from raiden_platform.devices.sim.follower_states import (
     MARGIN,
+    MAX_WAIT_S,
     RINGS,
     SLOTS,
     FollowerStates,
@@ -80,3 +82,29 @@ def test_host_times_a_nanosecond_apart_are_told_apart(states: FollowerStates) ->
     states.record(0, now, 0.3)
     states.record(0, now + 1, 1.2)
     assert states.joints_at(now + 1)[0] == 1.2 and states.joints_at(now)[0] == 0.3
+
+
+def test_a_frame_due_now_waits_for_the_next_cycle_but_not_for_a_stopped_arm(
+    states: FollowerStates,
+) -> None:
+    now = time.time_ns()
+    states.record(0, now - 2_000_000, 0.0)
+    states.record(0, now, 1.0)
+    states.record(7, now - 10**9, 5.0)  # the other arm stopped a second ago: not waited for
+
+    def answer() -> None:
+        time.sleep(0.01)
+        states.record(0, now + 8_000_000, 3.0)
+
+    writer = threading.Thread(target=answer)
+    writer.start()
+    began = time.monotonic()
+    joints = states.captured_at(now + 4_000_000)  # after the last answer: wait for the next
+    writer.join()
+    assert 0.005 < time.monotonic() - began < MAX_WAIT_S + 0.02
+    assert joints[0] == pytest.approx(2.0) and joints[7] == 5.0
+    # Nothing cycling any more (IDLE_NS after the last answer): no wait, the last answers.
+    time.sleep(0.06)
+    began = time.monotonic()
+    assert states.captured_at(time.time_ns() + 10**9)[0] == 3.0
+    assert time.monotonic() - began < 0.01

@@ -37,7 +37,7 @@ RINGS = len(SIDES) * JOINTS_PER_ARM
 _READ_ATTEMPTS = 3
 #: How long a camera waits at most for the followers to answer past its capture instant.
 MAX_WAIT_S = 0.03
-#: Followers whose newest answer is older than this are not cycling: nothing to wait for.
+#: A motor whose newest answer is older than this is not cycling: nothing to wait for.
 IDLE_NS = 50_000_000
 POLL_NS = 500_000
 
@@ -84,24 +84,26 @@ class FollowerStates:
         self._values[ring, slot] = value
         self._counts[ring] = count + 1
 
-    def newest_ns(self) -> int | None:
-        """The latest instant every motor that has answered has answered past (None: none has)."""
+    def newest_ns(self, now_ns: int) -> int | None:
+        """The latest instant every cycling motor has answered past (None: none is cycling).
+        A motor is cycling when it answered within IDLE_NS of `now_ns`: one that stopped
+        (its arm stopped, a fault) must not hold the others' frames back."""
         counts = self._counts.copy()
         written = np.flatnonzero(counts)
-        if not len(written):
-            return None
-        return int(self._times[written, (counts[written] - 1) % SLOTS].min())
+        latest = self._times[written, (counts[written] - 1) % SLOTS]
+        cycling = latest[latest >= now_ns - IDLE_NS]
+        return int(cycling.min()) if len(cycling) else None
 
     def captured_at(self, host_ns: int) -> Float64Array:
         """The joints a camera capturing at `host_ns` sees (`joints_at`), once every motor
         has answered past that instant, so they are interpolated there rather than held at
         the last answer: a frame due now waits for the followers' next cycle (at most
-        MAX_WAIT_S; not at all while the followers are not cycling, their newest answer
-        older than IDLE_NS)."""
+        MAX_WAIT_S; not at all while the followers are not cycling, `newest_ns`)."""
         deadline_ns = time.monotonic_ns() + round(MAX_WAIT_S * 1e9)
         while True:
-            newest, now_ns = self.newest_ns(), time.time_ns()
-            if newest is None or newest >= host_ns or now_ns - newest > IDLE_NS:
+            now_ns = time.time_ns()
+            newest = self.newest_ns(now_ns)
+            if newest is None or newest >= host_ns:
                 break
             left_ns = deadline_ns - time.monotonic_ns()
             if left_ns <= 0:
