@@ -39,7 +39,7 @@ SEED = 0
 WRISTS = ("left_wrist", "right_wrist")
 TARGET_P99_PX = 1.5
 #: Against the drawing, the median too: what is left there is the joints' 16-bit encoding
-#: (0.09-0.11 px). Recorded joints stamped when read rather than when the motors answered,
+#: (0.09-0.12 px). Recorded joints stamped when read rather than when the motors answered,
 #: a camera drawing extrapolated feedback, or feedback read at the bottom of its encoder
 #: step all put it at 0.18-1.9 px (docs/benchmarks.md, "Per-frame wrist extrinsics").
 DRAWN_P50_PX = 0.2
