@@ -28,7 +28,7 @@ FRAME_TIME_TOLERANCE_NS = 1_000_000_000
 
 def frame_time_ns(message: can.Message) -> int:
     """When `message` was read off the bus, host time (ns). SocketCAN stamps each frame in
-    the kernel as it arrives (`SO_TIMESTAMP`, the host's wall clock); python-can's `virtual`
+    the kernel as it arrives (`SO_TIMESTAMPNS`, the host's wall clock); python-can's `virtual`
     bus stamps it when sent, `sim_link` when read. A frame without a usable stamp: now."""
     now_ns = time.time_ns()
     stamp_ns = round(message.timestamp * 1e9) if message.timestamp > 0 else 0
