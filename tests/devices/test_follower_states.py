@@ -12,6 +12,7 @@ import pytest
 from raiden_platform.devices.sim.follower_states import (
     MARGIN,
     MAX_WAIT_S,
+    RECENT,
     RINGS,
     SLOTS,
     FollowerStates,
@@ -55,6 +56,10 @@ def test_the_rings_wrap_and_keep_the_newest(states: FollowerStates) -> None:
     assert states.joints_at(1_000 * newest - 500)[0] == pytest.approx(newest - 0.5)
     # Ring 1 holds even i only: 250 ns into a 2,000 ns step is an eighth of it.
     assert states.joints_at(1_000 * (newest - 11) + 250)[1] == pytest.approx(-(newest - 11) - 0.25)
+    # A late frame, further back than the newest RECENT answers: read further back.
+    assert states.joints_at(1_000 * (newest - 5 * RECENT) + 500)[0] == pytest.approx(
+        newest - 5 * RECENT + 0.5
+    )
     # Older than what a reader may use (the newest SLOTS - MARGIN): the oldest it keeps.
     oldest_kept = newest - (SLOTS - MARGIN) + 1
     assert states.joints_at(0)[0] == pytest.approx(oldest_kept)

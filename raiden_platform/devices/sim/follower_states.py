@@ -33,6 +33,8 @@ from raiden_platform.devices.sim.world import SIDES
 Float64Array = npt.NDArray[np.float64]
 SLOTS = 1024
 MARGIN = 64
+#: Entries read first: 64 answers, 64 ms at 1 kHz, a quarter of a second at 250 Hz.
+RECENT = 64
 RINGS = len(SIDES) * JOINTS_PER_ARM
 _READ_ATTEMPTS = 3
 #: How long a camera waits at most for the followers to answer past its capture instant.
@@ -117,11 +119,16 @@ class FollowerStates:
         a motor that never answered."""
         for _ in range(_READ_ATTEMPTS):
             counts = self._counts.copy()
-            kept = min(int(counts.max()), SLOTS - MARGIN)
-            if kept == 0:
-                return np.zeros(RINGS)
-            order = (counts[:, None] - kept + np.arange(kept)) % SLOTS  # oldest first
-            times = np.take_along_axis(self._times, order, axis=1)
+            # The newest RECENT entries cover a frame on time; a late one reads further back.
+            for window in (RECENT, SLOTS - MARGIN):
+                kept = min(int(counts.max()), window)
+                if kept == 0:
+                    return np.zeros(RINGS)
+                order = (counts[:, None] - kept + np.arange(kept)) % SLOTS  # oldest first
+                times = np.take_along_axis(self._times, order, axis=1)
+                older = counts > kept  # rings with entries before the window
+                if kept == SLOTS - MARGIN or not np.any(older & (times[:, 0] > host_ns)):
+                    break
             values = np.take_along_axis(self._values, order, axis=1)
             if int((self._counts - counts).max()) < MARGIN:
                 return _interpolate(times, values, np.minimum(counts, kept), host_ns)
