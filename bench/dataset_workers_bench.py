@@ -18,7 +18,9 @@ part is reused and the verifier checks every episode in full each time. The orde
 and two workers alternates each round.
 
 Per build: wall time from `run_deployment` to the published release; the export phase (first
-export run's start to the last one's end, from the API); the sum of the export runs' own run
+export run's start to the last one's end, from the API) and the rest of the wall time (the
+serial part: starting, writing, verifying, uploading); the run time of each of the build
+run's own tasks (plan, write, verify, upload); the sum of the export runs' own run
 times (Prefect's `total_run_time`); the CPU seconds of each worker's flow-run processes and of
 the build's own run (as reaped by the worker and the `serve` process: /proc stat cutime and
 cstime); the 1-minute load average before and after.
@@ -119,6 +121,17 @@ def export_runs(lab: Lab, build_id: str) -> list[dict[str, Any]]:
     return [r for r in runs if r["name"].startswith("export-")]
 
 
+def build_tasks(lab: Lab, build_id: str) -> dict[str, float]:
+    """Run time (s) of the build run's own tasks (plan, write, verify, upload): the serial
+    part, by Prefect's `total_run_time`. The placeholders of its export subflow runs are
+    left out (they wait for the exports)."""
+    body = {"flow_runs": {"id": {"any_": [build_id]}}, "limit": 200}
+    tasks: list[dict[str, Any]] = lab.api("POST", "/task_runs/filter", body)
+    own = ("plan-", "write-", "verify-", "upload-")
+    return {t["name"].split("-")[0]: round(float(t["total_run_time"]), 2)
+            for t in tasks if t["name"].startswith(own)}  # fmt: skip
+
+
 def _seconds(stamp: str) -> float:
     from datetime import datetime
 
@@ -162,6 +175,8 @@ def build(lab: Lab, work: Path, workers: int, name: str) -> dict[str, Any]:
         "dataset": name,
         "build_wall_s": round(said["wall_s"], 1),
         "export_phase_s": round(max(ends) - min(starts), 1),
+        "serial_s": round(said["wall_s"] - (max(ends) - min(starts)), 1),
+        "build_tasks_s": build_tasks(lab, said["id"]),
         "export_runs": len(runs),
         "export_run_time_sum_s": round(sum(float(r["total_run_time"]) for r in runs), 1),
         "export_runs_by_worker": taken,
@@ -208,6 +223,7 @@ def main() -> None:
                           for a, b in zip(one, two, strict=True)],
         "speedup_export_phase": [round(a["export_phase_s"] / b["export_phase_s"], 2)
                                  for a, b in zip(one, two, strict=True)],
+        "load_1min_end": round(os.getloadavg()[0], 2),
     }  # fmt: skip
     print(json.dumps(summary, indent=1))
 

@@ -40,7 +40,7 @@ from raiden_platform.datasets.options import ExportOptions, parse_options
 from raiden_platform.datasets.parts import EpisodePart, load_part, manifest_sha256
 from raiden_platform.datasets.processed import load_processed
 from raiden_platform.datasets.verify import Report, verify_dataset
-from raiden_platform.datasets.verify_media import check_against_processed
+from raiden_platform.datasets.verify_media import check_against_processed, still_to_compare
 from raiden_platform.datasets.webdataset import ShardSet, verify_shards, write_shards
 from raiden_platform.db import release_trust, releases
 from raiden_platform.db.datasets import get_dataset
@@ -104,9 +104,8 @@ def _verifier_table(job: ReleaseJob, rows: list[dict[str, Any]]) -> None:
 
 @task(name="write-release", task_run_name="write-{job.name}-v{job.built.version}",
       persist_result=False)  # fmt: skip
-def aggregate(job: ReleaseJob) -> WrittenRelease:
+def aggregate(job: ReleaseJob, parts: list[EpisodePart]) -> WrittenRelease:
     built, options = job.built, job.options
-    parts = [_part(job.ctx, key) for key in built.export_keys]
     info = ReleaseInfo(
         job.name,
         built.version,
@@ -122,17 +121,19 @@ def aggregate(job: ReleaseJob) -> WrittenRelease:
 
 @task(name="verify-release", task_run_name="verify-{job.name}-v{job.built.version}",
       persist_result=False)  # fmt: skip
-def verify(job: ReleaseJob) -> Report:
+def verify(job: ReleaseJob, parts: list[EpisodePart]) -> Report:
     ctx, built = job.ctx, job.built
     sources = {str(e.episode_id): e for e in built.episodes}
-    # Incremental: the frames of exports a published release holds passed these checks
-    # already; they are counted by packet, and only the new ones are decoded and compared.
+    # The frames of each episode were checked against its PNGs by its own export run (on
+    # whichever worker), or passed in a published release: those are counted by packet, and
+    # only an episode with neither (a part exported before its export verified) is decoded
+    # and compared here. Every structural check runs on every episode.
     with session_scope(ctx.sessions) as session:
-        deep = release_trust.positions_to_check(session, built.export_keys)
-    report = verify_dataset(job.target, deep=set(deep))
-    check_against_processed(
-        report, job.target, lambda i: processed_dir(ctx, sources[i]), deep=set(deep)
-    )
+        untrusted = release_trust.positions_to_check(session, built.export_keys)
+    report = Report(job.target)
+    deep = still_to_compare(report, [p.meta for p in parts], untrusted)
+    report = verify_dataset(job.target, deep=deep, report=report)
+    check_against_processed(report, job.target, lambda i: processed_dir(ctx, sources[i]), deep=deep)
     _verifier_table(
         job, [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks]
     )
@@ -249,13 +250,13 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
                     for e, k in zip(built.episodes, built.export_keys, strict=True)
                 ]
                 exported = [f.result() for f in futures]
-            written = aggregate(job)
-            report = verify(job)
+            parts = [_part(ctx, key) for key in built.export_keys]
+            written = aggregate(job, parts)
+            report = verify(job, parts)
             if not report.passed:
                 failed = report.failed()[0]
                 raise DatasetError(f"{ref} failed verification: {failed.name}: {failed.detail}")
             uri = upload(ctx, target, name=name, version=built.version)
-            parts = [_part(ctx, key) for key in built.export_keys]
             rows = [
                 releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
                 for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))

@@ -78,7 +78,9 @@ def export_task(
     *,
     label: str,
 ) -> dict[str, Any]:
-    """Export one episode unless its part is stored already; the part goes to the store."""
+    """Export one episode unless its part is stored already, checking its frames against
+    the processed PNGs before the part is committed (a part that fails is not kept, and the
+    run fails naming the check); the part goes to the store."""
     prefix = keys.part_prefix(ctx.settings.s3_prefix, export_key)
     target = part_dir(ctx, export_key)
     sink = progress()
@@ -97,6 +99,7 @@ def export_task(
             export_key,
             keep_ranges=episode.keep_ranges,
             progress=lambda done, total: sink.bytes_sent(label, done, total),
+            verify=True,  # its frames against its PNGs here, so the check spreads with it
         )
     keys.upload(ctx.store, part.path, prefix)
     sink.episode_finished(label, "encoded" if encoded else "uploaded", "")

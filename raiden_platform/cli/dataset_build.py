@@ -112,10 +112,10 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
     from raiden_platform.cli.output import stderr
     from raiden_platform.datasets.lerobot_episode import export_episode
     from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
-    from raiden_platform.datasets.parts import load_part
+    from raiden_platform.datasets.parts import EpisodePart, load_part
     from raiden_platform.datasets.processed import load_processed
-    from raiden_platform.datasets.verify import verify_dataset
-    from raiden_platform.datasets.verify_media import check_against_processed
+    from raiden_platform.datasets.verify import Report, verify_dataset
+    from raiden_platform.datasets.verify_media import check_against_processed, still_to_compare
 
     data_dir = cli.settings.data_dir
     with session_scope(cli.sessions()) as session:
@@ -131,7 +131,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         with Progress(console=stderr, transient=True) as bars:
             overall = bars.add_task(f"{name}@{plan.version}", total=len(plan.episodes))
 
-            def one(index: int) -> object:
+            def one(index: int) -> EpisodePart:
                 episode, key = plan.episodes[index], plan.export_keys[index]
                 part_dir = data_dir / "datasets" / "parts" / key
                 part = load_part(part_dir)
@@ -144,6 +144,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
                         key,
                         keep_ranges=episode.keep_ranges,
                         progress=lambda d, t: bars.update(task, completed=d, total=t),
+                        verify=True,
                     )
                 bars.advance(overall)
                 return part
@@ -160,10 +161,12 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
             options.video_files_size_in_mb,
             list(sources),
         )
-        written = write_release(parts, target, release_info)  # type: ignore[arg-type]
+        written = write_release(parts, target, release_info)
         with session_scope(cli.sessions()) as session:
-            deep = set(release_trust.positions_to_check(session, plan.export_keys))
-        report = verify_dataset(target, deep=deep)
+            untrusted = release_trust.positions_to_check(session, plan.export_keys)
+        report = Report(target)
+        deep = still_to_compare(report, [p.meta for p in parts], untrusted)
+        report = verify_dataset(target, deep=deep, report=report)
         check_against_processed(report, target, sources.get, deep=deep)
         if not report.passed:
             failed = report.failed()[0]
@@ -171,7 +174,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
                 f"{name}@{plan.version} failed verification: {failed.name}: {failed.detail}"
             )
         rows = [
-            releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))  # type: ignore[attr-defined]
+            releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
             for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))
         ]
         _publish_local(cli, plan, target, rows, written.size_bytes,

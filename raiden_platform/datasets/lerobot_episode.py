@@ -33,6 +33,7 @@ from raiden_platform.datasets.parts import (
 )
 from raiden_platform.datasets.processed import ProcessedEpisode
 from raiden_platform.datasets.timeline import Timeline, build_kept_timeline
+from raiden_platform.datasets.verify_media import DEFAULT_MIN_PSNR_DB, verify_part
 from raiden_platform.datasets.video import StreamSettings, StreamWriter, depth_codes, probe
 from raiden_platform.errors import DatasetError
 
@@ -181,9 +182,14 @@ def export_episode(
     *,
     keep_ranges: Sequence[tuple[int, int]] | None = None,
     progress: FrameProgress | None = None,
+    verify: bool = False,
+    min_psnr_db: float = DEFAULT_MIN_PSNR_DB,
 ) -> EpisodePart:
     """Write the episode's part at `part_dir` (a no-op when a complete one is there), of the
-    frames in `keep_ranges` (`[start, stop)` frame numbers; None: every frame)."""
+    frames in `keep_ranges` (`[start, stop)` frame numbers; None: every frame). `verify`:
+    check its frames against the processed episode before committing it
+    (`verify_media.verify_part`; the verdict goes in part.json) and, when a check fails,
+    leave no part and raise DatasetError naming it."""
     existing = load_part(part_dir)
     if existing is not None and existing.export_key == export_key:
         return existing
@@ -248,6 +254,15 @@ def export_episode(
             "videos": videos,
             "stats": stats.to_json(feature_stats),
         }
+        if verify:
+            report, record = verify_part(staging, meta, episode.path, min_psnr_db=min_psnr_db)
+            if not report.passed:
+                failed = report.failed()[0]
+                raise DatasetError(
+                    f"episode {episode.episode_id}: its export failed verification: "
+                    f"{failed.name}: {failed.detail}"
+                )
+            meta["verification"] = record
         (staging / PART_FILE).write_text(json.dumps(meta, indent=1))
         write_manifest(staging, export_key=export_key)
     if progress is not None:

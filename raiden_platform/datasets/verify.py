@@ -322,12 +322,16 @@ def _check_manifest(report: Report, root: Path) -> None:
 
 
 def verify_dataset(
-    root: Path, *, decode: bool = True, deep: Collection[int] | None = None
+    root: Path,
+    *,
+    decode: bool = True,
+    deep: Collection[int] | None = None,
+    report: Report | None = None,
 ) -> Report:
     """Run every structural check on the dataset at `root` (a DatasetError if it is not a
     LeRobot dataset at all). `deep`: check only these positions' frames by decoding
-    (incremental, see the module doc); None decodes everything."""
-    report = Report(root)
+    (incremental, see the module doc); None decodes everything. `report`: add to it."""
+    report = report if report is not None else Report(root)
     info = _read_info(root)
     episodes = _episodes_table(root).sort_by("episode_index").to_pylist()
     report.episodes, report.frames = len(episodes), int(info.get("total_frames") or 0)

@@ -15,6 +15,7 @@ import pytest
 from flows import build_dataset as build_module
 from flows import dataset_store
 from flows.build_dataset import build_dataset
+from raiden_platform.datasets import lerobot_episode
 from raiden_platform.datasets.verify import verify_dataset
 from raiden_platform.db import releases
 from raiden_platform.db.engine import session_scope
@@ -76,11 +77,18 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     assert shown.exit_code == 0 and "published" in shown.stdout and "pick_cube/0000" in shown.stdout
     listed = run("dataset", "list")
     assert listed.exit_code == 0 and "picks" in listed.stdout
-    # Verified incrementally: v1's two episodes counted by packet, the new one decoded.
+    # Verified incrementally: v1's two episodes passed before, the new one's frames were
+    # checked against its PNGs by its own export; the release's frames counted by packet.
     verdict = latest_artifact("dataset-verify-picks-v2")
     assert verdict is not None
     details = {row["check"]: row["detail"] for row in json.loads(str(verdict.data))}
-    assert "counted by packet" in details["video_frames"] and "1 of 3" in details["rgb_psnr"]
+    assert "counted by packet" in details["video_frames"], details
+    assert details["export_media"].startswith("1 of 3 episodes' frames checked"), details
+    assert (
+        "2 passed before" in details["export_media"]
+        and "0 compared here" in details["export_media"]
+    )
+    assert "checked by its export" in details["rgb_psnr"], details
     checked = run("dataset", "verify", str(_release(processing, "picks", 2).uri))
     assert checked.exit_code == 0, checked.output
     assert "depth_round_trip" in checked.stdout and "passes" in checked.stdout
@@ -135,6 +143,26 @@ def test_bad_input_and_a_crash_leave_nothing_visible(
     stored = dataset_store.release_prefix("raiden", "picks", 2)
     assert _store(processing).exists(f"{stored}/manifest.jsonl")
     assert _release(processing, "picks", 2).frame_count == shards["frames"] > 0
+    # An episode whose export fails its verification (depth codes off in the encoder): the
+    # release fails naming the check, in one line from the command; no part of it is kept.
+    parts_before = sorted(i.key for i in _store(processing).list("raiden/datasets/_parts/"))
+    real_codes = lerobot_episode.depth_codes
+    monkeypatch.setattr(lerobot_episode, "depth_codes", lambda mm, top: real_codes(mm, top) + 2)
+    assert run("dataset", "create", "off", "--task", "pick_cube", "--vcodec", "h264",
+               "--crf", "21").exit_code == 0  # fmt: skip
+    with pytest.raises(DatasetError, match="failed verification: depth_round_trip"):
+        build_dataset("off")
+    off = _release(processing, "off", 1)
+    assert off.state == "failed" and "depth_round_trip" in (off.error or ""), off.error
+    assert not _store(processing).exists(
+        f"{dataset_store.release_prefix('raiden', 'off', 1)}/manifest.json"
+    )
+    assert sorted(i.key for i in _store(processing).list("raiden/datasets/_parts/")) == parts_before
+    local = run("dataset", "build", "off", "--local", str(processing.data_dir / "out"))
+    errors = [line for line in local.stderr.splitlines() if line.startswith("error:")]
+    assert local.exit_code != 0 and len(errors) == 1 and "depth_round_trip" in errors[0], local
+    assert not (processing.data_dir / "out/off/v1").exists()
+    monkeypatch.setattr(lerobot_episode, "depth_codes", real_codes)
     # A processed file that no longer matches its manifest: a one-line error, no release.
     episode = processing.episode(processing.episodes[0])
     assert episode.processed_path is not None
