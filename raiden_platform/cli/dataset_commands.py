@@ -48,6 +48,16 @@ def _depth_ranges(values: list[str]) -> dict[str, float]:
     return ranges
 
 
+def _size(value: str | None) -> tuple[int, int] | None:
+    if not value:
+        return None
+    height, _, width = value.lower().partition("x")
+    try:
+        return int(height), int(width)
+    except ValueError:
+        raise UserError(f"--resize {value!r}: use HxW (384x384)") from None
+
+
 @app.command("create")
 def create_command(
     ctx: typer.Context,
@@ -71,6 +81,15 @@ def create_command(
             help="CAMERA=METRES: top of a camera's depth range (default 4.095: 1 mm per code)."
         ),
     ] = None,
+    resize: Annotated[
+        str | None, typer.Option(help="WebDataset: resize the JPEGs to HxW (384x384).")
+    ] = None,
+    depth_png: Annotated[
+        bool, typer.Option(help="WebDataset: add each image's 16-bit depth PNG.")
+    ] = False,
+    stats_stride: Annotated[
+        int, typer.Option(help="WebDataset: every N-th sample feeds stats.json.")
+    ] = 1,
 ) -> None:
     """Create a dataset: which episodes it holds (only uploaded ones are ever selected) and
     how it is exported. Build it with `raiden dataset build NAME`."""
@@ -84,6 +103,9 @@ def create_command(
             "crf": crf,
             "depth": depth,
             "depth_max_m": _depth_ranges(depth_max or []),
+            "resize": _size(resize),
+            "depth_png": depth_png,
+            "stats_stride": stats_stride,
         }
     )
     with session_scope(cli.sessions()) as session:

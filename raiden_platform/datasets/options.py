@@ -47,6 +47,15 @@ class ExportOptions(BaseModel):
     image_offsets: tuple[int, ...] = (-1, 0)
     jpeg_quality: int = Field(default=95, ge=1, le=100)
     seed: int = 0
+    #: Every N-th sample (in the shuffled order) feeds stats.json (upstream's --stats-stride,
+    #: whose default is 10; ours 1: every sample).
+    stats_stride: int = Field(default=1, ge=1)
+    #: (H, W) the JPEGs are resized to with Lanczos, aspect not kept (upstream's
+    #: --resize-images, default 384x384 there); None: as stored.
+    resize: tuple[int, int] | None = None
+    #: `<key>.<camera>_t<k>.depth.png` beside each JPEG: the processed 16-bit millimetre PNG,
+    #: full resolution (upstream's --use-depth).
+    depth_png: bool = False
 
     @field_validator("depth_max_m")
     @classmethod
@@ -65,23 +74,43 @@ class ExportOptions(BaseModel):
     def depth_max_for(self, camera: str) -> float:
         return self.depth_max_m.get(camera, DEFAULT_DEPTH_MAX_M)
 
+    @field_validator("resize")
+    @classmethod
+    def _size(cls, value: tuple[int, int] | None) -> tuple[int, int] | None:
+        if value is not None and min(value) < 1:
+            raise ValueError(f"resize {value}: height and width must be at least 1")
+        return value
+
     def parameters(self) -> dict[str, Any]:
-        """What changes the output (the keys hash it); encoder threads do not."""
+        """What changes the output (the keys hash it); encoder threads do not. Shard options
+        added later are left out while they are off, so earlier content keys still hold."""
         values = self.model_dump(mode="json", exclude={"encoder_threads"})
         if self.format == "lerobot":
-            for name in (
-                "past_steps",
-                "future_steps",
-                "stride",
-                "samples_per_shard",
-                "image_offsets",
-                "jpeg_quality",
-                "seed",
-                "max_padding_left",
-                "max_padding_right",
-            ):
+            for name in SHARD_OPTIONS:
                 values.pop(name)
+        for name, off in SHARD_OPTIONS_OFF.items():
+            if values.get(name, off) == off:
+                values.pop(name, None)
         return values
+
+
+#: The options only WebDataset shards use.
+SHARD_OPTIONS = (
+    "past_steps",
+    "future_steps",
+    "stride",
+    "samples_per_shard",
+    "image_offsets",
+    "jpeg_quality",
+    "seed",
+    "max_padding_left",
+    "max_padding_right",
+    "stats_stride",
+    "resize",
+    "depth_png",
+)
+#: Shard options added after releases were built, and the value at which each changes nothing.
+SHARD_OPTIONS_OFF: dict[str, Any] = {"stats_stride": 1, "resize": None, "depth_png": False}
 
 
 def parse_options(values: dict[str, Any]) -> ExportOptions:

@@ -11,6 +11,8 @@ shuffle) and written
 reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
 
     <key>.<camera>_t<k>.jpg        RGB of the frame at anchor + k, k in `image_offsets`
+                                   (resized to `resize` with Lanczos when set)
+    <key>.<camera>_t<k>.depth.png  with `depth_png`: the processed 16-bit mm depth PNG
     <key>.lowdim.npz               upstream's keys per follower side (`shard_lowdim`):
                                    joints measured and commanded (T,7), end-effector
                                    poses measured and commanded (xyz, rot_6d, gripper,
@@ -23,8 +25,8 @@ reads them: members `<key>.<field>`, where `<key>` has no dot, grouped by key.
 
 Beside the shards: manifest.jsonl ({"shard", "num_sequences"} per line, as upstream),
 stats.json (per float lowdim key: upstream's global and per-step mean, std, min, max and
-its percentiles, `shard_stats`), and processing_metadata.json (the options and counts);
-manifest.json is written last.
+its percentiles, `shard_stats`, over every `stats_stride`-th sample), and
+processing_metadata.json (the options and counts); manifest.json is written last.
 """
 
 from __future__ import annotations
@@ -121,24 +123,44 @@ def _member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     tar.addfile(info, io.BytesIO(data))
 
 
-def _jpeg(path: Path, quality: int) -> bytes:
+def _jpeg(path: Path, quality: int, size: tuple[int, int] | None = None) -> bytes:
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetError(f"{path}: missing or not a readable PNG")
+    if size is not None and image.shape[:2] != size:
+        image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_LANCZOS4)
     ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
     assert ok
     return bytes(data.tobytes())
 
 
+def _depth_png(path: Path) -> bytes:
+    """The processed depth PNG as it is (16-bit millimetres, full resolution, as upstream)."""
+    try:
+        return path.read_bytes()
+    except OSError:
+        raise DatasetError(f"{path}: missing depth PNG") from None
+
+
 def _camera_arrays(
-    episode: ProcessedEpisode, camera: CameraInfo, frames: npt.NDArray[np.int64]
+    episode: ProcessedEpisode,
+    camera: CameraInfo,
+    frames: npt.NDArray[np.int64],
+    size: tuple[int, int] | None = None,
 ) -> dict[str, npt.NDArray[np.float32]]:
-    """`intrinsics.<camera>` (len(frames), 3, 3), the K of the stored image, and, when the
-    camera is calibrated, `extrinsics.<camera>` (len(frames), 4, 4) camera -> left arm base at
-    those frames; an uncalibrated camera has no extrinsics key (never an identity)."""
+    """`intrinsics.<camera>` (len(frames), 3, 3), the K of the image as the shard stores it
+    (rescaled to `size`, (H, W), when the JPEGs are resized), and, when the camera is
+    calibrated, `extrinsics.<camera>` (len(frames), 4, 4) camera -> left arm base at those
+    frames; an uncalibrated camera has no extrinsics key (never an identity)."""
     out = {}
     if camera.K is not None:
         K = np.asarray(camera.K, np.float32)
+        if size is not None:
+            # cv2.resize maps pixel centres: x' = (x + 0.5) * W/w - 0.5, y' likewise.
+            sx, sy = size[1] / camera.width, size[0] / camera.height
+            K = np.diag([sx, sy, 1.0]).astype(np.float32) @ K
+            K[0, 2] += 0.5 * (sx - 1.0)
+            K[1, 2] += 0.5 * (sy - 1.0)
         out[f"intrinsics.{camera.name}"] = np.repeat(K[None], len(frames), axis=0)
     extrinsics = episode.base_from_camera(camera, frames)
     if extrinsics is not None:
@@ -147,8 +169,10 @@ def _camera_arrays(
 
 
 def _sample(
-    episode: ProcessedEpisode, sample: Sample, options: ExportOptions, stats: LowdimStats
+    episode: ProcessedEpisode, sample: Sample, options: ExportOptions, stats: LowdimStats | None
 ) -> dict[str, bytes]:
+    """The members of one sample; its lowdim feeds `stats` (None: a sample stats_stride
+    leaves out)."""
     n = episode.frames
     steps, left, right = sample_steps(sample, n, options)
     last = (n if sample.stop is None else sample.stop) - 1
@@ -164,20 +188,25 @@ def _sample(
     }
     for camera in episode.cameras:
         arrays[f"capture_time_ns.{camera.name}"] = episode.capture_ns[camera.name][steps]
-    stats.add(arrays)
+    if stats is not None:
+        stats.add(arrays)
     frames = np.array(
         [min(max(sample.anchor + k, sample.start), last) for k in options.image_offsets], np.int64
     )
     for camera in episode.cameras:
-        arrays.update(_camera_arrays(episode, camera, frames))
+        arrays.update(_camera_arrays(episode, camera, frames, options.resize))
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     out = {f"{key}.lowdim.npz": buffer.getvalue()}
     for camera in episode.cameras:
         for offset, frame in zip(options.image_offsets, frames, strict=True):
             out[f"{key}.{camera.name}_t{offset}.jpg"] = _jpeg(
-                episode.rgb_file(camera.name, int(frame)), options.jpeg_quality
+                episode.rgb_file(camera.name, int(frame)), options.jpeg_quality, options.resize
             )
+            if options.depth_png and camera.has_depth:
+                out[f"{key}.{camera.name}_t{offset}.depth.png"] = _depth_png(
+                    episode.depth_file(camera.name, int(frame))
+                )
     metadata = {
         "episode_id": episode.episode_id,
         "sample_id": key,
@@ -221,9 +250,10 @@ def write_shards(
             chunk = samples[start : start + options.samples_per_shard]
             name = SHARD.format(index=index)
             with tarfile.open(staging / name, "w", format=tarfile.USTAR_FORMAT) as tar:
-                for sample in chunk:
+                for position, sample in enumerate(chunk, start):
+                    counted = stats if position % options.stats_stride == 0 else None
                     for member, data in _sample(
-                        episodes[sample.episode], sample, options, stats
+                        episodes[sample.episode], sample, options, counted
                     ).items():
                         _member(tar, member, data)
             lines.append(

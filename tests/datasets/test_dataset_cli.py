@@ -13,6 +13,7 @@ from flows import dataset_store
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
 from raiden_platform.datasets.parts import EpisodePart
 from raiden_platform.db import releases
+from raiden_platform.db.datasets import get_dataset
 from raiden_platform.db.engine import session_scope
 from raiden_platform.storage.s3 import S3ObjectStore
 from tests.datasets.db_rows import add_uploaded
@@ -70,8 +71,20 @@ def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) ->
                     "--since 'soon'")  # fmt: skip
     one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--depth-max", "scene"),
                     "CAMERA=METRES")  # fmt: skip
+    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--resize", "big"), "HxW")
+    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--resize", "0x64"),
+                   "at least 1")  # fmt: skip
+    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--stats-stride", "0"),
+                   "stats_stride")  # fmt: skip
     assert run("dataset", "create", "x", "-t", "pick_cube").exit_code == 0
     one_line_error(run("dataset", "create", "x", "-t", "pick_cube"), "already exists")
+    # Upstream's shardify options are stored with the dataset.
+    made = run("dataset", "create", "s", "-t", "pick_cube", "--format", "webdataset",
+               "--resize", "48x64", "--depth-png", "--stats-stride", "10")  # fmt: skip
+    assert made.exit_code == 0, made.output
+    with session_scope(cli_db) as session:
+        stored = get_dataset(session, "s").export_options
+    assert (stored["resize"], stored["depth_png"], stored["stats_stride"]) == ([48, 64], True, 10)
     one_line_error(run("dataset", "diff", "x@1", "y@2"), "two releases of one dataset")
     one_line_error(run("dataset", "show", "x@3"), "unknown release 'x@3'")
     # The rows are there, the processed files are not: one line, nothing published.

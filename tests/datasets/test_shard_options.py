@@ -1,0 +1,70 @@
+"""Upstream `rd shardify` options on our shards: `--resize-images` (Lanczos, intrinsics
+rescaled to the stored image), `--use-depth` (the processed 16-bit PNGs beside the JPEGs) and
+`--stats-stride` (every N-th sample feeds stats.json); off, they leave the content key as
+it was before they existed."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from raiden_platform.datasets.options import SHARD_OPTIONS_OFF, ExportOptions
+from raiden_platform.datasets.processed import load_processed
+from raiden_platform.datasets.webdataset import read_shard_samples, verify_shards, write_shards
+from tests.datasets.conftest import ProcessedSet
+
+JOINTS = "robot__actual__joint_position__left::yam"
+
+
+def _samples(root: Path) -> dict[str, dict[str, bytes]]:
+    out: dict[str, dict[str, bytes]] = {}
+    for shard in sorted(root.glob("shard-*.tar")):
+        out.update(read_shard_samples(shard))
+    return out
+
+
+def _intrinsics(fields: dict[str, bytes], camera: str) -> np.ndarray:
+    with np.load(io.BytesIO(fields["lowdim.npz"])) as npz:
+        return np.asarray(npz[f"intrinsics.{camera}"][0], np.float64)
+
+
+def test_resize_depth_pngs_and_stats_stride(processed_set: ProcessedSet, tmp_path: Path) -> None:
+    episode = load_processed(processed_set.processed[0])
+    base = ExportOptions(format="webdataset", future_steps=5)
+    assert not set(SHARD_OPTIONS_OFF) & set(base.parameters())  # earlier keys unchanged
+    options = base.model_copy(update={"resize": (48, 64), "depth_png": True, "stats_stride": 3})
+    assert {"resize", "depth_png", "stats_stride"} <= set(options.parameters())
+    plain = write_shards([episode], tmp_path / "plain", base, {})
+    written = write_shards([episode], tmp_path / "up", options, {})
+    assert verify_shards(tmp_path / "up") == [] and written.samples == plain.samples > 3
+    before, after = _samples(tmp_path / "plain"), _samples(tmp_path / "up")
+    assert set(before) == set(after)
+    assert any(c.has_depth for c in episode.cameras)
+    for key, fields in after.items():
+        anchor = int(json.loads(fields["metadata.json"])["anchor_timestep"])
+        for camera in episode.cameras:
+            image = cv2.imdecode(np.frombuffer(fields[f"{camera.name}_t0.jpg"], np.uint8), 1)
+            assert image.shape == (48, 64, 3)
+            old, new = _intrinsics(before[key], camera.name), _intrinsics(fields, camera.name)
+            sx, sy = 64 / camera.width, 48 / camera.height
+            assert np.isclose(new[0, 0], old[0, 0] * sx) and np.isclose(new[1, 1], old[1, 1] * sy)
+            assert np.isclose(new[0, 2], (old[0, 2] + 0.5) * sx - 0.5)
+            assert np.isclose(new[1, 2], (old[1, 2] + 0.5) * sy - 0.5)
+            depth_field = f"{camera.name}_t0.depth.png"
+            if not camera.has_depth:
+                assert depth_field not in fields
+                continue
+            depth = cv2.imdecode(np.frombuffer(fields[depth_field], np.uint8), -1)
+            png = cv2.imread(str(episode.depth_file(camera.name, anchor)), cv2.IMREAD_UNCHANGED)
+            assert depth.dtype == np.uint16 and np.array_equal(depth, png)  # full size, exact
+        assert f"{episode.cameras[0].name}_t-1.jpg" in fields
+    steps = 1 + 1 + 5
+    full = json.loads((tmp_path / "plain/stats.json").read_text())[JOINTS]
+    strided = json.loads((tmp_path / "up/stats.json").read_text())[JOINTS]
+    assert full["count"] == written.samples * steps
+    assert strided["count"] == len(range(0, written.samples, 3)) * steps
+    assert strided["per_timestep"]["count"] == len(range(0, written.samples, 3))
