@@ -14,8 +14,9 @@ Episodes: one recorded on the simulated rig (three 640x480 cameras with depth, 3
 converted, then cloned `--episodes` times as uploaded episodes of their own (UUIDs, conversion
 keys), so every build encodes every episode. Each build is a new dataset over the same
 episodes whose export keys differ (a depth range for a camera that does not exist), so no
-part is reused and the verifier checks every episode in full each time. The order of one
-and two workers alternates each round.
+part is reused and every episode's frames are checked against its PNGs each time (by its
+own export run since exports verify themselves; by the build's verify task before). The
+order of one and two workers alternates each round.
 
 Per build: wall time from `run_deployment` to the published release; the export phase (first
 export run's start to the last one's end, from the API) and the rest of the wall time (the
@@ -147,8 +148,8 @@ def reaped_cpu_s(pid: int) -> float:
 def build(lab: Lab, work: Path, workers: int, name: str) -> dict[str, Any]:
     env = bench_env(work)
     # A depth range for a camera that does not exist changes nothing in the work but the
-    # export keys: no part of an earlier build is reused, and no export is trusted by the
-    # verifier for having passed before (it decodes and compares every episode each time).
+    # export keys: no part of an earlier build is reused, and no export is trusted for
+    # having passed before (every episode's frames are decoded and compared each time).
     _raiden(env, "dataset", "create", name, "--task", "short", "--depth-max", f"none-{name}=4.0")
     names = start_workers(lab, workers)
     load_before = os.getloadavg()[0]

@@ -22,6 +22,7 @@ from raiden_platform.datasets.features import LOWDIM_FEATURES, RELEASE_COLUMNS
 from raiden_platform.datasets.parts import (
     DATA_FILE,
     EpisodePart,
+    part_problems,
     staged,
     write_manifest,
 )
@@ -219,6 +220,13 @@ def write_release(
     """Write the LeRobot v3.0 dataset of `parts` (in order) at `target`."""
     if not parts:
         raise DatasetError("a release needs at least one episode")
+    for part in parts:
+        problems = part_problems(part)
+        if problems:
+            raise DatasetError(
+                f"{part.path}: the episode part is not as exported ({problems[0]}); delete it "
+                "(and its copy in the store) to export it again"
+            )
     features = _same_features(parts)
     feature_order = list(features)
     video_keys = [k for k, v in features.items() if v["dtype"] == "video"]

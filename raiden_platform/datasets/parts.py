@@ -119,6 +119,22 @@ def staged(target: Path) -> Iterator[Path]:
         raise
 
 
+def part_problems(part: EpisodePart) -> list[str]:
+    """How the part's files differ from its manifest (empty: as exported and verified), so a
+    part changed after its export, whose verdict would no longer hold, is not joined."""
+    listed = {f["path"]: f for f in json.loads((part.path / MANIFEST_FILE).read_text())["files"]}
+    present = {e["path"]: e for e in file_entries(part.path)}
+    problems = [f"{p} is missing" for p in sorted(set(listed) - set(present))]
+    problems += [f"{p} is not in its manifest" for p in sorted(set(present) - set(listed))]
+    problems += [
+        f"{p} differs from its manifest"
+        for p in sorted(set(listed) & set(present))
+        if (listed[p]["sha256"], int(listed[p]["bytes"]))
+        != (present[p]["sha256"], present[p]["bytes"])
+    ]
+    return problems
+
+
 def load_part(path: Path) -> EpisodePart | None:
     """The part at `path` if it is complete (its manifest is there), else None."""
     if not (path / MANIFEST_FILE).is_file() or not (path / PART_FILE).is_file():

@@ -108,3 +108,7 @@ def test_verify_part_counts_the_frames(processed_set: ProcessedSet, tmp_path: Pa
     assert [c.name for c in report.failed()] == ["video_frames"] and not record["passed"]
     assert f"{2 * part.length} frames decoded, length {part.length}" in report.failed()[0].detail
     assert load_part(part.path) is not None and (part.path / VIDEOS_DIR).is_dir()
+    # Changed after its export (its verdict no longer holds): no release is written from it.
+    with pytest.raises(DatasetError, match=r"not as exported \(videos/.*differs from its manif"):
+        write_release([part], tmp_path / "release", ReleaseInfo("p", 1, "c" * 64, "yam"))
+    assert not (tmp_path / "release").exists()
