@@ -90,6 +90,10 @@ def create_command(
     stats_stride: Annotated[
         int, typer.Option(help="WebDataset: every N-th sample feeds stats.json.")
     ] = 1,
+    still_threshold: Annotated[
+        float | None,
+        typer.Option(help="WebDataset: drop samples whose arms move less (m; upstream 0.05)."),
+    ] = None,
 ) -> None:
     """Create a dataset: which episodes it holds (only uploaded ones are ever selected) and
     how it is exported. Build it with `raiden dataset build NAME`."""
@@ -106,6 +110,7 @@ def create_command(
             "resize": _size(resize),
             "depth_png": depth_png,
             "stats_stride": stats_stride,
+            "still_threshold_m": still_threshold,
         }
     )
     with session_scope(cli.sessions()) as session:

@@ -56,6 +56,10 @@ class ExportOptions(BaseModel):
     #: `<key>.<camera>_t<k>.depth.png` beside each JPEG: the processed 16-bit millimetre PNG,
     #: full resolution (upstream's --use-depth).
     depth_png: bool = False
+    #: Drop "still" samples: both grasp sites stay within this many metres of the anchor's
+    #: position over the future steps (upstream's --filter-still-samples with
+    #: --still-threshold, 0.05 there); None: keep them.
+    still_threshold_m: float | None = Field(default=None, ge=0.0)
 
     @field_validator("depth_max_m")
     @classmethod
@@ -108,9 +112,15 @@ SHARD_OPTIONS = (
     "stats_stride",
     "resize",
     "depth_png",
+    "still_threshold_m",
 )
 #: Shard options added after releases were built, and the value at which each changes nothing.
-SHARD_OPTIONS_OFF: dict[str, Any] = {"stats_stride": 1, "resize": None, "depth_png": False}
+SHARD_OPTIONS_OFF: dict[str, Any] = {
+    "stats_stride": 1,
+    "resize": None,
+    "depth_png": False,
+    "still_threshold_m": None,
+}
 
 
 def parse_options(values: dict[str, Any]) -> ExportOptions:

@@ -83,3 +83,23 @@ def window_arrays(
             out[f"{name}__xyz_relative"] = relative[:, :3, 3]
             out[f"{name}__rot_6d_relative"] = rot_6d(relative[:, :3, :3])
     return {k: v.astype(np.float32) for k, v in out.items()}
+
+
+def future_motion_m(
+    episode: ProcessedEpisode, anchor: int, future: npt.NDArray[np.int64]
+) -> float | None:
+    """How far the grasp sites move after the anchor: the largest distance (m), over every
+    follower and every frame of `future`, of its measured position from the anchor's (None
+    for an episode without poses). A window is "still" when this is under a threshold: both
+    arms stay within it (our reading of upstream's --filter-still-samples)."""
+    actual = episode.lowdim.get(layout.ACTUAL_POSES_KEY)
+    sides = follower_sides(episode)
+    if actual is None or actual.shape[1] != POSE_VECTOR_DIMS * len(sides):
+        return None
+    vectors = np.asarray(actual, np.float64)
+    worst = 0.0
+    for i in range(len(sides)):
+        xyz = vectors[:, POSE_VECTOR_DIMS * i : POSE_VECTOR_DIMS * i + 3]
+        if len(future):
+            worst = max(worst, float(np.linalg.norm(xyz[future] - xyz[anchor], axis=1).max()))
+    return worst

@@ -48,7 +48,7 @@ from raiden_platform.datasets import SHARD_WRITER_VERSION
 from raiden_platform.datasets.options import ExportOptions
 from raiden_platform.datasets.parts import staged, write_manifest
 from raiden_platform.datasets.processed import CameraInfo, ProcessedEpisode
-from raiden_platform.datasets.shard_lowdim import window_arrays
+from raiden_platform.datasets.shard_lowdim import future_motion_m, window_arrays
 from raiden_platform.datasets.shard_stats import LowdimStats
 from raiden_platform.errors import DatasetError
 
@@ -115,6 +115,19 @@ def sample_steps(sample: Sample, frames: int, options: ExportOptions) -> tuple[A
     stop = frames if sample.stop is None else sample.stop
     steps, left, right = window(sample.anchor - sample.start, stop - sample.start, options)
     return steps + sample.start, left, right
+
+
+def _still(episode: ProcessedEpisode, sample: Sample, options: ExportOptions) -> bool:
+    """Whether both arms stay within `still_threshold_m` over the sample's future steps."""
+    steps, _, _ = sample_steps(sample, episode.frames, options)
+    motion = future_motion_m(episode, sample.anchor, steps[options.past_steps + 1 :])
+    if motion is None:
+        raise DatasetError(
+            f"{episode.path}: filtering still samples needs the end-effector poses "
+            "(converter 1.3, kinematics); reconvert the episode or drop still_threshold_m"
+        )
+    assert options.still_threshold_m is not None
+    return motion < options.still_threshold_m
 
 
 def _member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
@@ -238,6 +251,14 @@ def write_shards(
 ) -> ShardSet:
     """The shard set of `episodes`, of the frames `keep` (per episode) keeps."""
     samples = plan_samples([e.frames for e in episodes], options, keep)
+    planned = len(samples)
+    if options.still_threshold_m is not None:
+        samples = [s for s in samples if not _still(episodes[s.episode], s, options)]
+    if not samples and planned:
+        raise DatasetError(
+            f"every one of the {planned} samples is still (both arms within "
+            f"{options.still_threshold_m} m over the future steps); lower still_threshold_m"
+        )
     if not samples:
         raise DatasetError(
             "no sample fits the window and padding limits; lower "
@@ -269,6 +290,8 @@ def write_shards(
             "shards": len(lines),
             "episodes": [e.episode_id for e in episodes],
         }
+        if options.still_threshold_m is not None:
+            meta["still_samples_dropped"] = planned - len(samples)
         (staging / "processing_metadata.json").write_text(json.dumps(meta, indent=1))
         manifest = write_manifest(
             staging, **{k: info[k] for k in ("dataset", "version") if k in info}

@@ -80,11 +80,13 @@ def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) ->
     one_line_error(run("dataset", "create", "x", "-t", "pick_cube"), "already exists")
     # Upstream's shardify options are stored with the dataset.
     made = run("dataset", "create", "s", "-t", "pick_cube", "--format", "webdataset",
-               "--resize", "48x64", "--depth-png", "--stats-stride", "10")  # fmt: skip
+               "--resize", "48x64", "--depth-png", "--stats-stride", "10",
+               "--still-threshold", "0.05")  # fmt: skip
     assert made.exit_code == 0, made.output
     with session_scope(cli_db) as session:
         stored = get_dataset(session, "s").export_options
     assert (stored["resize"], stored["depth_png"], stored["stats_stride"]) == ([48, 64], True, 10)
+    assert stored["still_threshold_m"] == 0.05
     one_line_error(run("dataset", "diff", "x@1", "y@2"), "two releases of one dataset")
     one_line_error(run("dataset", "show", "x@3"), "unknown release 'x@3'")
     # The rows are there, the processed files are not: one line, nothing published.

@@ -1,6 +1,7 @@
 """Upstream `rd shardify` options on our shards: `--resize-images` (Lanczos, intrinsics
 rescaled to the stored image), `--use-depth` (the processed 16-bit PNGs beside the JPEGs) and
-`--stats-stride` (every N-th sample feeds stats.json); off, they leave the content key as
+`--stats-stride` (every N-th sample feeds stats.json), `--filter-still-samples` (our reading:
+both grasp sites within the threshold over the future steps); off, they leave the content key as
 it was before they existed."""
 
 from __future__ import annotations
@@ -11,10 +12,18 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from raiden_platform.datasets.options import SHARD_OPTIONS_OFF, ExportOptions
 from raiden_platform.datasets.processed import load_processed
-from raiden_platform.datasets.webdataset import read_shard_samples, verify_shards, write_shards
+from raiden_platform.datasets.webdataset import (
+    plan_samples,
+    read_shard_samples,
+    sample_steps,
+    verify_shards,
+    write_shards,
+)
+from raiden_platform.errors import DatasetError
 from tests.datasets.conftest import ProcessedSet
 
 JOINTS = "robot__actual__joint_position__left::yam"
@@ -68,3 +77,35 @@ def test_resize_depth_pngs_and_stats_stride(processed_set: ProcessedSet, tmp_pat
     assert full["count"] == written.samples * steps
     assert strided["count"] == len(range(0, written.samples, 3)) * steps
     assert strided["per_timestep"]["count"] == len(range(0, written.samples, 3))
+
+
+def test_still_samples_are_dropped(processed_set: ProcessedSet, tmp_path: Path) -> None:
+    episode = load_processed(processed_set.processed[0])
+    base = ExportOptions(format="webdataset", future_steps=5, samples_per_shard=1000)
+    everything = plan_samples([episode.frames], base)
+    # Each window's largest move of either grasp site from the anchor over its future steps,
+    # from lowdim.npz's actual_poses (13 values per arm, the position first).
+    xyz = np.asarray(episode.lowdim["actual_poses"]).reshape(episode.frames, -1, 13)[..., :3]
+
+    def motion(anchor: int) -> float:
+        sample = next(s for s in everything if s.anchor == anchor)
+        future = sample_steps(sample, episode.frames, base)[0][base.past_steps + 1 :]
+        return float(np.linalg.norm(xyz[future] - xyz[anchor], axis=-1).max())
+
+    moves = {s.anchor: motion(s.anchor) for s in everything}
+    threshold = sorted(moves.values())[len(moves) // 2]
+    assert min(moves.values()) < threshold  # some windows are still at this threshold
+    options = base.model_copy(update={"still_threshold_m": threshold})
+    assert options.parameters()["still_threshold_m"] == threshold
+    written = write_shards([episode], tmp_path / "s", options, {})
+    kept = {
+        json.loads(f["metadata.json"])["anchor_timestep"] for f in _samples(tmp_path / "s").values()
+    }
+    assert kept == {a for a, m in moves.items() if m >= threshold}
+    assert 0 < written.samples < len(everything)
+    meta = json.loads((tmp_path / "s/processing_metadata.json").read_text())
+    assert meta["still_samples_dropped"] == len(everything) - written.samples
+    stiller = base.model_copy(update={"still_threshold_m": max(moves.values()) + 1.0})
+    with pytest.raises(DatasetError, match=r"every one of the .* samples is still"):
+        write_shards([episode], tmp_path / "all", stiller, {})
+    assert not (tmp_path / "all").exists()
