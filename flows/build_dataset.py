@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -80,6 +81,17 @@ def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
         part = load_part(part_dir(ctx, export_key))
     assert part is not None
     return part
+
+
+#: Parts fetched at once by the aggregating run (one object store request each at a time is
+#: latency-bound when the exports ran on other machines).
+FETCH_THREADS = 4
+
+
+def _parts(ctx: FlowContext, export_keys: list[str]) -> list[EpisodePart]:
+    """Every part of the release, in order, fetched from the store where this run lacks it."""
+    with ThreadPoolExecutor(FETCH_THREADS, thread_name_prefix="fetch-part") as pool:
+        return list(pool.map(lambda key: _part(ctx, key), export_keys))
 
 
 @dataclass(frozen=True)
@@ -250,7 +262,7 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
                     for e, k in zip(built.episodes, built.export_keys, strict=True)
                 ]
                 exported = [f.result() for f in futures]
-            parts = [_part(ctx, key) for key in built.export_keys]
+            parts = _parts(ctx, built.export_keys)
             written = aggregate(job, parts)
             report = verify(job, parts)
             if not report.passed:

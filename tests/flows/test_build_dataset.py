@@ -7,6 +7,7 @@ leaving nothing visible, and a crashed build resumed."""
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -66,11 +67,15 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     again = run("dataset", "build", "picks")
     assert again.exit_code == 0 and "picks@1 is up to date" in again.stdout, again.output
     assert time.perf_counter() - started < 2.0
-    # A new uploaded episode: version 2, and only that episode is encoded.
+    # A new uploaded episode: version 2, and only that episode is encoded. The parts made
+    # here are gone (as for a build on another machine): the build fetches them from the store.
+    parts = processing.data_dir / "datasets" / "parts"
+    shutil.rmtree(parts)
     convert_as_uploaded(processing.sessions, processing.data_dir, [last])
     grown = run("dataset", "build", "picks")  # the flow, run by the command
     assert grown.exit_code == 0, grown.output
     assert "picks@2 published" in grown.stdout and "1 of 3 episodes encoded" in grown.stdout
+    assert len([p for p in parts.iterdir() if (p / "manifest.json").is_file()]) == 3
     diff = run("dataset", "diff", "picks@1", "picks@2")
     assert diff.exit_code == 0 and "added" in diff.stdout and "pick_cube/0002" in diff.stdout
     shown = run("dataset", "show", "picks@2")
