@@ -59,6 +59,10 @@ class NotFoundError(UserError):
         super().__init__(f"{message}: {hint}" if hint else message)
 
 
+#: What to do about a task name that names none (`catalog.get_task`, `raiden status --task`).
+UNKNOWN_TASK_HINT = "see `raiden task list`, or add it with `raiden task add`"
+
+
 class AlreadyExistsError(UserError):
     """A unique name is taken."""
 

@@ -205,13 +205,25 @@ app = typer.Typer(
 )
 
 
-def _setup_logging(level: str) -> None:
-    from raiden_platform.cli.log_handler import ConsoleLogHandler
-    from raiden_platform.cli.output import stderr
+class _FirstRecordHandler(logging.Handler):
+    """Makes the console's log handler (Rich's, on stderr) at the first record that reaches
+    it: `raiden status` and `raiden label` log nothing, and need no Rich console."""
 
-    handler = ConsoleLogHandler(console=stderr, show_path=False, rich_tracebacks=False)
+    _handler: logging.Handler | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self._handler is None:
+            from raiden_platform.cli import output
+            from raiden_platform.cli.log_handler import ConsoleLogHandler
+
+            self._handler = ConsoleLogHandler(console=output.stderr, show_path=False,
+                                              rich_tracebacks=False)  # fmt: skip
+        self._handler.handle(record)
+
+
+def _setup_logging(level: str) -> None:
     root = logging.getLogger("raiden_platform")
-    root.handlers[:] = [handler]
+    root.handlers[:] = [_FirstRecordHandler()]
     root.setLevel(level)
     root.propagate = False
 

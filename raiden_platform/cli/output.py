@@ -1,19 +1,25 @@
-"""Console output: Rich tables on stdout, errors on stderr. Only the CLI prints."""
+"""Console output: Rich tables on stdout, errors on stderr. Only the CLI prints.
+
+The two Rich consoles, `stdout` and `stderr`, are made when first used (a module attribute
+looked up by `__getattr__`): loading rich.console costs a third of what `raiden label`
+spends beyond its libraries, and a line of plain text (`info`) does not need it."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from collections.abc import Collection, Iterable, Sequence
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
-from rich.console import Console, ConsoleDimensions
-from rich.text import Text
-
-if TYPE_CHECKING:  # loaded by the first table: `raiden label` prints none
+if TYPE_CHECKING:  # loaded by the first console or table: `raiden label` needs neither
+    from rich.console import Console
     from rich.table import Table
+
+    stdout: Console
+    stderr: Console
 
 # Piped output (`raiden status | less`) would default to 80 columns and crop the tables;
 # 160 fits them. A terminal's own width, or $COLUMNS, wins.
@@ -29,37 +35,74 @@ def _terminal_size_known() -> bool:
     return True
 
 
-class _StdoutConsole(Console):
-    """Stdout, its width decided at each print: the CLI imports this module lazily, so the
-    environment at import time is only the first command's (a test's COLUMNS, say)."""
+def _stdout_console() -> Console:
+    from rich.console import Console, ConsoleDimensions
 
-    def __init__(self) -> None:
-        super().__init__(highlight=False, soft_wrap=True)
-        self._width = None  # Console's own __init__ fixes $COLUMNS as it is at import
+    class _StdoutConsole(Console):
+        """Stdout, its width decided at each print: the environment when it is made is only
+        the first command's (a test's COLUMNS, say)."""
 
-    @property
-    def size(self) -> ConsoleDimensions:
-        size = super().size
-        if self._width is None and not os.environ.get("COLUMNS") and not _terminal_size_known():
-            return ConsoleDimensions(PIPE_WIDTH, size.height)
-        return size
+        def __init__(self) -> None:
+            super().__init__(highlight=False, soft_wrap=True)
+            self._width = None  # Console's own __init__ fixes $COLUMNS as it is now
 
-    @size.setter
-    def size(self, new_size: tuple[int, int]) -> None:
-        self._width, self._height = new_size
+        @property
+        def size(self) -> ConsoleDimensions:
+            size = super().size
+            if self._width is None and not os.environ.get("COLUMNS") and not _terminal_size_known():
+                return ConsoleDimensions(PIPE_WIDTH, size.height)
+            return size
+
+        @size.setter
+        def size(self, new_size: tuple[int, int]) -> None:
+            self._width, self._height = new_size
+
+    return _StdoutConsole()
 
 
-stdout = _StdoutConsole()
-stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+def _stderr_console() -> Console:
+    from rich.console import Console
+
+    return Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+_CONSOLES = {"stdout": _stdout_console, "stderr": _stderr_console}
+
+
+def _console(name: str) -> Console:
+    console: Console | None = globals().get(name)
+    if console is None:
+        console = globals()[name] = _CONSOLES[name]()
+    return console
+
+
+def __getattr__(name: str) -> Any:
+    """`stdout` and `stderr`, made at the first use and kept."""
+    if name not in _CONSOLES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return _console(name)
 
 
 def error_line(message: str) -> None:
+    from rich.text import Text
+
     # Text, not markup: a message may contain brackets.
-    stderr.print(Text.assemble(("error:", "bold red"), " ", message))
+    _console("stderr").print(Text.assemble(("error:", "bold red"), " ", message))
+
+
+#: What Rich would change in a line printed without markup: `:name:` may be an emoji code.
+_EMOJI_CODE = re.compile(r":\S*?:")
 
 
 def info(message: str) -> None:
-    stdout.print(message, markup=False)
+    """One line as it is. A printable line without an emoji code is what Rich would print
+    (no markup, highlighting or wrapping on this console), so it is written directly; any
+    other goes through Rich, which replaces emoji codes and control characters."""
+    if message.isprintable() and not _EMOJI_CODE.search(message):
+        sys.stdout.write(message + "\n")
+        sys.stdout.flush()
+    else:
+        _console("stdout").print(message, markup=False)
 
 
 def print_json(data: Any) -> None:
@@ -89,6 +132,7 @@ def table(title: str | None, headers: Sequence[str], rows: Iterable[Sequence[Any
     cell: it renders the same (rows have no rules between them and nothing wraps) at a tenth
     of Rich's per-cell cost, which keeps `raiden status` fast."""
     from rich.table import Table
+    from rich.text import Text
 
     out = Table(title=title, title_justify="left", header_style="bold", padding=0)
     wraps = [header in WRAPPING or header in wrap for header in headers]

@@ -10,11 +10,12 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from raiden_platform import episode_ref
-from raiden_platform.cli.output import info, print_json, stdout, table, when
+from raiden_platform.cli import output
+from raiden_platform.cli.output import info, print_json, table, when
 from raiden_platform.cli.state import CliState
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
-from raiden_platform.errors import UserError
+from raiden_platform.errors import UNKNOWN_TASK_HINT, NotFoundError, UserError
 
 if TYPE_CHECKING:
     from raiden_platform.db import status
@@ -51,17 +52,17 @@ def status_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
 ) -> None:
     """Show the newest episodes and a per-task summary."""
-    from raiden_platform.db import catalog, status
+    from raiden_platform.db import status
 
     cli: CliState = ctx.obj
     if show_all and limit is not None:
         raise UserError("give -n N or --all, not both")
     filt = status.StatusFilter(task=task, verdict=verdict, state=_parse_state(state))
     with session_scope(cli.sessions()) as session:
-        if task is not None:
-            catalog.get_task(session, task)  # an unknown task is an error, not an empty table
         rows = status.list_status(session, filt, limit=None if show_all else limit or 20)
         summaries = status.task_summaries(session, task)
+        if task is not None and not summaries:  # an unknown task: an error, not empty tables
+            raise NotFoundError("task", task, UNKNOWN_TASK_HINT)
         # With only a task filter, the summary already holds the count.
         if verdict is None and state is None:
             total = sum(summary.episodes for summary in summaries)
@@ -79,8 +80,8 @@ def status_command(
     if total == 0:
         info("no episodes match" if task or verdict or state else "no episodes recorded yet")
     else:
-        headers, cells = fit_columns([_row(r) for r in rows], stdout.width)
-        stdout.print(table(f"Episodes: newest {len(rows)} of {total}", headers, cells))
+        headers, cells = fit_columns([_row(r) for r in rows], output.stdout.width)
+        output.stdout.print(table(f"Episodes: newest {len(rows)} of {total}", headers, cells))
     if summaries:
         summary = table(
             "Tasks",
@@ -102,9 +103,9 @@ def status_command(
             ],
             wrap={"task"},  # in a narrow terminal the name folds; counts are never cut
         )
-        stdout.print(summary)
+        output.stdout.print(summary)
         # Printed apart, so it wraps between words at any width.
-        stdout.print(SUMMARY_CAPTION, markup=False, soft_wrap=False, style="dim")
+        output.stdout.print(SUMMARY_CAPTION, markup=False, soft_wrap=False, style="dim")
 
 
 EPISODE_COLUMNS = [

@@ -12,7 +12,13 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from raiden_platform.db.episode_models import Calibration, CameraConfig, Episode, Rig, Task, Teacher
-from raiden_platform.errors import AlreadyExistsError, InvalidNameError, NotFoundError, UserError
+from raiden_platform.errors import (
+    UNKNOWN_TASK_HINT,
+    AlreadyExistsError,
+    InvalidNameError,
+    NotFoundError,
+    UserError,
+)
 
 SLUG = re.compile(r"[A-Za-z0-9_-]{1,64}")
 # People's names may have spaces and accents; only control characters and edge spaces are out.
@@ -59,9 +65,7 @@ def add_task(session: Session, name: str, instruction: str = "") -> Task:
 
 
 def get_task(session: Session, name: str) -> Task:
-    return _get(
-        session, Task, name, "task", "see `raiden task list`, or add it with `raiden task add`"
-    )
+    return _get(session, Task, name, "task", UNKNOWN_TASK_HINT)
 
 
 def list_tasks(session: Session) -> list[Task]:

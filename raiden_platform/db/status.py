@@ -1,4 +1,8 @@
-"""Read side for people: the `episode_status` and `task_summary` views, filtered."""
+"""Read side for people: the `episode_status` and `task_summary` views, filtered.
+
+It reads the Core tables (`db/tables.py`), never the mapped classes: the same SQL, and a
+process that only reads status (`raiden status`) creates no mapped class, which costs more
+than its queries."""
 
 from __future__ import annotations
 
@@ -12,8 +16,8 @@ from sqlalchemy import Float, Integer, String, column, func, select, table, text
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
-from raiden_platform.db.episode_models import Episode, Task
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
+from raiden_platform.db.tables import EPISODES, TASKS
 from raiden_platform.db.types import UtcDateTime, UuidString
 
 # Typed handles on the views created by the migrations.
@@ -40,11 +44,6 @@ EPISODE_STATUS = table(
     column("created_at", UtcDateTime()),
     column("updated_at", UtcDateTime()),
 )
-
-#: The tables, not the mapped classes: the same SQL, and a process that only reads status
-#: (`raiden status`) never configures the ORM mappers, which costs more than its queries.
-EPISODES = Episode.__table__
-TASKS = Task.__table__
 
 TASK_SUMMARY = table(
     "task_summary",

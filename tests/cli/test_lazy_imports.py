@@ -1,6 +1,7 @@
 """The CLI loads what a command uses, nothing more: `raiden status`, `raiden label` and
 `raiden --help` stay fast because Prefect, OpenCV, the camera SDKs and Alembic are never
-imported for them, nor on SQLite the PostgreSQL dialect and driver."""
+imported for them, nor on SQLite the PostgreSQL dialect and driver; `raiden status` creates
+no mapped class, and `raiden label` (one plain line) no Rich console."""
 
 from __future__ import annotations
 
@@ -22,8 +23,10 @@ from tests.fixtures.rows import add_episode, seed_catalog
 HEAVY = ("prefect", "cv2", "pyrealsense2", "alembic")
 #: What a SQLite database never needs (the models name no PostgreSQL-only keyword at import).
 POSTGRESQL = ("sqlalchemy.dialects.postgresql", "psycopg")
-#: The processing and dataset models: status and label map only `db.episode_models`.
-WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy", "rich.table", "raiden_platform.db.models")
+#: The processing and dataset models (label maps only `db.episode_models`, status no class
+#: at all: it reads `db.tables`), and Rich's console (label prints one plain line).
+WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy", "rich.console", "rich.table",
+           "raiden_platform.db.models", "raiden_platform.db.episode_models")  # fmt: skip
 #: Not a module: set when the ORM's mappers were configured (status reads tables, not classes).
 MAPPERS = "mappers-configured"
 
@@ -70,8 +73,10 @@ def test_importing_the_app_loads_no_heavy_library(tmp_path: Path) -> None:
 
 
 def test_status_label_and_help_load_only_what_they_use(sqlite_cwd: Path) -> None:
-    assert _loaded_after(["status"], sqlite_cwd) == {"sqlalchemy", "rich.table"}
-    assert _loaded_after(["label", "pick_cube/0", "failure"], sqlite_cwd) == {"sqlalchemy", MAPPERS}
+    assert _loaded_after(["status"], sqlite_cwd) == {"sqlalchemy", "rich.console", "rich.table"}
+    assert _loaded_after(["label", "pick_cube/0", "failure"], sqlite_cwd) == {
+        "sqlalchemy", "raiden_platform.db.episode_models", MAPPERS,
+    }  # fmt: skip
     assert _loaded_after(["--help"], sqlite_cwd) == set()
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import logging
 
+import pytest
 from rich.console import Console
 
 from raiden_platform.cli.log_handler import ConsoleLogHandler
@@ -30,3 +31,18 @@ def test_a_long_url_stays_whole_on_one_line() -> None:
 def test_a_short_line_keeps_the_columns() -> None:
     text = _logged("a short message")
     assert len(text.splitlines()) == 1 and "WARNING  a short message" in text
+
+
+def test_the_cli_makes_its_console_handler_at_the_first_record(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`raiden` installs a handler that makes Rich's at the first record (status and label
+    log nothing); a record then prints as ConsoleLogHandler prints it, on stderr."""
+    from raiden_platform.cli import app as app_module
+
+    app_module._setup_logging("INFO")
+    handler = logging.getLogger("raiden_platform").handlers[0]
+    assert handler._handler is None  # type: ignore[attr-defined]
+    logging.getLogger("raiden_platform.tests").info("a short message")
+    assert isinstance(handler._handler, ConsoleLogHandler)  # type: ignore[attr-defined]
+    assert "INFO     a short message" in capsys.readouterr().err
