@@ -77,8 +77,10 @@ def _no_callback() -> None:
     """Keeps a one-command holder a group."""
 
 
-def _load_module(module_name: str) -> dict[str, Command]:
-    """The click commands a command module registers."""
+def _load_module(module_name: str, wanted: str) -> dict[str, Command]:
+    """The click commands a command module registers: only `wanted` of those its
+    `register(app)` adds (Typer builds a command's parameters from its signature, a
+    millisecond or two each), every command of a sub-app."""
     module = importlib.import_module(module_name)
     holder = typer.Typer(rich_markup_mode="rich")
     holder.callback()(_no_callback)
@@ -89,6 +91,7 @@ def _load_module(module_name: str) -> dict[str, Command]:
             holder.add_typer(getattr(module, attr), name=name)
     else:
         module.register(holder)
+        holder.registered_commands = [c for c in holder.registered_commands if c.name == wanted]
     group = typer.main.get_command(holder)
     assert isinstance(group, TyperGroup)
     return dict(group.commands)
@@ -131,7 +134,7 @@ class RaidenGroup(TyperGroup):
             module_name, _, short_help = COMMANDS[cmd_name]
             if self._listing:  # `raiden --help`: the line, without importing the module
                 return TyperCommand(cmd_name, help=short_help, short_help=short_help)
-            for name, command in _load_module(module_name).items():
+            for name, command in _load_module(module_name, cmd_name).items():
                 command.short_help = COMMANDS.get(name, (None, None, command.short_help))[2]
                 self.commands.setdefault(name, command)
         return self.commands.get(cmd_name)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:  # loaded by the first console or table: `raiden label` needs neither
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
     stdout: Console
     stderr: Console
@@ -121,6 +122,17 @@ def when(value: datetime | None, *, seconds: bool = True) -> str:
 WRAPPING = frozenset({"instruction", "message", "error", "warnings", "reason"})
 
 
+def literal(text: str, style: str = "") -> Text | str:
+    """`text` as Rich would print it as markup, made without parsing it: Rich keeps a string
+    without `[` or an emoji code as it is, and skipping its emoji table (what parsing would
+    load) is a few milliseconds of `raiden status`. Other text stays a string, for Rich."""
+    from rich.text import Text
+
+    if "[" in text or _EMOJI_CODE.search(text):
+        return text
+    return Text(text, style=style)
+
+
 def _cell(value: Any) -> str:
     return f" {'-' if value is None else value} "
 
@@ -134,10 +146,11 @@ def table(title: str | None, headers: Sequence[str], rows: Iterable[Sequence[Any
     from rich.table import Table
     from rich.text import Text
 
-    out = Table(title=title, title_justify="left", header_style="bold", padding=0)
+    out = Table(title=None if title is None else literal(title, "table.title"),
+                title_justify="left", header_style="bold", padding=0)  # fmt: skip
     wraps = [header in WRAPPING or header in wrap for header in headers]
     for header, wraps_here in zip(headers, wraps, strict=True):
-        out.add_column(f" {header} ", overflow="fold", no_wrap=not wraps_here)
+        out.add_column(literal(f" {header} "), overflow="fold", no_wrap=not wraps_here)
     cells = [[_cell(value) for value in row] for row in rows]
     if any(wraps) or not cells:
         for row in cells:

@@ -105,7 +105,7 @@ def status_command(
         )
         output.stdout.print(summary)
         # Printed apart, so it wraps between words at any width.
-        output.stdout.print(SUMMARY_CAPTION, markup=False, soft_wrap=False, style="dim")
+        output.stdout.print(output.literal(SUMMARY_CAPTION), soft_wrap=False, style="dim")
 
 
 EPISODE_COLUMNS = [

@@ -2,7 +2,7 @@
 catalog (rigs, teachers, tasks, camera and calibration snapshots), episodes and their review
 history. `raiden_platform.db.models` holds these and the rest (files, processing runs,
 checks, dataset releases) and is what code imports; the modules `raiden label` runs on
-(catalog, episodes, reviews) import this one. `raiden status` reads the tables alone.
+(catalog, episodes, reviews) import this one; `raiden status` needs none of it.
 
 The columns are defined once, in `db/tables.py`; the annotations here only type them (a test
 checks they name every column and nothing else). `Base.metadata` holds every table once

@@ -1,8 +1,9 @@
 """Read side for people: the `episode_status` and `task_summary` views, filtered.
 
-It reads the Core tables (`db/tables.py`), never the mapped classes: the same SQL, and a
-process that only reads status (`raiden status`) creates no mapped class, which costs more
-than its queries."""
+It reads the views and tables through light handles (`table()` and `column()`, the columns
+it reads, of the types `db/tables.py` gives them; a test checks they agree), not the mapped
+classes nor the full tables: the same SQL, and `raiden status` then builds neither, which
+costs more than its queries."""
 
 from __future__ import annotations
 
@@ -17,7 +18,6 @@ from sqlalchemy.orm import Session
 from sqlalchemy.sql import Select
 
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
-from raiden_platform.db.tables import EPISODES, TASKS
 from raiden_platform.db.types import UtcDateTime, UuidString
 
 # Typed handles on the views created by the migrations.
@@ -44,6 +44,17 @@ EPISODE_STATUS = table(
     column("created_at", UtcDateTime()),
     column("updated_at", UtcDateTime()),
 )
+
+#: The columns of `db.tables.EPISODES` and `TASKS` that the counts and summaries read.
+EPISODES = table(
+    "episodes",
+    column("task_id", Integer()),
+    column("verdict", String()),
+    column("recording_state", String()),
+    column("processing_state", String()),
+    column("created_at", UtcDateTime()),
+)
+TASKS = table("tasks", column("id", Integer()), column("name", String()))
 
 TASK_SUMMARY = table(
     "task_summary",

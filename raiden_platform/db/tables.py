@@ -3,9 +3,10 @@ tasks, camera and calibration snapshots), episodes and their review history (59 
 columns). `db/episode_models.py` maps its classes onto these, and `db/models.py` declares
 the rest on the same `METADATA`.
 
-Defined once, here, in Core: building a Table costs a fifth of declaring the same columns on
-a mapped class, so `raiden status`, which reads only tables, never creates a mapped class
-(tests/cli/test_lazy_imports.py); the mapped classes add their mappers, not the columns."""
+Defined once, here, in Core: building these tables costs about a third of declaring the same
+columns on mapped classes, and the classes then add only their mappers (`raiden label`).
+`raiden status` builds neither: `db/status.py` reads through handles of the few columns it
+needs (tests/cli/test_lazy_imports.py)."""
 
 import uuid
 from enum import StrEnum

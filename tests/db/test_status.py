@@ -3,8 +3,9 @@ from __future__ import annotations
 import pytest
 from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.sql import TableClause
 
-from raiden_platform.db import catalog, episodes, status
+from raiden_platform.db import catalog, episodes, status, tables
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import ProcessingRun, ValidationCheck
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
@@ -125,3 +126,13 @@ def test_json_rows_are_plain(populated: sessionmaker[Session]) -> None:
         rows = status.list_status(session, limit=1)
         summaries = status.task_summaries(session)
     json.dumps([r.to_json() for r in rows] + [s.to_json() for s in summaries])
+
+
+@pytest.mark.parametrize("handle", [status.EPISODES, status.TASKS], ids=lambda t: t.name)
+def test_the_light_handles_agree_with_the_tables(handle: TableClause) -> None:
+    """status reads `episodes` and `tasks` through handles of a few columns; each is a column
+    of the real table, of the same Python type (an enum column reads as its string)."""
+    real = tables.METADATA.tables[handle.name]
+    for light in handle.columns:
+        column = real.c[light.name]
+        assert issubclass(column.type.python_type, light.type.python_type), light.name
