@@ -1,7 +1,8 @@
 """`raiden status` and `raiden label`: what happened to each episode, and the verdict.
 
 Each command imports the database code it uses when it runs (a process runs one of them):
-status reads the views, label resolves an episode and writes a review."""
+status reads the views, label resolves an episode and writes a review, both on Core tables
+(no mapped class: tests/cli/test_lazy_imports.py)."""
 
 from __future__ import annotations
 
@@ -185,30 +186,26 @@ def label_command(
     verdict: Annotated[Verdict, typer.Argument(help="The new verdict.")],
 ) -> None:
     """Set an episode's verdict (success, failure or pending)."""
-    from raiden_platform.db import episodes, reviews, states
+    from raiden_platform.db import lookup, reviews, states
 
     cli: CliState = ctx.obj
     with session_scope(cli.sessions()) as session:
-        found = episodes.resolve_episode(session, episode)
+        found = lookup.resolve(session, episode)
         states.check_verdict(found.recording_state, str(found.id))  # not a discarded one
-        before = found.verdict
         # Through the review history, so a verdict changed here is audited like one in the web.
         reviews.review(session, found.id, reviews.ReviewChange(verdict=verdict),
                        reviewer=cli.settings.reviewer)  # fmt: skip
-        info(
-            f"episode {found.id} ({found.task.name}/{found.episode_index:04d}): "
-            f"verdict {before.value} -> {verdict.value}"
-        )
-        announce = (
-            verdict is Verdict.SUCCESS
-            and before is not Verdict.SUCCESS
-            and (found.recording_state is RecordingState.RECORDED)
-        )
-        episode_key = (found.id, found.task.name, found.episode_index, found.rig.name)
+        before = found.verdict.value
+        info(f"episode {found.id} ({found.label}): verdict {before} -> {verdict.value}")
+    announce = (
+        verdict is Verdict.SUCCESS
+        and found.verdict is not Verdict.SUCCESS
+        and found.recording_state is RecordingState.RECORDED
+    )
     if announce:  # as a commit does: `raiden serve` processes it now, not at the next sweep
         from raiden_platform.recording.after_commit import announce_recorded
 
-        announce_recorded(*episode_key)
+        announce_recorded(found.id, found.task, found.episode_index, found.rig)
 
 
 def register(app: typer.Typer) -> None:

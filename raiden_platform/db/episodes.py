@@ -12,15 +12,14 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import String, cast, func, select, update
+from sqlalchemy import update
 from sqlalchemy.orm import Session
 
-from raiden_platform import episode_ref
-from raiden_platform.db import catalog, states
-from raiden_platform.db.episode_models import Episode, Task
+from raiden_platform.db import catalog, lookup, states
+from raiden_platform.db.episode_models import Episode
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
 from raiden_platform.db.types import utcnow
-from raiden_platform.errors import ConcurrentUpdateError, NotFoundError
+from raiden_platform.errors import ConcurrentUpdateError
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,35 +83,9 @@ def register_episode(session: Session, new: NewEpisode) -> Episode:
 
 
 def resolve_episode(session: Session, ref: str) -> Episode:
-    """Find an episode as a person names it (`raiden_platform.episode_ref`): by UUID, by a
-    unique UUID prefix, or by `task/index` (the newest episode with that index)."""
-    parsed = episode_ref.parse(ref)
-    if isinstance(parsed, episode_ref.TaskIndex):
-        episode = session.scalar(
-            select(Episode)
-            .join(Task)
-            .where(Task.name == parsed.task, Episode.episode_index == parsed.index)
-            .order_by(Episode.created_at.desc())
-        )
-        if episode is None:
-            raise episode_ref.unknown(ref)
-        return episode
-    if parsed.whole is not None:
-        found = session.get(Episode, parsed.whole)
-        if found is None:
-            raise episode_ref.unknown(ref)
-        return found
-    matches = session.scalars(
-        select(Episode)
-        .where(func.replace(cast(Episode.id, String), "-", "").like(parsed.digits + "%"))
-        .limit(3)
-    ).all()
-    if not matches:
-        raise episode_ref.unknown(ref)
-    if len(matches) > 1:
-        labels = [f"{m.task.name}/{m.episode_index:04d}" for m in matches[:2]]
-        raise episode_ref.ambiguous(ref, labels + (["..."] if len(matches) > 2 else []))
-    return matches[0]
+    """The episode a person names (`raiden_platform.episode_ref`): by UUID, by a unique UUID
+    prefix, or by `task/index` (the newest episode with that index); see `db.lookup`."""
+    return get_episode(session, lookup.resolve(session, ref).id)
 
 
 def get_episode(session: Session, episode_id: uuid.UUID, *, refresh: bool = False) -> Episode:
@@ -121,7 +94,7 @@ def get_episode(session: Session, episode_id: uuid.UUID, *, refresh: bool = Fals
     session may have changed since)."""
     episode = session.get(Episode, episode_id, populate_existing=refresh)
     if episode is None:
-        raise NotFoundError("episode", str(episode_id), "see `raiden status`")
+        raise lookup.unknown_id(episode_id)
     return episode
 
 

@@ -6,6 +6,9 @@ that changed, naming who, when, the old and the new value. A form loaded before 
 change therefore changes nothing (StaleReviewError), as the flows' compare-and-set does for
 processing. Verdicts go through the state machine (`states.check_verdict`).
 
+It runs on the Core tables (`db/tables.py`), so `raiden label` maps no class; a mapped
+episode the session holds is refreshed after a change, as the ORM would have it.
+
 Keep-ranges are frame ranges `[start, stop)` of the processed episode (Python slice
 semantics, frame numbers as in `rgb/<camera>/<frame>.png` and the rows of `lowdim.npz`),
 sorted and disjoint; None keeps every frame. Datasets read all of it through `curation_of`.
@@ -18,14 +21,14 @@ import uuid
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import Row, insert, select, update
 from sqlalchemy.orm import Session
 
-from raiden_platform.db import states
-from raiden_platform.db.episode_models import Episode, EpisodeReview
-from raiden_platform.db.episodes import get_episode
+from raiden_platform.db import lookup, states
 from raiden_platform.db.states import Verdict
+from raiden_platform.db.tables import EPISODE_REVIEWS, EPISODES
 from raiden_platform.db.types import utcnow
 from raiden_platform.errors import StaleReviewError, UserError
 
@@ -120,9 +123,27 @@ class ReviewEntry:
     created_at: datetime
 
 
-def _entry(row: EpisodeReview) -> ReviewEntry:
-    return ReviewEntry(row.id, row.episode_id, row.revision, row.field, row.old_value,
-                       row.new_value, row.reviewer, row.created_at)  # fmt: skip
+_REVIEWED = select(EPISODES.c.review_revision, EPISODES.c.verdict, EPISODES.c.recording_state,
+                   EPISODES.c.excluded, EPISODES.c.keep_ranges,
+                   EPISODES.c.processed_frame_count)  # fmt: skip
+
+
+def _current(session: Session, episode_id: uuid.UUID) -> Row[Any]:
+    """The episode's review fields as the database holds them now, or NotFoundError."""
+    found = session.execute(_REVIEWED.where(EPISODES.c.id == episode_id)).one_or_none()
+    if found is None:
+        raise lookup.unknown_id(episode_id)
+    return found
+
+
+def _refresh_mapped(session: Session, episode_id: uuid.UUID) -> None:
+    """A mapped episode the session holds reads what was just written."""
+    for mapped in list(session.identity_map.values()):
+        if (
+            getattr(mapped, "__table__", None) is EPISODES
+            and getattr(mapped, "id", None) == episode_id
+        ):
+            session.refresh(mapped)
 
 
 def _check_reviewer(reviewer: str) -> str:
@@ -145,10 +166,10 @@ def review(
     form was loaded at), a newer review makes it StaleReviewError and nothing changes; without
     it, the change compares-and-sets against the revision read here."""
     reviewer = _check_reviewer(reviewer)
-    episode = get_episode(session, episode_id, refresh=True)
+    episode = _current(session, episode_id)
     revision = episode.review_revision
     if expected_revision is not None and expected_revision != revision:
-        raise _stale(session, episode)
+        raise _stale(session, episode_id)
     values: dict[str, object] = {}
     fields: list[tuple[str, str | None, str | None]] = []
     if change.verdict is not None and change.verdict is not episode.verdict:
@@ -174,22 +195,23 @@ def review(
         return []
     now = utcnow()
     result = session.execute(
-        update(Episode)
-        .where(Episode.id == episode_id, Episode.review_revision == revision)
+        update(EPISODES)
+        .where(EPISODES.c.id == episode_id, EPISODES.c.review_revision == revision)
         .values(**values, review_revision=revision + 1, updated_at=now)
-        .execution_options(synchronize_session=False)
     )
     if result.rowcount != 1:  # type: ignore[attr-defined]
-        raise _stale(session, episode)
-    rows = [
-        EpisodeReview(episode_id=episode_id, revision=revision + 1, field=name, old_value=old,
-                      new_value=new, reviewer=reviewer, created_at=now)
-        for name, old, new in fields
-    ]  # fmt: skip
-    session.add_all(rows)
-    session.flush()
-    session.refresh(episode)
-    return [_entry(row) for row in rows]
+        raise _stale(session, episode_id)
+    written = []
+    for name, old, new in fields:
+        entry: dict[str, Any] = dict(
+            episode_id=episode_id, revision=revision + 1, field=name, old_value=old,
+            new_value=new, reviewer=reviewer, created_at=now,
+        )  # fmt: skip
+        result = session.execute(insert(EPISODE_REVIEWS).values(**entry))
+        (row_id,) = result.inserted_primary_key  # type: ignore[attr-defined]
+        written.append(ReviewEntry(id=row_id, **entry))
+    _refresh_mapped(session, episode_id)
+    return written
 
 
 def _flag(value: bool) -> str:
@@ -204,16 +226,17 @@ def _check_ranges(ranges: KeepRanges, frame_count: int | None) -> None:
             raise UserError(f"keep-ranges {format_keep_ranges(ranges)} must be sorted and apart")
 
 
-def _stale(session: Session, episode: Episode) -> StaleReviewError:
-    latest = session.scalar(
-        select(EpisodeReview)
-        .where(EpisodeReview.episode_id == episode.id)
-        .order_by(EpisodeReview.id.desc())
+def _stale(session: Session, episode_id: uuid.UUID) -> StaleReviewError:
+    reviews = EPISODE_REVIEWS.c
+    latest = session.execute(
+        select(reviews.reviewer, reviews.created_at)
+        .where(reviews.episode_id == episode_id)
+        .order_by(reviews.id.desc())
         .limit(1)
-    )
+    ).first()
     by = f" by {latest.reviewer} at {latest.created_at:%Y-%m-%d %H:%M:%S} UTC" if latest else ""
     return StaleReviewError(
-        f"episode {episode.id} was reviewed again{by} since this form was loaded; nothing "
+        f"episode {episode_id} was reviewed again{by} since this form was loaded; nothing "
         "was changed: reload it and try again"
     )
 
@@ -221,11 +244,12 @@ def _stale(session: Session, episode: Episode) -> StaleReviewError:
 def history(session: Session, episode_id: uuid.UUID, limit: int | None = None) -> list[ReviewEntry]:
     """The episode's review history, newest first."""
     query = (
-        select(EpisodeReview)
-        .where(EpisodeReview.episode_id == episode_id)
-        .order_by(EpisodeReview.id.desc())
+        select(EPISODE_REVIEWS)  # its columns are ReviewEntry's fields, in order
+        .where(EPISODE_REVIEWS.c.episode_id == episode_id)
+        .order_by(EPISODE_REVIEWS.c.id.desc())
     )
-    return [_entry(row) for row in session.scalars(query.limit(limit) if limit else query)]
+    rows = session.execute(query.limit(limit) if limit else query)
+    return [ReviewEntry(**row._asdict()) for row in rows]
 
 
 # --- what datasets read -------------------------------------------------------------------
@@ -257,9 +281,11 @@ def curation_of(session: Session, episode_ids: Iterable[uuid.UUID]) -> dict[uuid
     ids: Sequence[uuid.UUID] = list(dict.fromkeys(episode_ids))
     found: dict[uuid.UUID, Curation] = {}
     for start in range(0, len(ids), 500):
-        query = select(Episode.id, Episode.verdict, Episode.excluded, Episode.keep_ranges).where(
-            Episode.id.in_(ids[start : start + 500])
+        episode = EPISODES.c
+        query = select(episode.id, episode.verdict, episode.excluded, episode.keep_ranges).where(
+            episode.id.in_(ids[start : start + 500])
         )
-        for episode_id, verdict, excluded, keep in session.execute(query):
-            found[episode_id] = Curation(episode_id, verdict, bool(excluded), stored_ranges(keep))
+        for row in session.execute(query):
+            found[row.id] = Curation(row.id, row.verdict, bool(row.excluded),
+                                     stored_ranges(row.keep_ranges))  # fmt: skip
     return found

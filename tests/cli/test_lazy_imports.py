@@ -1,7 +1,7 @@
 """The CLI loads what a command uses, nothing more: `raiden status`, `raiden label` and
 `raiden --help` stay fast because Prefect, OpenCV, the camera SDKs and Alembic are never
 imported for them, nor on SQLite the PostgreSQL dialect and driver; `raiden status` creates
-no mapped class, and `raiden label` (one plain line) no Rich console."""
+no table, `raiden label` no mapped class and (one plain line) no Rich console."""
 
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ from tests.fixtures.rows import add_episode, seed_catalog
 HEAVY = ("prefect", "cv2", "pyrealsense2", "alembic")
 #: What a SQLite database never needs (the models name no PostgreSQL-only keyword at import).
 POSTGRESQL = ("sqlalchemy.dialects.postgresql", "psycopg")
-#: The processing and dataset models (label maps only `db.episode_models`; status builds no
-#: class and no table, it reads light handles), and Rich's console (label prints one line).
+#: The models (label maps no class: it reads and writes `db.tables`; status builds not even
+#: those, it reads light handles), and Rich's console (label prints one line).
 WATCHED = (*HEAVY, *POSTGRESQL, "sqlalchemy", "rich.console", "rich.table",
            "raiden_platform.db.models", "raiden_platform.db.episode_models",
            "raiden_platform.db.tables")  # fmt: skip
@@ -76,7 +76,7 @@ def test_importing_the_app_loads_no_heavy_library(tmp_path: Path) -> None:
 def test_status_label_and_help_load_only_what_they_use(sqlite_cwd: Path) -> None:
     assert _loaded_after(["status"], sqlite_cwd) == {"sqlalchemy", "rich.console", "rich.table"}
     assert _loaded_after(["label", "pick_cube/0", "failure"], sqlite_cwd) == {
-        "sqlalchemy", "raiden_platform.db.tables", "raiden_platform.db.episode_models", MAPPERS,
+        "sqlalchemy", "raiden_platform.db.tables",
     }  # fmt: skip
     assert _loaded_after(["--help"], sqlite_cwd) == set()
 

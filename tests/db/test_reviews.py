@@ -109,25 +109,25 @@ def test_the_compare_and_set_holds_against_a_writer_in_between(
     with session_scope(sessions) as session:
         episode = session.get(Episode, episode_id)
         assert episode is not None
-    real_get = reviews.get_episode
+    real_get = reviews._current
 
-    def get_then_interfere(session: Session, wanted, **options):  # type: ignore[no-untyped-def]
-        found = real_get(session, wanted, **options)
-        reviews.get_episode = real_get  # type: ignore[assignment]  # once
+    def get_then_interfere(session: Session, wanted):  # type: ignore[no-untyped-def]
+        found = real_get(session, wanted)
+        reviews._current = real_get  # type: ignore[assignment]  # once
         with session_scope(sessions) as other:
             reviews.review(other, wanted, ReviewChange(note="first"), reviewer="bob")
         return found
 
     if sessions.kw["bind"].dialect.name == "sqlite":
         pytest.skip("SQLite's write lock (BEGIN IMMEDIATE) serialises the two transactions")
-    reviews.get_episode = get_then_interfere  # type: ignore[assignment]
+    reviews._current = get_then_interfere  # type: ignore[assignment]
     try:
         with pytest.raises(StaleReviewError), session_scope(sessions) as session:
             reviews.review(
                 session, episode_id, ReviewChange(verdict=Verdict.SUCCESS), reviewer="ada"
             )
     finally:
-        reviews.get_episode = real_get  # type: ignore[assignment]
+        reviews._current = real_get  # type: ignore[assignment]
     with session_scope(sessions) as session:
         assert [e.new_value for e in reviews.history(session, episode_id)] == ["first"]
         episode = session.get(Episode, episode_id)
@@ -226,3 +226,15 @@ def test_bad_keep_ranges_say_why(text_in: str, message: str) -> None:
 def test_keep_ranges_round_trip_as_text() -> None:
     assert format_keep_ranges(parse_keep_ranges("1:2,4:9")) == "1:2,4:9"
     assert format_keep_ranges(None) == "all"
+
+
+def test_a_mapped_episode_the_session_holds_reads_the_review(
+    sessions: sessionmaker[Session], episode_id
+) -> None:  # type: ignore[no-untyped-def]
+    """review() writes through the Core tables; an Episode already loaded in the session is
+    refreshed, as the console's form handler reads it after the change."""
+    with session_scope(sessions) as session:
+        episode = session.get(Episode, episode_id)
+        assert episode is not None and episode.verdict is Verdict.PENDING
+        reviews.review(session, episode_id, ReviewChange(verdict=Verdict.SUCCESS), reviewer="ada")
+        assert (episode.verdict, episode.review_revision) == (Verdict.SUCCESS, 1)
