@@ -4,8 +4,8 @@ Build it at the edge (CLI, flow context) with `load_settings()` and pass plain v
 there is no module-level instance. Priority, highest first: environment, TOML file, defaults.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: pydantic would evaluate every annotation string
+# when it builds the model, and `raiden status` builds this one.
 import os
 import re
 from pathlib import Path
@@ -82,7 +82,7 @@ class Settings(BaseSettings):
         # Init values carry the TOML file, so the environment overrides them.
         return (env_settings, init_settings)
 
-    def conversion_options(self) -> ConversionOptions:
+    def conversion_options(self) -> "ConversionOptions":
         """The converter's options these settings ask for (`raiden convert` and the flows)."""
         from raiden_platform.conversion.pipeline import ConversionOptions
 

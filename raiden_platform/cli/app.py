@@ -5,7 +5,8 @@ Prefect, OpenCV, the camera SDKs, Alembic or the recorder (tests/cli/test_lazy_i
 `raiden --help` lists the commands from COMMANDS without importing any of them.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: Typer would compile and evaluate each parameter's
+# annotation string every time it builds the command (a couple of milliseconds a run).
 
 import importlib
 import logging

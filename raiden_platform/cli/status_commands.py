@@ -4,7 +4,8 @@ Each command imports the database code it uses when it runs (a process runs one 
 status reads the views, label resolves an episode and writes a review, both on Core tables
 (no mapped class: tests/cli/test_lazy_imports.py)."""
 
-from __future__ import annotations
+# No `from __future__ import annotations`: Typer would compile and evaluate each parameter's
+# annotation string every time it builds the command (a couple of milliseconds a run).
 
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -118,7 +119,7 @@ DROPPED_FIRST = ["started (UTC)", "frames", "teacher", "fails"]
 ERROR_WIDTH = (16, 60)  # the error column: at least, and shortened to at most
 
 
-def _row(r: status.EpisodeStatus) -> dict[str, Any]:
+def _row(r: "status.EpisodeStatus") -> dict[str, Any]:
     return {
         "episode": str(r.episode_id)[:8],
         "task/index": f"{r.task}/{r.episode_index:04d}",
@@ -163,7 +164,7 @@ def fit_columns(rows: list[dict[str, Any]], width: int) -> tuple[list[str], list
     return headers, [[r[h] for h in headers] for r in rows]
 
 
-def _state(row: status.EpisodeStatus) -> str:
+def _state(row: "status.EpisodeStatus") -> str:
     """One column for both machines: processing only ever starts on recorded episodes."""
     if row.recording_state != RecordingState.RECORDED:
         return row.recording_state

@@ -2,8 +2,8 @@
 themselves, so loading the settings does not load the validation code (numpy and the
 readers): `raiden status` never validates anything."""
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: pydantic would evaluate every annotation string
+# when it builds the model, and `raiden status` builds this one.
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator

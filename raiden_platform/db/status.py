@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
 from datetime import datetime
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 from sqlalchemy import Float, Integer, String, column, func, select, table, text
 from sqlalchemy.orm import Session
@@ -77,13 +76,15 @@ TASK_SUMMARY = table(
 )
 
 
-@dataclass(frozen=True, slots=True)
-class StatusFilter:
+class StatusFilter(NamedTuple):
     task: str | None = None
     verdict: Verdict | None = None
     # A processing state (none, queued, ...) or a recording state (recorded, incomplete, ...):
     # the two sets of names do not overlap.
     state: ProcessingState | RecordingState | None = None
+
+
+NO_FILTER = StatusFilter()
 
 
 def parse_state(value: str) -> ProcessingState | RecordingState:
@@ -96,8 +97,7 @@ def parse_state(value: str) -> ProcessingState | RecordingState:
     raise ValueError(f"unknown state {value!r} (one of: {', '.join(names)})")
 
 
-@dataclass(frozen=True, slots=True)
-class EpisodeStatus:
+class EpisodeStatus(NamedTuple):
     episode_id: uuid.UUID
     task: str
     episode_index: int
@@ -120,7 +120,7 @@ class EpisodeStatus:
     updated_at: datetime
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
+        out = self._asdict()
         out["episode_id"] = str(self.episode_id)
         for key, value in out.items():
             if isinstance(value, datetime):
@@ -128,8 +128,7 @@ class EpisodeStatus:
         return out
 
 
-@dataclass(frozen=True, slots=True)
-class TaskSummary:
+class TaskSummary(NamedTuple):
     task: str
     episodes: int
     success: int
@@ -143,7 +142,7 @@ class TaskSummary:
     last_recorded_at: datetime | None
 
     def to_json(self) -> dict[str, Any]:
-        out = asdict(self)
+        out = self._asdict()
         if self.last_recorded_at is not None:
             out["last_recorded_at"] = self.last_recorded_at.isoformat()
         return out
@@ -163,7 +162,7 @@ def _filtered(query: Select[Any], filt: StatusFilter) -> Select[Any]:
 
 
 def list_status(
-    session: Session, filt: StatusFilter = StatusFilter(), limit: int | None = 20
+    session: Session, filt: StatusFilter = NO_FILTER, limit: int | None = 20
 ) -> list[EpisodeStatus]:
     """The newest episodes matching `filt`, newest first (`limit=None` for all)."""
     view = EPISODE_STATUS.c
@@ -192,7 +191,7 @@ def status_of(session: Session, episode_ids: Sequence[uuid.UUID]) -> list[Episod
     ]
 
 
-def count_status(session: Session, filt: StatusFilter = StatusFilter()) -> int:
+def count_status(session: Session, filt: StatusFilter = NO_FILTER) -> int:
     """How many episodes match `filt`. Counted on the table, not the view: the view's joins
     cannot drop rows (all NOT NULL foreign keys) but cost a lookup per row."""
     query = select(func.count()).select_from(EPISODES)
