@@ -32,7 +32,7 @@ from rich.console import Console
 from sqlalchemy import insert, text
 from sqlalchemy.engine import Engine, make_url
 
-from raiden_platform.cli import status_commands
+from raiden_platform.cli import output
 from raiden_platform.cli.state import CliState
 from raiden_platform.cli.status_commands import status_command
 from raiden_platform.db import migrate
@@ -157,7 +157,7 @@ def status_default(url: str) -> Callable[[], None]:
 
     # One console per process, as in the CLI; its buffer is emptied between runs.
     buffer = io.StringIO()
-    status_commands.stdout = Console(file=buffer, width=160)
+    output.stdout = Console(file=buffer, width=160)
 
     def run() -> None:
         buffer.seek(0)

@@ -35,7 +35,7 @@ COMMANDS: dict[str, tuple[str, str | None, str]] = {
                "The newest episodes (and why any failed) and a per-task summary."),
     "show": ("raiden_platform.cli.show_command", None,
              "One episode in full: fields, files, checks, runs, locations."),
-    "label": ("raiden_platform.cli.status_commands", None,
+    "label": ("raiden_platform.cli.label_command", None,
               "Set an episode's verdict (success, failure or pending)."),
     "discard": ("raiden_platform.cli.discard_command", None,
                 "Discard an episode: files kept, never processed or released."),

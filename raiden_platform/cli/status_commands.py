@@ -1,8 +1,7 @@
-"""`raiden status` and `raiden label`: what happened to each episode, and the verdict.
+"""`raiden status`: what happened to each episode, and a per-task summary.
 
-Each command imports the database code it uses when it runs (a process runs one of them):
-status reads the views, label resolves an episode and writes a review, both on Core tables
-(no mapped class: tests/cli/test_lazy_imports.py)."""
+It imports the database code it uses when it runs, and reads the views and tables through
+light handles: no table is built, no class mapped (tests/cli/test_lazy_imports.py)."""
 
 # No `from __future__ import annotations`: Typer would compile and evaluate each parameter's
 # annotation string every time it builds the command (a couple of milliseconds a run).
@@ -11,7 +10,6 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from raiden_platform import episode_ref
 from raiden_platform.cli import output
 from raiden_platform.cli.output import info, print_json, table, when
 from raiden_platform.cli.state import CliState
@@ -181,34 +179,5 @@ SUMMARY_CAPTION = (
 )
 
 
-def label_command(
-    ctx: typer.Context,
-    episode: Annotated[str, typer.Argument(metavar="EPISODE", help=episode_ref.HELP)],
-    verdict: Annotated[Verdict, typer.Argument(help="The new verdict.")],
-) -> None:
-    """Set an episode's verdict (success, failure or pending)."""
-    from raiden_platform.db import lookup, reviews, states
-
-    cli: CliState = ctx.obj
-    with session_scope(cli.sessions()) as session:
-        found = lookup.resolve(session, episode)
-        states.check_verdict(found.recording_state, str(found.id))  # not a discarded one
-        # Through the review history, so a verdict changed here is audited like one in the web.
-        reviews.review(session, found.id, reviews.ReviewChange(verdict=verdict),
-                       reviewer=cli.settings.reviewer)  # fmt: skip
-        before = found.verdict.value
-        info(f"episode {found.id} ({found.label}): verdict {before} -> {verdict.value}")
-    announce = (
-        verdict is Verdict.SUCCESS
-        and found.verdict is not Verdict.SUCCESS
-        and found.recording_state is RecordingState.RECORDED
-    )
-    if announce:  # as a commit does: `raiden serve` processes it now, not at the next sweep
-        from raiden_platform.recording.after_commit import announce_recorded
-
-        announce_recorded(found.id, found.task, found.episode_index, found.rig)
-
-
 def register(app: typer.Typer) -> None:
     app.command("status")(status_command)
-    app.command("label")(label_command)
