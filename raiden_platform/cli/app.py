@@ -5,7 +5,8 @@ Prefect, OpenCV, the camera SDKs, Alembic or the recorder (tests/cli/test_lazy_i
 `raiden --help` lists the commands from COMMANDS without importing any of them.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: Typer would compile and evaluate each parameter's
+# annotation string every time it builds the command (a couple of milliseconds a run).
 
 import importlib
 import logging
@@ -34,7 +35,7 @@ COMMANDS: dict[str, tuple[str, str | None, str]] = {
                "The newest episodes (and why any failed) and a per-task summary."),
     "show": ("raiden_platform.cli.show_command", None,
              "One episode in full: fields, files, checks, runs, locations."),
-    "label": ("raiden_platform.cli.status_commands", None,
+    "label": ("raiden_platform.cli.label_command", None,
               "Set an episode's verdict (success, failure or pending)."),
     "discard": ("raiden_platform.cli.discard_command", None,
                 "Discard an episode: files kept, never processed or released."),
@@ -77,8 +78,10 @@ def _no_callback() -> None:
     """Keeps a one-command holder a group."""
 
 
-def _load_module(module_name: str) -> dict[str, Command]:
-    """The click commands a command module registers."""
+def _load_module(module_name: str, wanted: str) -> dict[str, Command]:
+    """The click commands a command module registers: only `wanted` of those its
+    `register(app)` adds (Typer builds a command's parameters from its signature, a
+    millisecond or two each), every command of a sub-app."""
     module = importlib.import_module(module_name)
     holder = typer.Typer(rich_markup_mode="rich")
     holder.callback()(_no_callback)
@@ -89,6 +92,7 @@ def _load_module(module_name: str) -> dict[str, Command]:
             holder.add_typer(getattr(module, attr), name=name)
     else:
         module.register(holder)
+        holder.registered_commands = [c for c in holder.registered_commands if c.name == wanted]
     group = typer.main.get_command(holder)
     assert isinstance(group, TyperGroup)
     return dict(group.commands)
@@ -131,7 +135,7 @@ class RaidenGroup(TyperGroup):
             module_name, _, short_help = COMMANDS[cmd_name]
             if self._listing:  # `raiden --help`: the line, without importing the module
                 return TyperCommand(cmd_name, help=short_help, short_help=short_help)
-            for name, command in _load_module(module_name).items():
+            for name, command in _load_module(module_name, cmd_name).items():
                 command.short_help = COMMANDS.get(name, (None, None, command.short_help))[2]
                 self.commands.setdefault(name, command)
         return self.commands.get(cmd_name)
@@ -205,13 +209,25 @@ app = typer.Typer(
 )
 
 
-def _setup_logging(level: str) -> None:
-    from raiden_platform.cli.log_handler import ConsoleLogHandler
-    from raiden_platform.cli.output import stderr
+class _FirstRecordHandler(logging.Handler):
+    """Makes the console's log handler (Rich's, on stderr) at the first record that reaches
+    it: `raiden status` and `raiden label` log nothing, and need no Rich console."""
 
-    handler = ConsoleLogHandler(console=stderr, show_path=False, rich_tracebacks=False)
+    _handler: logging.Handler | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self._handler is None:
+            from raiden_platform.cli import output
+            from raiden_platform.cli.log_handler import ConsoleLogHandler
+
+            self._handler = ConsoleLogHandler(console=output.stderr, show_path=False,
+                                              rich_tracebacks=False)  # fmt: skip
+        self._handler.handle(record)
+
+
+def _setup_logging(level: str) -> None:
     root = logging.getLogger("raiden_platform")
-    root.handlers[:] = [handler]
+    root.handlers[:] = [_FirstRecordHandler()]
     root.setLevel(level)
     root.propagate = False
 

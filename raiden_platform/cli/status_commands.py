@@ -1,20 +1,21 @@
-"""`raiden status` and `raiden label`: what happened to each episode, and the verdict.
+"""`raiden status`: what happened to each episode, and a per-task summary.
 
-Each command imports the database code it uses when it runs (a process runs one of them):
-status reads the views, label resolves an episode and writes a review."""
+It imports the database code it uses when it runs, and reads the views and tables through
+light handles: no table is built, no class mapped (tests/cli/test_lazy_imports.py)."""
 
-from __future__ import annotations
+# No `from __future__ import annotations`: Typer would compile and evaluate each parameter's
+# annotation string every time it builds the command (a couple of milliseconds a run).
 
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from raiden_platform import episode_ref
-from raiden_platform.cli.output import info, print_json, stdout, table, when
+from raiden_platform.cli import output
+from raiden_platform.cli.output import info, print_json, table, when
 from raiden_platform.cli.state import CliState
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.states import ProcessingState, RecordingState, Verdict
-from raiden_platform.errors import UserError
+from raiden_platform.errors import UNKNOWN_TASK_HINT, NotFoundError, UserError
 
 if TYPE_CHECKING:
     from raiden_platform.db import status
@@ -51,17 +52,17 @@ def status_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
 ) -> None:
     """Show the newest episodes and a per-task summary."""
-    from raiden_platform.db import catalog, status
+    from raiden_platform.db import status
 
     cli: CliState = ctx.obj
     if show_all and limit is not None:
         raise UserError("give -n N or --all, not both")
     filt = status.StatusFilter(task=task, verdict=verdict, state=_parse_state(state))
     with session_scope(cli.sessions()) as session:
-        if task is not None:
-            catalog.get_task(session, task)  # an unknown task is an error, not an empty table
         rows = status.list_status(session, filt, limit=None if show_all else limit or 20)
         summaries = status.task_summaries(session, task)
+        if task is not None and not summaries:  # an unknown task: an error, not empty tables
+            raise NotFoundError("task", task, UNKNOWN_TASK_HINT)
         # With only a task filter, the summary already holds the count.
         if verdict is None and state is None:
             total = sum(summary.episodes for summary in summaries)
@@ -79,8 +80,8 @@ def status_command(
     if total == 0:
         info("no episodes match" if task or verdict or state else "no episodes recorded yet")
     else:
-        headers, cells = fit_columns([_row(r) for r in rows], stdout.width)
-        stdout.print(table(f"Episodes: newest {len(rows)} of {total}", headers, cells))
+        headers, cells = fit_columns([_row(r) for r in rows], output.stdout.width)
+        output.stdout.print(table(f"Episodes: newest {len(rows)} of {total}", headers, cells))
     if summaries:
         summary = table(
             "Tasks",
@@ -102,9 +103,9 @@ def status_command(
             ],
             wrap={"task"},  # in a narrow terminal the name folds; counts are never cut
         )
-        stdout.print(summary)
+        output.stdout.print(summary)
         # Printed apart, so it wraps between words at any width.
-        stdout.print(SUMMARY_CAPTION, markup=False, soft_wrap=False, style="dim")
+        output.stdout.print(output.literal(SUMMARY_CAPTION), soft_wrap=False, style="dim")
 
 
 EPISODE_COLUMNS = [
@@ -116,7 +117,7 @@ DROPPED_FIRST = ["started (UTC)", "frames", "teacher", "fails"]
 ERROR_WIDTH = (16, 60)  # the error column: at least, and shortened to at most
 
 
-def _row(r: status.EpisodeStatus) -> dict[str, Any]:
+def _row(r: "status.EpisodeStatus") -> dict[str, Any]:
     return {
         "episode": str(r.episode_id)[:8],
         "task/index": f"{r.task}/{r.episode_index:04d}",
@@ -161,7 +162,7 @@ def fit_columns(rows: list[dict[str, Any]], width: int) -> tuple[list[str], list
     return headers, [[r[h] for h in headers] for r in rows]
 
 
-def _state(row: status.EpisodeStatus) -> str:
+def _state(row: "status.EpisodeStatus") -> str:
     """One column for both machines: processing only ever starts on recorded episodes."""
     if row.recording_state != RecordingState.RECORDED:
         return row.recording_state
@@ -178,38 +179,5 @@ SUMMARY_CAPTION = (
 )
 
 
-def label_command(
-    ctx: typer.Context,
-    episode: Annotated[str, typer.Argument(metavar="EPISODE", help=episode_ref.HELP)],
-    verdict: Annotated[Verdict, typer.Argument(help="The new verdict.")],
-) -> None:
-    """Set an episode's verdict (success, failure or pending)."""
-    from raiden_platform.db import episodes, reviews, states
-
-    cli: CliState = ctx.obj
-    with session_scope(cli.sessions()) as session:
-        found = episodes.resolve_episode(session, episode)
-        states.check_verdict(found.recording_state, str(found.id))  # not a discarded one
-        before = found.verdict
-        # Through the review history, so a verdict changed here is audited like one in the web.
-        reviews.review(session, found.id, reviews.ReviewChange(verdict=verdict),
-                       reviewer=cli.settings.reviewer)  # fmt: skip
-        info(
-            f"episode {found.id} ({found.task.name}/{found.episode_index:04d}): "
-            f"verdict {before.value} -> {verdict.value}"
-        )
-        announce = (
-            verdict is Verdict.SUCCESS
-            and before is not Verdict.SUCCESS
-            and (found.recording_state is RecordingState.RECORDED)
-        )
-        episode_key = (found.id, found.task.name, found.episode_index, found.rig.name)
-    if announce:  # as a commit does: `raiden serve` processes it now, not at the next sweep
-        from raiden_platform.recording.after_commit import announce_recorded
-
-        announce_recorded(*episode_key)
-
-
 def register(app: typer.Typer) -> None:
     app.command("status")(status_command)
-    app.command("label")(label_command)
