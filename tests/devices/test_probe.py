@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -78,9 +79,10 @@ def _sim_camera() -> SimCameraConfig:
 def test_a_simulated_camera_records_for_real() -> None:
     result = probe.probe_camera(_sim_camera())
     assert result.reachable, result.detail
-    assert (
-        result.detail == f"simulated: its software device recorded {probe.SIM_PROBE_FRAMES} frames"
-    )
+    # The recorder writes every frame the device makes until the stop: at least the frames
+    # grabbed, more when the machine is slow to grab them (4 once on a loaded machine).
+    recorded = re.fullmatch(r"simulated: its software device recorded (\d+) frames", result.detail)
+    assert recorded and int(recorded[1]) >= probe.SIM_PROBE_FRAMES, result.detail
 
 
 def test_a_simulated_camera_whose_recorder_fails_is_not_reachable(
