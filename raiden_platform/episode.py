@@ -108,6 +108,13 @@ class LoopTiming(_Model):
     #: Samples stamped 1 ns after the previous because the clock reading stepped back.
     clock_steps_back: int = 0
     largest_step_back_ms: float = 0.0
+    #: Ticks with no sample: no arm had feedback newer than the previous sample's (every
+    #: bus stalled); the time they span is a gap in the robot data.
+    stalled_ticks: int = 0
+    #: Per arm: samples that recorded its latest observation under a newer stamp (its
+    #: feedback lagged the others'), and samples clamped to the oldest observation it kept.
+    held_samples: dict[str, int] = Field(default_factory=dict)
+    clamped_samples: dict[str, int] = Field(default_factory=dict)
 
 
 class RawMetadata(_Model):

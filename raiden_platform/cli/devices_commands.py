@@ -137,12 +137,12 @@ def teleop_command(
             cycles = arm.cycle_times_ms()
             arm_rows.append((arm.name, f"{arm.config.control_rate_hz:.0f}",
                              f"{np.percentile(cycles, 50):.2f}", f"{np.percentile(cycles, 99):.2f}",
-                             arm.bus.timeouts))  # fmt: skip
+                             arm.bus.timeouts, arm.bus.unstamped_replies))  # fmt: skip
     stdout.print(table("Teleoperation", ["follower", "ticks", "period p50 ms", "p99 ms",
                                          "jitter p99 ms", "missed", "tracking mean rad",
                                          "p95 rad", "scheduling", "error"], rows))  # fmt: skip
     stdout.print(table("CAN buses", ["arm", "rate Hz", "cycle p50 ms", "cycle p99 ms",
-                                     "timeouts"], arm_rows))  # fmt: skip
+                                     "timeouts", "unstamped replies"], arm_rows))  # fmt: skip
     info(
         f"CPU: {total_cpu_s / wall_s:.0%} of one core in all; the motor simulator "
         f"{sim_cpu_s / wall_s:.0%}, drivers and teleop {drivers_cpu_s / wall_s:.0%}"

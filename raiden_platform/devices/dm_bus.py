@@ -21,20 +21,30 @@ logger = logging.getLogger(__name__)
 DEFAULT_REPLY_TIMEOUT_S = 0.010
 DEFAULT_RETRIES = 3
 ENABLE_ATTEMPTS = 3
-#: A frame's own receive time further than this from the host clock is on another clock
-#: (an adapter's hardware time base): the time it was read is used instead.
-FRAME_TIME_TOLERANCE_NS = 1_000_000_000
+#: A reply's own stamp may lie this much before the host time taken ahead of its request:
+#: the two readings of the wall clock are not atomic with the send. Further back, or after
+#: the read, the stamp is on another clock (python-can's pcan: boot time plus the adapter's
+#: hardware timer), or the wall clock was stepped: the time it was read is used instead.
+STAMP_SLACK_NS = 1_000_000
 
 
-def frame_time_ns(message: can.Message) -> int:
-    """When `message` was read off the bus, host time (ns). SocketCAN stamps each frame in
-    the kernel as it arrives (`SO_TIMESTAMPNS`, the host's wall clock); python-can's `virtual`
-    bus stamps it when sent, `sim_link` when read. A frame without a usable stamp: now."""
-    now_ns = time.time_ns()
+def frame_time_ns(message: can.Message, sent_ns: int) -> tuple[int, bool]:
+    """When `message` was read off the bus, on the host's monotonic clock (ns), and whether
+    the frame's own stamp gave it. SocketCAN stamps each frame in the kernel as it arrives
+    (`SO_TIMESTAMPNS`, the host's wall clock); python-can's `virtual` bus stamps it when sent,
+    `sim_link` when read. The stamp is used only if it lies between the wall time taken
+    before the request went out (`sent_ns`, less `STAMP_SLACK_NS`) and now; otherwise: now.
+
+    The result is on the monotonic clock so an NTP step of the wall clock during a recording
+    cannot put an arm's observation history out of order (`YamArm.observation_at` searches
+    it): the wall stamp is converted once, here, by the wall - monotonic offset of this
+    instant. The recorder puts it on its reference clock by its age."""
+    wall_ns = time.time_ns()
+    monotonic_ns = time.monotonic_ns()
     stamp_ns = round(message.timestamp * 1e9) if message.timestamp > 0 else 0
-    if abs(now_ns - stamp_ns) > FRAME_TIME_TOLERANCE_NS:
-        return now_ns
-    return min(stamp_ns, now_ns)
+    if sent_ns - STAMP_SLACK_NS <= stamp_ns <= wall_ns:
+        return stamp_ns - (wall_ns - monotonic_ns), True
+    return monotonic_ns, False
 
 
 class DmMotorBus:
@@ -56,8 +66,13 @@ class DmMotorBus:
         self.round_trips = 0
         self.timeouts = 0
         self.stale_replies = 0
-        #: reply id -> host time (ns) its latest frame was read off the bus (`frame_time_ns`).
+        #: Replies whose own stamp was unusable (`frame_time_ns`): dated when they were read.
+        self.unstamped_replies = 0
+        #: reply id -> monotonic time (ns) its latest frame was read off the bus
+        #: (`frame_time_ns`).
         self.received_ns: dict[int, int] = {}
+        #: Wall time (ns) taken before the latest request went out (`frame_time_ns`).
+        self._sent_ns = 0
         try:
             self._bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
         except (can.CanError, OSError, ValueError) as exc:
@@ -99,8 +114,13 @@ class DmMotorBus:
             if message is None:
                 return None
             if message.arbitration_id == expected_id:
-                self.received_ns[expected_id] = frame_time_ns(message)
+                self._date(expected_id, message)
                 return bytes(message.data)
+
+    def _date(self, reply_id: int, message: can.Message) -> None:
+        self.received_ns[reply_id], stamped = frame_time_ns(message, self._sent_ns)
+        if not stamped:
+            self.unstamped_replies += 1
 
     def _drop_stale(self) -> None:
         """Throw away replies that arrived after their deadline, so they cannot pass for the
@@ -115,6 +135,7 @@ class DmMotorBus:
         """Send `data` and return the reply from `reply_to`, resending on a timeout."""
         self._drop_stale()
         for attempt in range(1 + self.retries):
+            self._sent_ns = time.time_ns()
             self._send(arbitration_id, data)
             reply = self._receive(reply_to, time.monotonic() + self.reply_timeout_s)
             if reply is not None:
@@ -215,6 +236,7 @@ class DmMotorBus:
         arm's config to use strict request/response (not verified on real motors here)."""
         self._drop_stale()
         expected: dict[int, tuple[int, dm.MitCommand, dm.MotorLimits]] = {}
+        self._sent_ns = time.time_ns()  # before the first send: replies come after it
         for motor_id, command, limits in commands:
             self._send(motor_id, dm.encode_mit(command, limits))
             expected[dm.reply_id(motor_id)] = (motor_id, command, limits)
@@ -254,7 +276,7 @@ class DmMotorBus:
                 break
             if message.arbitration_id in wanted:
                 replies[message.arbitration_id] = bytes(message.data)
-                self.received_ns[message.arbitration_id] = frame_time_ns(message)
+                self._date(message.arbitration_id, message)
         return replies
 
     # --- teaching handle -------------------------------------------------------------------

@@ -114,8 +114,10 @@ def float_to_uint(value: float, low: float, high: float, bits: int) -> int:
 
 def uint_to_float(raw: int, low: float, high: float, bits: int, *, centre: bool = False) -> float:
     """The value of `raw` (§4.2's decode); `centre`: the middle of the step a truncating
-    encoder put the value in, half an LSB up, so the reading has no bias."""
-    return (raw + (0.5 if centre else 0.0)) * (high - low) / ((1 << bits) - 1) + low
+    encoder put the value in, half an LSB up, so the reading has no bias. Clamped to
+    [low, high]: the top code's centre would lie half an LSB above the model's range."""
+    value = (raw + (0.5 if centre else 0.0)) * (high - low) / ((1 << bits) - 1) + low
+    return min(max(value, low), high)
 
 
 def reply_id(motor_id: int) -> int:

@@ -8,6 +8,7 @@ little damping, and the teaching handle is polled every cycle.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -25,8 +26,15 @@ from raiden_platform.pacing import DeadlineLoop, PeriodStats, try_realtime_prior
 logger = logging.getLogger(__name__)
 
 Vector = npt.NDArray[np.float64]
-#: Observations kept for `observation_at`: 8 control cycles (32 ms at 250 Hz).
-HISTORY = 8
+#: How far back `observation_at` can look (s): the recorder asks for the oldest of the arms'
+#: latest feedback times, so an arm must keep what it saw while another lagged behind; a
+#: sample older than this is clamped to the oldest kept (the recorder counts those).
+HISTORY_S = 0.080
+
+
+def history_length(control_rate_hz: float) -> int:
+    """Observations kept to cover `HISTORY_S` at `control_rate_hz` (and the one before)."""
+    return math.ceil(HISTORY_S * control_rate_hz) + 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,8 +46,9 @@ class HandleState:
 
 @dataclass(frozen=True, slots=True)
 class ArmObservation:
-    """One cycle's feedback. `t_ns` is when it was true: the host time (time.time_ns) the
-    six joints' reply frames were read off the bus, their mean (dm_bus `frame_time_ns`)."""
+    """One cycle's feedback. `t_ns` is when it was true: the host's monotonic time
+    (time.monotonic_ns) the six joints' reply frames were read off the bus, their mean
+    (dm_bus `frame_time_ns`)."""
 
     t_ns: int
     joint_pos: Vector  # (6,)
@@ -109,7 +118,7 @@ class YamArm:
         self._target_velocity: Vector = np.zeros(6)
         self._observation: ArmObservation | None = None
         #: The latest observations, oldest first (`observation_at`).
-        self._history: deque[ArmObservation] = deque(maxlen=HISTORY)
+        self._history: deque[ArmObservation] = deque(maxlen=history_length(config.control_rate_hz))
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._ready = threading.Event()
@@ -230,7 +239,7 @@ class YamArm:
         received = [self.bus.received_ns.get(dm.reply_id(m)) for m in self.config.motor_ids[:6]]
         stamps = [t for t in received if t is not None]
         observation = ArmObservation(
-            t_ns=round(sum(stamps) / len(stamps)) if stamps else time.time_ns(),
+            t_ns=round(sum(stamps) / len(stamps)) if stamps else time.monotonic_ns(),
             joint_pos=np.array([f.position_rad for f in joints]),
             joint_vel=np.array([f.velocity_rad_s for f in joints]),
             joint_eff=np.array([f.torque_nm for f in joints]),
@@ -258,9 +267,12 @@ class YamArm:
         return observation
 
     def observation_at(self, t_ns: int) -> ArmObservation:
-        """The arm's state at host time `t_ns`, interpolated between the two observations
+        """The arm's state at monotonic time `t_ns`, interpolated between the two observations
         around it (`interpolated`); never extrapolated: before the oldest kept, the oldest,
-        after the latest, the latest."""
+        after the latest, the latest (the result's `t_ns` then differs from the one asked).
+        The history's times increase: they are on the monotonic clock (`frame_time_ns`),
+        which no NTP step moves, so the first entry not before `t_ns` and the one before it
+        bracket `t_ns`."""
         latest = self.get_observations()
         with self._lock:
             history = list(self._history)

@@ -131,16 +131,66 @@ def test_handle_report(channel: str) -> None:
         sim.stop()
 
 
+def _wall_minus_monotonic_ns() -> int:
+    return time.time_ns() - time.monotonic_ns()
+
+
 def test_a_reply_is_dated_when_it_came_off_the_bus() -> None:
-    """The frame's own timestamp (SocketCAN's kernel stamp) when it is on the host clock;
-    otherwise, or without one, the time it was read."""
+    """The frame's own timestamp (SocketCAN's kernel stamp) when it lies between the request
+    going out (less 1 ms) and now, put on the monotonic clock; otherwise the time it was
+    read."""
     now_s = time.time()
+    sent_ns = round((now_s - 0.005) * 1e9)
     arrived = can.Message(arbitration_id=0x11, data=b"\0" * 8, timestamp=now_s - 0.004)
-    assert abs(frame_time_ns(arrived) - round((now_s - 0.004) * 1e9)) < 1_000
-    for stamp in (0.0, 12.5, now_s - 5.0, now_s + 5.0):  # none, an adapter's clock, off
-        before = time.time_ns()
+    t_ns, stamped = frame_time_ns(arrived, sent_ns)
+    assert stamped
+    assert abs(t_ns + _wall_minus_monotonic_ns() - round((now_s - 0.004) * 1e9)) < 50_000
+    # None, an adapter's clock, 1.5 ms before the request, in the future.
+    for stamp in (0.0, 12.5, now_s - 0.0065, now_s + 0.5):
+        before = time.monotonic_ns()
         message = can.Message(arbitration_id=0x11, data=b"\0" * 8, timestamp=stamp)
-        assert before <= frame_time_ns(message) <= time.time_ns()
+        t_ns, stamped = frame_time_ns(message, sent_ns)
+        assert not stamped and before <= t_ns <= time.monotonic_ns()
+
+
+class _OffsetBus:
+    """A python-can bus that answers each frame with a motor reply whose timestamp is on
+    another clock: the host's wall clock plus `offset_s` (pcan: boot time + adapter timer)."""
+
+    def __init__(self, offset_s: float) -> None:
+        self.offset_s = offset_s
+        self.pending: list[can.Message] = []
+
+    def send(self, message: can.Message) -> None:
+        feedback = dm.MotorFeedback(message.arbitration_id, dm.MotorStatus.ENABLED,
+                                    0.1, 0.0, 0.0, 30, 30)  # fmt: skip
+        self.pending.append(can.Message(arbitration_id=dm.reply_id(message.arbitration_id),
+                                        data=dm.encode_feedback(feedback, LIMITS),
+                                        timestamp=time.time() + self.offset_s))  # fmt: skip
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.pending.pop(0) if self.pending else None
+
+    def shutdown(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("offset_s", [-0.5, -0.01, 0.2, -1.7e9])
+def test_replies_stamped_on_another_clock_are_dated_when_read(channel: str,
+                                                              offset_s: float) -> None:  # fmt: skip
+    """An adapter whose stamps are offset from the host's clock, even by well under a
+    second, is not taken at its word: each reply is dated when read, and counted."""
+    with DmMotorBus(channel, interface="virtual") as driver:
+        driver._bus = _OffsetBus(offset_s)  # type: ignore[assignment]
+        before = time.monotonic_ns()
+        driver.command(1, dm.MitCommand(), LIMITS)
+        driver.command_all([(m, dm.MitCommand(), LIMITS) for m in (1, 2)])
+        after = time.monotonic_ns()
+        assert driver.unstamped_replies == 3
+        assert all(before <= t <= after for t in driver.received_ns.values())
+        driver._bus = _OffsetBus(0.0)  # type: ignore[assignment]  # on the host clock
+        driver.command_all([(m, dm.MitCommand(), LIMITS) for m in (1, 2)])
+        assert driver.unstamped_replies == 3
 
 
 def test_each_reply_keeps_when_the_motor_answered(driver: DmMotorBus, sim: SimMotorBus) -> None:
@@ -149,10 +199,13 @@ def test_each_reply_keeps_when_the_motor_answered(driver: DmMotorBus, sim: SimMo
     driver.enable(1, LIMITS)
     driver.enable(2, LIMITS)
     driver.command(1, dm.MitCommand(), LIMITS)
-    # A frame's timestamp is float seconds: host nanoseconds to within 0.24 us.
-    assert abs(driver.received_ns[dm.reply_id(1)] - sim.answered_host_ns) < 1_000
-    before = time.time_ns()
+    # A frame's timestamp is float seconds: host nanoseconds to within 0.24 us; it is kept
+    # on the monotonic clock (the wall - monotonic offset, read twice, adds a few us).
+    offset = _wall_minus_monotonic_ns()
+    assert abs(driver.received_ns[dm.reply_id(1)] + offset - sim.answered_host_ns) < 20_000
+    before = time.monotonic_ns()
     driver.command_all([(m, dm.MitCommand(), LIMITS) for m in (1, 2)])
     received = [driver.received_ns[dm.reply_id(m)] for m in (1, 2)]
-    assert before - 1_000 <= received[0] <= received[1] + 1_000
-    assert abs(received[1] - sim.answered_host_ns) < 1_000 and received[1] <= time.time_ns()
+    assert before - 20_000 <= received[0] <= received[1] + 20_000
+    assert abs(received[1] + offset - sim.answered_host_ns) < 20_000
+    assert received[1] <= time.monotonic_ns() and driver.unstamped_replies == 0

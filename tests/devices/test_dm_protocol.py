@@ -100,6 +100,17 @@ def test_feedback_read_at_the_step_centre_has_no_bias() -> None:
     assert abs(np.mean(got - sent)) < 0.05 * lsb
 
 
+def test_feedback_at_the_end_of_the_range_stays_in_the_range() -> None:
+    """The centre decode of the top and bottom codes is clamped to the model's range."""
+    limits = MOTOR_LIMITS[MotorModel.DM4340]
+    top = dm.decode_feedback(bytes([0x11, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 30, 30]), limits)
+    assert top.position_rad == limits.p_max
+    assert top.velocity_rad_s == limits.v_max and top.torque_nm == limits.t_max
+    bottom = dm.decode_feedback(bytes([0x11, 0, 0, 0, 0, 0, 30, 30]), limits)
+    lsb = _lsb(-limits.p_max, limits.p_max, 16)
+    assert -limits.p_max < bottom.position_rad < -limits.p_max + lsb
+
+
 def test_feedback_byte_layout() -> None:
     limits = MOTOR_LIMITS[MotorModel.DM4340]
     frame = dm.encode_feedback(dm.MotorFeedback(3, 0xA, 0.0, 0.0, 0.0, 41, 57), limits)

@@ -9,6 +9,7 @@ import pytest
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.config import ArmRole
 from raiden_platform.devices.sim.demonstration import ButtonPress
+from raiden_platform.devices.yam_arm import history_length
 from raiden_platform.errors import DeviceError
 from tests.fixtures.sim_rig import arm_config, simulated_arms
 
@@ -95,10 +96,17 @@ def test_an_observation_is_dated_by_its_replies_and_found_between_two() -> None:
     with simulated_arms(arm_config(ArmRole.FOLLOWER)) as (_sim, (arm,)):
         arm.command_joint_pos(np.array([0.6, 0.6, 0.6, 0.6, 0.6, 0.6, 0.5]))
         time.sleep(0.1)  # moving: consecutive observations differ
+        # Stop cycling (motors left on) so the history cannot move on while it is read.
+        arm.stop(disable=False)
         history = list(arm._history)
         latest = arm.get_observations()
-        assert len(history) == 8 and latest.t_ns <= time.time_ns()
-        # One a cycle, dated by its replies (the control thread keeps cycling meanwhile).
+        assert history[-1] is latest
+        # HISTORY_S of observations at the control rate (9 at this arm's 100 Hz).
+        rate_hz = arm.config.control_rate_hz
+        assert len(history) == history_length(rate_hz) and (len(history) - 1) / rate_hz >= 0.06
+        # On the monotonic clock: dated by its replies, a moment ago.
+        assert time.monotonic_ns() - 10**9 < latest.t_ns <= time.monotonic_ns()
+        # One a cycle, dated by its replies.
         assert all(b.t_ns < a.t_ns for b, a in itertools.pairwise(history))
         before, after = history[-3], history[-2]
         middle = arm.observation_at((before.t_ns + after.t_ns) // 2)
