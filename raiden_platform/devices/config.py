@@ -35,6 +35,12 @@ class Side(StrEnum):
     RIGHT = "right"
 
 
+def gripper_fraction(position_rad: float, closed_rad: float, open_rad: float) -> float:
+    """A gripper motor's position as the fraction open (0 closed .. 1 open), clipped: what
+    the arms report and the sim cameras draw."""
+    return min(max((position_rad - closed_rad) / (open_rad - closed_rad), 0.0), 1.0)
+
+
 class ArmConfig(_Frozen):
     """One YAM arm on its own CAN bus: joint motors 1-6, and motor 7 (gripper) on a follower.
     A leader carries the teaching handle instead of a gripper."""

@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from raiden_platform.devices import dm_protocol as dm
-from raiden_platform.devices.config import ArmConfig, ArmRole
+from raiden_platform.devices.config import ArmConfig, ArmRole, gripper_fraction
 from raiden_platform.devices.dm_bus import DmMotorBus
 from raiden_platform.errors import DeviceError
 from raiden_platform.pacing import DeadlineLoop, PeriodStats, try_realtime_priority
@@ -71,7 +71,7 @@ class ArmObservation:
         return out
 
 
-def interpolated(before: ArmObservation, after: ArmObservation, t_ns: int) -> ArmObservation:
+def interpolate(before: ArmObservation, after: ArmObservation, t_ns: int) -> ArmObservation:
     """The observation at `t_ns` between two of one arm: measured values linearly, the
     handle's buttons and trigger as `before` reported them. Outside the two, the nearer."""
     span = after.t_ns - before.t_ns
@@ -268,7 +268,7 @@ class YamArm:
 
     def observation_at(self, t_ns: int) -> ArmObservation:
         """The arm's state at monotonic time `t_ns`, interpolated between the two observations
-        around it (`interpolated`); never extrapolated: before the oldest kept, the oldest,
+        around it (`interpolate`); never extrapolated: before the oldest kept, the oldest,
         after the latest, the latest (the result's `t_ns` then differs from the one asked).
         The history's times increase: they are on the monotonic clock (`frame_time_ns`),
         which no NTP step moves, so the first entry not before `t_ns` and the one before it
@@ -279,7 +279,7 @@ class YamArm:
         if not history or t_ns >= latest.t_ns:
             return latest
         after = next((i for i, o in enumerate(history) if o.t_ns >= t_ns), len(history) - 1)
-        return interpolated(history[max(after - 1, 0)], history[after], t_ns)
+        return interpolate(history[max(after - 1, 0)], history[after], t_ns)
 
     def command_joint_pos(self, target: Vector, velocity: Vector | None = None) -> Vector:
         """Command 6 joints (+ the gripper on a follower, 0 closed .. 1 open), clipped to the
@@ -344,5 +344,5 @@ class YamArm:
         return closed + fraction * (opened - closed)
 
     def _gripper_fraction(self, radians: float) -> float:
-        closed, opened = self.config.gripper_closed_rad, self.config.gripper_open_rad
-        return float(np.clip((radians - closed) / (opened - closed), 0.0, 1.0))
+        config = self.config
+        return gripper_fraction(radians, config.gripper_closed_rad, config.gripper_open_rad)

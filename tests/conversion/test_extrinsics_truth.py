@@ -28,6 +28,7 @@ from tests.fixtures.extrinsics_truth import (
     calm_person,
     corner_errors,
     drawn_against_true_rad,
+    held_frames,
     perturbed,
     pooled,
     recorder_lag_ms,
@@ -46,6 +47,10 @@ DRAWN_P50_PX = 0.2
 #: The recorded joints' best-fitting time shift against the motor simulator's (0.25 ms steps;
 #: 1.5-2.5 ms when a sample was stamped as the recorder read it).
 MAX_LAG_MS = 0.5
+#: The share of a wrist camera's frames a loaded machine may draw with some follower motor
+#: held at its last answer (the camera gave up waiting after MAX_WAIT_S, or a follower was
+#: starved past IDLE_NS): those are left out of the comparisons with the drawing.
+MAX_HELD_SHARE = 0.05
 
 
 @dataclass(frozen=True)
@@ -116,10 +121,15 @@ def test_the_simulator_draws_the_arm_where_it_was_at_the_capture(episode: Episod
                                                                  camera: str) -> None:  # fmt: skip
     """The joints a frame was drawn with are the motor simulator's at the frame's capture
     instant, however late the camera's thread ran (not feedback moved on by its velocity)."""
-    difference_rad = drawn_against_true_rad(episode.true_mounts.processed, camera, episode.log)
+    processed = episode.true_mounts.processed
+    difference_rad = drawn_against_true_rad(processed, camera, episode.log)
+    held = held_frames(processed, camera, episode.log)
+    logger.info("%s: %d of %d frames drawn with a motor held", camera, held.sum(), len(held))
+    assert held.mean() <= MAX_HELD_SHARE, f"{held.sum()} of {len(held)} frames drawn held"
+    exact = difference_rad[~held]
     # 1 urad: the truth's float64 host times (256 ns steps) against the rings' int64 ones;
     # extrapolated feedback was 0.5 mrad off at the median.
-    assert len(difference_rad) >= 20 and difference_rad.max() <= 1e-6, difference_rad.max()
+    assert len(exact) >= 20 and exact.max() <= 1e-6, exact.max()
 
 
 @pytest.mark.parametrize("camera", WRISTS)

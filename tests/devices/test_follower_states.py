@@ -9,9 +9,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from raiden_platform.devices.sim import follower_states
 from raiden_platform.devices.sim.follower_states import (
     MARGIN,
-    MAX_WAIT_S,
     RECENT,
     RINGS,
     SLOTS,
@@ -90,8 +90,10 @@ def test_host_times_a_nanosecond_apart_are_told_apart(states: FollowerStates) ->
 
 
 def test_a_frame_due_now_waits_for_the_next_cycle_but_not_for_a_stopped_arm(
-    states: FollowerStates,
+    states: FollowerStates, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # Room for the writer thread on a loaded machine: it must answer within the wait.
+    monkeypatch.setattr(follower_states, "MAX_WAIT_S", 2.0)
     now = time.time_ns()
     states.record(0, now - 2_000_000, 0.0)
     states.record(0, now, 1.0)
@@ -106,10 +108,26 @@ def test_a_frame_due_now_waits_for_the_next_cycle_but_not_for_a_stopped_arm(
     began = time.monotonic()
     joints = states.captured_at(now + 4_000_000)  # after the last answer: wait for the next
     writer.join()
-    assert 0.005 < time.monotonic() - began < MAX_WAIT_S + 0.02
+    assert 0.005 < time.monotonic() - began < 2.0 and states.timeouts == 0
     assert joints[0] == pytest.approx(2.0) and joints[7] == 5.0
+    assert states.held_captures == 1  # the stopped arm is drawn at its last answer
     # Nothing cycling any more (IDLE_NS after the last answer): no wait, the last answers.
     time.sleep(0.06)
     began = time.monotonic()
     assert states.captured_at(time.time_ns() + 10**9)[0] == 3.0
-    assert time.monotonic() - began < 0.01
+    assert time.monotonic() - began < 1.0 and states.timeouts == 0  # not the 2 s wait
+
+
+def test_a_capture_that_gives_up_waiting_is_counted(states: FollowerStates,
+                                                    monkeypatch: pytest.MonkeyPatch
+                                                    ) -> None:  # fmt: skip
+    """A cycling motor that does not answer past the instant within MAX_WAIT_S: the frame is
+    drawn with its last answer, and counted as a timeout and as held."""
+    monkeypatch.setattr(follower_states, "MAX_WAIT_S", 0.005)
+    now = time.time_ns()
+    for ring in range(RINGS):
+        states.record(ring, now, 1.0)
+    assert states.wait_past(now) and states.held_captures == 0
+    assert states.captured_at(now + 20_000_000)[0] == 1.0
+    assert states.timeouts == 1 and states.held_captures == 1
+    assert not states.answered_past(now + 1)

@@ -8,7 +8,7 @@ import pytest
 
 from raiden_platform.conversion.align import MAX_GAP_NS, robot_problems
 from raiden_platform.conversion.validation.checks import check_joint_coverage
-from raiden_platform.devices.yam_arm import ArmObservation, interpolated
+from raiden_platform.devices.yam_arm import ArmObservation, interpolate
 from raiden_platform.recording.joint_stream import JointStream
 from raiden_platform.recording.robot_recorder import RobotRecorder
 
@@ -51,7 +51,7 @@ class FakeArm:
     def observation_at(self, t_ns: int) -> ArmObservation:
         after = next((i for i, o in enumerate(self.history) if o.t_ns >= t_ns),
                      len(self.history) - 1)  # fmt: skip
-        return interpolated(self.history[max(after - 1, 0)], self.history[after], t_ns)
+        return interpolate(self.history[max(after - 1, 0)], self.history[after], t_ns)
 
     def commanded(self) -> np.ndarray:
         return np.zeros(7)

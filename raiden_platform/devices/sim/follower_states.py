@@ -12,24 +12,38 @@ a second; the rings hold a second at 1 kHz), and not the drivers' feedback moved
 velocity. The block is shared between the drivers' process (which makes it), the motor
 simulator (in it or in a child) and camera processes, by name.
 
-Layout, per ring (one per side and motor, `SIDES` x 7): a write count, then `SLOTS` host
-times (int64 ns) and positions (float64: radians, the gripper as 0 closed .. 1 open, as the
-cameras' joint vectors hold it). The one writer of a ring stores a slot and then bumps the
-count; a reader uses only the newest `SLOTS - MARGIN` entries and checks the count again
-after reading, so a slot is never read while it is being written.
+Layout: `RINGS` rings, one per side and motor (`SIDES` x 7, left first). The block holds
+the rings' write counts (`RINGS` int64), then their host times (`RINGS` x `SLOTS` int64 ns),
+then their positions (`RINGS` x `SLOTS` float64: radians, the gripper as 0 closed .. 1 open,
+as the cameras' joint vectors hold it); a ring's entry i is in slot i % SLOTS. The one writer
+of a ring stores a slot and then bumps the count; a reader uses only the newest
+`SLOTS - MARGIN` entries and checks the count again after reading, so a slot is never read
+while it is being written. That check assumes the writer's stores become visible to other
+cores in program order, and a reader's loads are not reordered either: true on x86-64 (TSO;
+numpy and CPython issue plain loads and stores, no fences). On a weakly ordered CPU (ARM)
+the count could be seen before the slot: it would need barriers.
+
+A frame for which some motor had not answered past its capture instant when it was drawn (a
+timeout after MAX_WAIT_S, or a motor not cycling: stopped, or starved past IDLE_NS) shows
+that motor at its last answer: `FollowerStates.wait_past` says so, and the block's
+`timeouts` and `held_captures` count them (per process).
 """
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
 from multiprocessing.shared_memory import SharedMemory
 
 import numpy as np
 import numpy.typing as npt
 
+from raiden_platform.devices.config import gripper_fraction
 from raiden_platform.devices.sim.scene import JOINTS_PER_ARM
 from raiden_platform.devices.sim.world import SIDES
 
+logger = logging.getLogger(__name__)
 Float64Array = npt.NDArray[np.float64]
 SLOTS = 1024
 MARGIN = 64
@@ -55,6 +69,12 @@ class FollowerStates:
         self._times = np.ndarray((RINGS, SLOTS), dtype=np.int64, buffer=buffer, offset=offset)
         offset += self._times.nbytes
         self._values = np.ndarray((RINGS, SLOTS), dtype=np.float64, buffer=buffer, offset=offset)
+        self._counter_lock = threading.Lock()
+        #: `captured_at` calls that gave up waiting after MAX_WAIT_S.
+        self.timeouts = 0
+        #: `captured_at` calls that drew some motor at its last answer before the instant
+        #: (a timeout, or a motor not cycling): the frame is not exactly the arm's state.
+        self.held_captures = 0
 
     @classmethod
     def create(cls) -> FollowerStates:
@@ -72,11 +92,17 @@ class FollowerStates:
         return self.memory.name
 
     def close(self) -> None:
-        """Detach; the block's creator also frees it."""
+        """Detach; the block's creator also frees it (the name first, so it is gone even if
+        closing the mapping fails)."""
+        if self.held_captures:
+            logger.info("follower states: %d frames drawn with a motor held at its last answer"
+                        " (%d waits timed out)", self.held_captures, self.timeouts)  # fmt: skip
         del self._counts, self._times, self._values
-        self.memory.close()
-        if self._owner:
-            self.memory.unlink()
+        try:
+            if self._owner:
+                self.memory.unlink()
+        finally:
+            self.memory.close()
 
     def record(self, ring: int, host_ns: int, value: float) -> None:
         """One ring's writer: `value` held at `host_ns` (later than the ring's last)."""
@@ -96,11 +122,17 @@ class FollowerStates:
         cycling = latest[latest >= now_ns - IDLE_NS]
         return int(cycling.min()) if len(cycling) else None
 
-    def captured_at(self, host_ns: int) -> Float64Array:
-        """The joints a camera capturing at `host_ns` sees (`joints_at`), once every motor
-        has answered past that instant, so they are interpolated there rather than held at
-        the last answer: a frame due now waits for the followers' next cycle (at most
-        MAX_WAIT_S; not at all while the followers are not cycling, `newest_ns`)."""
+    def answered_past(self, host_ns: int) -> bool:
+        """Every motor that ever answered has answered at or after `host_ns`."""
+        counts = self._counts.copy()
+        written = np.flatnonzero(counts)
+        latest = self._times[written, (counts[written] - 1) % SLOTS]
+        return bool(np.all(latest >= host_ns))
+
+    def wait_past(self, host_ns: int) -> bool:
+        """Wait until every cycling motor has answered past `host_ns` (at most MAX_WAIT_S;
+        not at all while the followers are not cycling, `newest_ns`). True when every motor
+        has (`answered_past`): joints read now are interpolated there for all of them."""
         deadline_ns = time.monotonic_ns() + round(MAX_WAIT_S * 1e9)
         while True:
             now_ns = time.time_ns()
@@ -109,8 +141,20 @@ class FollowerStates:
                 break
             left_ns = deadline_ns - time.monotonic_ns()
             if left_ns <= 0:
+                with self._counter_lock:
+                    self.timeouts += 1
                 break
             time.sleep(min(max(host_ns - now_ns, 0) + POLL_NS, left_ns) / 1e9)
+        return self.answered_past(host_ns)
+
+    def captured_at(self, host_ns: int) -> Float64Array:
+        """The joints a camera capturing at `host_ns` sees (`joints_at`), once every motor
+        has answered past that instant (`wait_past`), so they are interpolated there rather
+        than held at the last answer: a frame due now waits for the followers' next cycle.
+        One drawn with some motor held is counted (`held_captures`)."""
+        if not self.wait_past(host_ns):
+            with self._counter_lock:
+                self.held_captures += 1
         return self.joints_at(host_ns)
 
     def joints_at(self, host_ns: int) -> Float64Array:
@@ -170,6 +214,5 @@ class FollowerStateWriter:
             return
         value = position_rad
         if motor_id == JOINTS_PER_ARM:  # the gripper, as a fraction open
-            fraction = (position_rad - self._closed) / (self._open - self._closed)
-            value = min(max(fraction, 0.0), 1.0)
+            value = gripper_fraction(position_rad, self._closed, self._open)
         self.states.record(self._first_ring + motor_id - 1, host_ns, value)
