@@ -9,6 +9,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
+from raiden_platform.devices import dm_bus
 from raiden_platform.devices import dm_protocol as dm
 from raiden_platform.devices.dm_bus import DmMotorBus, frame_time_ns
 from raiden_platform.devices.sim.demonstration import ButtonPress, Demonstration
@@ -151,6 +152,39 @@ def test_a_reply_is_dated_when_it_came_off_the_bus() -> None:
         message = can.Message(arbitration_id=0x11, data=b"\0" * 8, timestamp=stamp)
         t_ns, stamped = frame_time_ns(message, sent_ns)
         assert not stamped and before <= t_ns <= time.monotonic_ns()
+
+
+class _SteppedWallClock:
+    """dm_bus's `time` module with the wall clock stepped by `step_ns` (an NTP step)."""
+
+    def __init__(self) -> None:
+        self.step_ns = 0
+
+    def time_ns(self) -> int:
+        return time.time_ns() + self.step_ns
+
+    def monotonic_ns(self) -> int:
+        return time.monotonic_ns()
+
+
+def test_replies_keep_their_order_across_a_step_of_the_wall_clock(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The kernel stamps on the wall clock; a reply read after the clock stepped back half a
+    second is still dated after the one read before (the arms' histories stay in order)."""
+    clock = _SteppedWallClock()
+    monkeypatch.setattr(dm_bus, "time", clock)  # this module only: no other thread sees it
+    dated = []
+    for step_ns in (0, -500_000_000, 0):
+        clock.step_ns = step_ns
+        sent_ns = clock.time_ns()
+        time.sleep(0.002)
+        stamp_s = (clock.time_ns() - 1_000_000) / 1e9  # stamped on arrival, 1 ms ago
+        message = can.Message(arbitration_id=0x11, data=b"\0" * 8, timestamp=stamp_s)
+        t_ns, stamped = frame_time_ns(message, sent_ns)
+        assert stamped
+        dated.append(t_ns)
+    assert all(0 < b - a < 50_000_000 for a, b in itertools.pairwise(dated)), dated
 
 
 class _OffsetBus:

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -9,6 +10,7 @@ import pytest
 from raiden_platform.conversion.align import MAX_GAP_NS, robot_problems
 from raiden_platform.conversion.validation.checks import check_joint_coverage
 from raiden_platform.devices.yam_arm import ArmObservation, interpolate
+from raiden_platform.episode import LoopTiming
 from raiden_platform.recording.joint_stream import JointStream
 from raiden_platform.recording.robot_recorder import RobotRecorder
 
@@ -153,3 +155,13 @@ def test_a_stall_of_every_arm_leaves_a_gap_that_conversion_sees(tmp_path: Path) 
     inputs = SimpleNamespace(grid_ns=lambda: times[[0, -1]], robot_timestamps=lambda: times)
     coverage = check_joint_coverage(inputs, 0.99, MAX_GAP_NS)  # type: ignore[arg-type]
     assert not coverage.passed and coverage.measured_value == pytest.approx(1 - 0.312 / 0.988)
+
+
+def test_loop_timing_of_older_metadata_reads_with_nothing_counted() -> None:
+    """metadata.json written before the stall and per-arm counts existed still reads."""
+    old = {"rate_hz": 100.0, "samples": 200, "period_p50_ms": 10.0, "period_p99_ms": 10.2,
+           "period_max_ms": 11.0, "missed_deadlines": 0, "clock_steps_back": 0}  # fmt: skip
+    timing = LoopTiming.model_validate_json(json.dumps(old))
+    assert timing.stalled_ticks == 0 and timing.held_samples == {} == timing.clamped_samples
+    counted = timing.model_copy(update={"stalled_ticks": 3, "held_samples": {"a": 2}})
+    assert LoopTiming.model_validate_json(counted.model_dump_json()) == counted
