@@ -98,7 +98,8 @@ def test_teleop_run_reports_timing_and_tracking() -> None:
         app, ["teleop", "--rig", str(REPO / "config/rig.sim.toml"), "--duration", "1.5"]
     )
     assert result.exit_code == 0, result.output
-    for expected in ("follower_left", "follower_right", "CAN buses", "the motor simulator"):
+    for expected in ("follower_left", "follower_right", "CAN buses", "unstamped",
+                     "the motor simulator"):  # fmt: skip
         assert expected in result.stdout
 
 
