@@ -70,7 +70,9 @@ def plan(
         )
 
 
-def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
+def _part(ctx: FlowContext, export_key: str, episode: str) -> EpisodePart:
+    """The part of `export_key` (of `episode`, for the error), fetched when this run lacks
+    it; a stored part that is not that export's is an error, never joined."""
     part = load_part(part_dir(ctx, export_key))
     if part is None or part.export_key != export_key:
         keys.fetch(
@@ -79,7 +81,12 @@ def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
             part_dir(ctx, export_key),
         )
         part = load_part(part_dir(ctx, export_key))
-    assert part is not None
+    if part is None or part.export_key != export_key:
+        found = "no part.json" if part is None else f"export key {part.export_key[:12]}"
+        raise DatasetError(
+            f"episode {episode}: the stored part of export {export_key[:12]} has {found}; "
+            "delete it from the store and build again"
+        )
     return part
 
 
@@ -88,10 +95,10 @@ def _part(ctx: FlowContext, export_key: str) -> EpisodePart:
 FETCH_THREADS = 4
 
 
-def _parts(ctx: FlowContext, export_keys: list[str]) -> list[EpisodePart]:
+def _parts(ctx: FlowContext, export_keys: list[str], episodes: list[str]) -> list[EpisodePart]:
     """Every part of the release, in order, fetched from the store where this run lacks it."""
     with ThreadPoolExecutor(FETCH_THREADS, thread_name_prefix="fetch-part") as pool:
-        return list(pool.map(lambda key: _part(ctx, key), export_keys))
+        return list(pool.map(lambda key, e: _part(ctx, key, e), export_keys, episodes))
 
 
 @dataclass(frozen=True)
@@ -143,7 +150,7 @@ def verify(job: ReleaseJob, parts: list[EpisodePart]) -> Report:
     with session_scope(ctx.sessions) as session:
         untrusted = release_trust.positions_to_check(session, built.export_keys)
     report = Report(job.target)
-    deep = still_to_compare(report, [p.meta for p in parts], untrusted)
+    deep = still_to_compare(report, [p.meta for p in parts], built.export_keys, untrusted)
     report = verify_dataset(job.target, deep=deep, report=report)
     check_against_processed(report, job.target, lambda i: processed_dir(ctx, sources[i]), deep=deep)
     _verifier_table(
@@ -262,7 +269,7 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
                     for e, k in zip(built.episodes, built.export_keys, strict=True)
                 ]
                 exported = [f.result() for f in futures]
-            parts = _parts(ctx, built.export_keys)
+            parts = _parts(ctx, built.export_keys, [e.label for e in built.episodes])
             written = aggregate(job, parts)
             report = verify(job, parts)
             if not report.passed:

@@ -165,7 +165,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         with session_scope(cli.sessions()) as session:
             untrusted = release_trust.positions_to_check(session, plan.export_keys)
         report = Report(target)
-        deep = still_to_compare(report, [p.meta for p in parts], untrusted)
+        deep = still_to_compare(report, [p.meta for p in parts], plan.export_keys, untrusted)
         report = verify_dataset(target, deep=deep, report=report)
         check_against_processed(report, target, sources.get, deep=deep)
         if not report.passed:

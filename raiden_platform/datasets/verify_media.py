@@ -258,15 +258,22 @@ def part_verified(meta: dict[str, Any], min_psnr_db: float = DEFAULT_MIN_PSNR_DB
 def still_to_compare(
     report: Report,
     metas: list[dict[str, Any]],
+    export_keys: list[str],
     untrusted: Collection[int],
     *,
     min_psnr_db: float = DEFAULT_MIN_PSNR_DB,
 ) -> set[int]:
     """Of the positions `untrusted` (no published release holds their export), those whose
     part has no passing verification of its own (`part_verified`: an older part, or one
-    exported without it): a release's build decodes and compares these itself. Adds the
-    `export_media` check saying how many episodes their exports verified."""
-    verified = [i for i in untrusted if part_verified(metas[i], min_psnr_db)]
+    exported without it) or is not the export the release has there (its part.json names
+    another key than `export_keys[i]`: its verdict is another export's): a release's build
+    decodes and compares these itself. Adds the `export_media` check saying how many
+    episodes their exports verified."""
+    verified = [
+        i
+        for i in untrusted
+        if metas[i].get("export_key") == export_keys[i] and part_verified(metas[i], min_psnr_db)
+    ]
     rest = set(untrusted) - set(verified)
     worst = [
         float(metas[i]["verification"]["lowest_psnr_db"])

@@ -50,7 +50,8 @@ def test_exports_verify_their_frames_and_the_build_reads_the_verdicts(
     root = tmp_path / "release"
     write_release(built, root, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
     report = Report(root)
-    deep = still_to_compare(report, [p.meta for p in built], [0, 1, 2])
+    keys = [p.export_key for p in built]
+    deep = still_to_compare(report, [p.meta for p in built], keys, [0, 1, 2])
     assert deep == set()
     report = verify_dataset(root, deep=deep, report=report)
     check_against_processed(report, root, _by_id(sources).get, deep=deep)
@@ -65,14 +66,19 @@ def test_exports_verify_their_frames_and_the_build_reads_the_verdicts(
     # checks, is compared by the build itself; one a published release holds is not.
     metas = [p.meta for p in built]
     older = [metas[0], {**metas[1], "verification": None}, metas[2]]
-    assert still_to_compare(Report(root), older, [0, 1, 2]) == {1}
+    assert still_to_compare(Report(root), older, keys, [0, 1, 2]) == {1}
     stale = {**metas[1]["verification"], "version": 0}
     assert still_to_compare(Report(root), [metas[0], {**metas[1], "verification": stale},
-                                           metas[2]], [0, 1, 2]) == {1}  # fmt: skip
-    assert still_to_compare(Report(root), older, [0, 2]) == set()
+                                           metas[2]], keys, [0, 1, 2]) == {1}  # fmt: skip
+    assert still_to_compare(Report(root), older, keys, [0, 2]) == set()
     failed = {**metas[1]["verification"], "passed": False}
     assert still_to_compare(Report(root), [metas[0], {**metas[1], "verification": failed},
-                                           metas[2]], [0, 1, 2]) == {1}  # fmt: skip
+                                           metas[2]], keys, [0, 1, 2]) == {1}  # fmt: skip
+    # A part whose part.json is another export's (a stray or misplaced part): its passing
+    # verdict is that export's, so the build compares the episode itself.
+    assert still_to_compare(Report(root), metas, ["v0", "other", "v2"], [0, 1, 2]) == {1}
+    assert still_to_compare(Report(root), [metas[0], {**metas[1], "export_key": "v0"},
+                                           metas[2]], keys, [0, 1, 2]) == {1}  # fmt: skip
 
 
 def test_an_export_that_fails_its_verification_leaves_no_part(
