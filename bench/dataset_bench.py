@@ -101,7 +101,9 @@ def throughput(processed: Path, work: Path, repeats: int = 2) -> dict[str, Any]:
 
     def ours(run: int) -> float:
         started = time.perf_counter()
-        export_episode(episode, work / f"part-{run}", options, f"throughput-{run}")
+        # verify=False: this measures the encoding against PyAV alone; the export's own
+        # verification (a decode and a compare) is not encoding and is measured elsewhere.
+        export_episode(episode, work / f"part-{run}", options, f"throughput-{run}", verify=False)
         return time.perf_counter() - started
 
     def alone() -> float:
@@ -135,8 +137,9 @@ from raiden_platform.datasets.processed import load_processed
 os.sched_setaffinity(0, {int(sys.argv[1])})
 out = Path(sys.argv[2])
 for i, source in enumerate(sys.argv[3:]):
+    # verify=False: the scaling of the encoding over cores, not of the export's verification
     export_episode(load_processed(Path(source)), out / f"{i}", ExportOptions(encoder_threads=1),
-                   f"w{i}")
+                   f"w{i}", verify=False)
 """
 
 

@@ -182,14 +182,15 @@ def export_episode(
     *,
     keep_ranges: Sequence[tuple[int, int]] | None = None,
     progress: FrameProgress | None = None,
-    verify: bool = False,
+    verify: bool = True,
     min_psnr_db: float = DEFAULT_MIN_PSNR_DB,
 ) -> EpisodePart:
     """Write the episode's part at `part_dir` (a no-op when a complete one is there), of the
-    frames in `keep_ranges` (`[start, stop)` frame numbers; None: every frame). `verify`:
-    check its frames against the processed episode before committing it
+    frames in `keep_ranges` (`[start, stop)` frame numbers; None: every frame). `verify`
+    (the default): check its frames against the processed episode before committing it
     (`verify_media.verify_part`; the verdict goes in part.json) and, when a check fails,
-    leave no part and raise DatasetError naming it."""
+    leave no part and raise DatasetError naming it. `verify=False` (measuring the encoding
+    alone) commits a part with no verdict, which a release's build then compares itself."""
     existing = load_part(part_dir)
     if existing is not None and existing.export_key == export_key:
         return existing

@@ -97,8 +97,11 @@ def test_an_export_that_fails_its_verification_leaves_no_part(
     assert not target.exists() and not list(target.parent.iterdir())
     monkeypatch.setattr(lerobot_episode, "depth_codes", real)
     # Without `verify` the same export is committed with no verdict (the build compares it).
-    part = export_episode(episode, target, H264, "k")
+    part = export_episode(episode, target, H264, "k", verify=False)
     assert "verification" not in part.meta and not part_verified(part.meta)
+    # An export verifies unless told not to: a path that forgets the flag is still checked.
+    verified = export_episode(episode, tmp_path / "default", H264, "k")
+    assert verified.meta["verification"]["passed"] and part_verified(verified.meta)
 
 
 def test_verify_part_counts_the_frames(processed_set: ProcessedSet, tmp_path: Path) -> None:
