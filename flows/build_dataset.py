@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,9 +96,21 @@ FETCH_THREADS = 4
 
 
 def _parts(ctx: FlowContext, export_keys: list[str], episodes: list[str]) -> list[EpisodePart]:
-    """Every part of the release, in order, fetched from the store where this run lacks it."""
-    with ThreadPoolExecutor(FETCH_THREADS, thread_name_prefix="fetch-part") as pool:
-        return list(pool.map(lambda key, e: _part(ctx, key, e), export_keys, episodes))
+    """Every part of the release, in order, fetched from the store where this run lacks it.
+    The first fetch that fails cancels those not started and is raised at once."""
+    pool = ThreadPoolExecutor(FETCH_THREADS, thread_name_prefix="fetch-part")
+    try:
+        futures = [
+            pool.submit(_part, ctx, k, e) for k, e in zip(export_keys, episodes, strict=True)
+        ]
+        for future in as_completed(futures):
+            future.result()
+        return [f.result() for f in futures]
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    finally:
+        pool.shutdown(wait=True)
 
 
 @dataclass(frozen=True)

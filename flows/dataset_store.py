@@ -14,7 +14,7 @@ import json
 import shutil
 from pathlib import Path
 
-from raiden_platform.datasets.parts import MANIFEST_FILE
+from raiden_platform.datasets.parts import MANIFEST_FILE, commit_dir, staging_dir
 from raiden_platform.storage import ObjectStore, TreeFile, upload_tree
 from raiden_platform.storage.base import PutResult
 
@@ -68,16 +68,13 @@ def is_stored(store: ObjectStore, key_prefix: str) -> bool:
 def fetch(store: ObjectStore, key_prefix: str, target: Path) -> Path:
     """Download the tree under `key_prefix` (manifest first, then what it lists) to `target`,
     via a staging dir so `target` is whole or absent."""
-    staging = target.parent / f".fetch-{target.name}"
-    shutil.rmtree(staging, ignore_errors=True)
+    staging = staging_dir(target)  # its own: two fetches of one tree keep apart
     staging.mkdir(parents=True)
     try:
         store.get_file(f"{key_prefix}/{MANIFEST_FILE}", staging / MANIFEST_FILE)
         for entry in _manifest_files(staging):
             store.get_file(f"{key_prefix}/{entry.relative_path}", staging / entry.relative_path)
-        if target.exists():
-            shutil.rmtree(target)
-        staging.rename(target)
+        commit_dir(staging, target)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
