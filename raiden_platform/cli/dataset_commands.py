@@ -49,13 +49,30 @@ def _depth_ranges(values: list[str]) -> dict[str, float]:
 
 
 def _size(value: str | None) -> tuple[int, int] | None:
-    if not value:
+    """--resize HxW (None: as stored); an empty or malformed value is an error, never off."""
+    if value is None:
         return None
-    height, _, width = value.lower().partition("x")
+    height, _, width = value.strip().lower().partition("x")
     try:
-        return int(height), int(width)
+        size = int(height), int(width)
     except ValueError:
-        raise UserError(f"--resize {value!r}: use HxW (384x384)") from None
+        raise UserError(f"--resize {value!r}: use HxW, two whole numbers (e.g. 224x224)") from None
+    if min(size) < 1:
+        raise UserError(f"--resize {value}: height and width must be at least 1 (e.g. 224x224)")
+    return size
+
+
+def _shard_numbers(stats_stride: int, still_threshold: float | None) -> None:
+    """The shard flags pydantic would otherwise reject in its own words."""
+    if stats_stride < 1:
+        raise UserError(
+            f"--stats-stride {stats_stride}: must be at least 1 (1: every sample feeds the stats)"
+        )
+    if still_threshold is not None and not still_threshold > 0.0:
+        raise UserError(
+            f"--still-threshold {still_threshold:g}: must be more than 0 metres (e.g. 0.05; "
+            "leave it out to keep still samples)"
+        )
 
 
 @app.command("create")
@@ -100,6 +117,7 @@ def create_command(
     from raiden_platform.datasets.options import parse_options
 
     cli: CliState = ctx.obj
+    _shard_numbers(stats_stride, still_threshold)
     options = parse_options(
         {
             "format": fmt,

@@ -58,8 +58,9 @@ class ExportOptions(BaseModel):
     depth_png: bool = False
     #: Drop "still" samples: both grasp sites stay within this many metres of the anchor's
     #: position over the future steps (upstream's --filter-still-samples with
-    #: --still-threshold, 0.05 there); None: keep them.
-    still_threshold_m: float | None = Field(default=None, ge=0.0)
+    #: --still-threshold, 0.05 there); None: keep them. More than 0: at 0 no sample is
+    #: still, so it would filter nothing yet change the content key.
+    still_threshold_m: float | None = Field(default=None, gt=0.0)
 
     @field_validator("depth_max_m")
     @classmethod

@@ -71,11 +71,20 @@ def test_mistakes_are_one_line(cli_db: sessionmaker[Session], tmp_path: Path) ->
                     "--since 'soon'")  # fmt: skip
     one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--depth-max", "scene"),
                     "CAMERA=METRES")  # fmt: skip
-    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--resize", "big"), "HxW")
-    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--resize", "0x64"),
-                   "at least 1")  # fmt: skip
-    one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--stats-stride", "0"),
-                   "stats_stride")  # fmt: skip
+    # The shard flags: one line naming the flag, the value and what is accepted, and no
+    # dataset made (an empty --resize is an error, not resize off).
+    for flag, value, expected in [
+        ("--resize", "big", "--resize 'big': use HxW, two whole numbers (e.g. 224x224)"),
+        ("--resize", "", "--resize '': use HxW, two whole numbers (e.g. 224x224)"),
+        ("--resize", "0x10", "--resize 0x10: height and width must be at least 1 (e.g. 224x224)"),
+        ("--stats-stride", "0", "--stats-stride 0: must be at least 1 (1: every sample feeds"),
+        ("--still-threshold", "-1", "--still-threshold -1: must be more than 0 metres"),
+        ("--still-threshold", "0", "--still-threshold 0: must be more than 0 metres"),
+    ]:
+        line = one_line_error(run("dataset", "create", "x", "-t", "pick_cube", "--format",
+                                  "webdataset", flag, value), expected)  # fmt: skip
+        assert "validation error" not in line and "pydantic" not in line, line
+        one_line_error(run("dataset", "show", "x"), "unknown dataset 'x'")
     assert run("dataset", "create", "x", "-t", "pick_cube").exit_code == 0
     one_line_error(run("dataset", "create", "x", "-t", "pick_cube"), "already exists")
     # Upstream's shardify options are stored with the dataset.
