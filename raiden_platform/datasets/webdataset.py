@@ -136,15 +136,20 @@ def _member(tar: tarfile.TarFile, name: str, data: bytes) -> None:
     tar.addfile(info, io.BytesIO(data))
 
 
-def _jpeg(path: Path, quality: int, size: tuple[int, int] | None = None) -> bytes:
+def _jpeg(
+    path: Path, quality: int, size: tuple[int, int] | None = None
+) -> tuple[bytes, tuple[int, int]]:
+    """The JPEG of the PNG at `path` (resized to `size`, (H, W), when set) and the (H, W)
+    of the PNG as stored, which the intrinsics are rescaled from."""
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetError(f"{path}: missing or not a readable PNG")
-    if size is not None and image.shape[:2] != size:
+    stored = (int(image.shape[0]), int(image.shape[1]))
+    if size is not None and stored != size:
         image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_LANCZOS4)
     ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
     assert ok
-    return bytes(data.tobytes())
+    return bytes(data.tobytes()), stored
 
 
 def _depth_png(path: Path) -> bytes:
@@ -155,26 +160,36 @@ def _depth_png(path: Path) -> bytes:
         raise DatasetError(f"{path}: missing depth PNG") from None
 
 
+def _resized_K(
+    K: npt.NDArray[np.float32], stored: tuple[int, int], size: tuple[int, int] | None
+) -> npt.NDArray[np.float32]:
+    """K of an image stored at `stored` (H, W) once resized to `size` (None: as stored)."""
+    if size is None or size == stored:
+        return K
+    # cv2.resize maps pixel centres: x' = (x + 0.5) * W/w - 0.5, y' likewise.
+    sx, sy = size[1] / stored[1], size[0] / stored[0]
+    out = np.diag([sx, sy, 1.0]).astype(np.float32) @ K
+    out[0, 2] += 0.5 * (sx - 1.0)
+    out[1, 2] += 0.5 * (sy - 1.0)
+    return out
+
+
 def _camera_arrays(
     episode: ProcessedEpisode,
     camera: CameraInfo,
     frames: npt.NDArray[np.int64],
+    stored: list[tuple[int, int]],
     size: tuple[int, int] | None = None,
 ) -> dict[str, npt.NDArray[np.float32]]:
-    """`intrinsics.<camera>` (len(frames), 3, 3), the K of the image as the shard stores it
-    (rescaled to `size`, (H, W), when the JPEGs are resized), and, when the camera is
-    calibrated, `extrinsics.<camera>` (len(frames), 4, 4) camera -> left arm base at those
-    frames; an uncalibrated camera has no extrinsics key (never an identity)."""
+    """`intrinsics.<camera>` (len(frames), 3, 3), the K of each image as the shard stores it
+    (rescaled to `size`, (H, W), from the shape its PNG has, `stored`, when the JPEGs are
+    resized), and, when the camera is calibrated, `extrinsics.<camera>` (len(frames), 4, 4)
+    camera -> left arm base at those frames; an uncalibrated camera has no extrinsics key
+    (never an identity)."""
     out = {}
     if camera.K is not None:
         K = np.asarray(camera.K, np.float32)
-        if size is not None:
-            # cv2.resize maps pixel centres: x' = (x + 0.5) * W/w - 0.5, y' likewise.
-            sx, sy = size[1] / camera.width, size[0] / camera.height
-            K = np.diag([sx, sy, 1.0]).astype(np.float32) @ K
-            K[0, 2] += 0.5 * (sx - 1.0)
-            K[1, 2] += 0.5 * (sy - 1.0)
-        out[f"intrinsics.{camera.name}"] = np.repeat(K[None], len(frames), axis=0)
+        out[f"intrinsics.{camera.name}"] = np.stack([_resized_K(K, hw, size) for hw in stored])
     extrinsics = episode.base_from_camera(camera, frames)
     if extrinsics is not None:
         out[f"extrinsics.{camera.name}"] = extrinsics.astype(np.float32)
@@ -206,20 +221,22 @@ def _sample(
     frames = np.array(
         [min(max(sample.anchor + k, sample.start), last) for k in options.image_offsets], np.int64
     )
+    images: dict[str, bytes] = {}
     for camera in episode.cameras:
-        arrays.update(_camera_arrays(episode, camera, frames, options.resize))
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    out = {f"{key}.lowdim.npz": buffer.getvalue()}
-    for camera in episode.cameras:
+        stored = []
         for offset, frame in zip(options.image_offsets, frames, strict=True):
-            out[f"{key}.{camera.name}_t{offset}.jpg"] = _jpeg(
+            images[f"{key}.{camera.name}_t{offset}.jpg"], shape = _jpeg(
                 episode.rgb_file(camera.name, int(frame)), options.jpeg_quality, options.resize
             )
+            stored.append(shape)
             if options.depth_png and camera.has_depth:
-                out[f"{key}.{camera.name}_t{offset}.depth.png"] = _depth_png(
+                images[f"{key}.{camera.name}_t{offset}.depth.png"] = _depth_png(
                     episode.depth_file(camera.name, int(frame))
                 )
+        arrays.update(_camera_arrays(episode, camera, frames, stored, options.resize))
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    out = {f"{key}.lowdim.npz": buffer.getvalue(), **images}
     metadata = {
         "episode_id": episode.episode_id,
         "sample_id": key,

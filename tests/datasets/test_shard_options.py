@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import io
 import json
+import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from raiden_platform.datasets import writer_version
 from raiden_platform.datasets.options import SHARD_OPTIONS_OFF, ExportOptions
 from raiden_platform.datasets.processed import load_processed
 from raiden_platform.datasets.webdataset import (
@@ -23,6 +26,8 @@ from raiden_platform.datasets.webdataset import (
     verify_shards,
     write_shards,
 )
+from raiden_platform.db.datasets import SelectedEpisode
+from raiden_platform.db.releases import content_key
 from raiden_platform.errors import DatasetError
 from tests.datasets.conftest import ProcessedSet
 
@@ -109,3 +114,34 @@ def test_still_samples_are_dropped(processed_set: ProcessedSet, tmp_path: Path) 
     with pytest.raises(DatasetError, match=r"every one of the .* samples is still"):
         write_shards([episode], tmp_path / "all", stiller, {})
     assert not (tmp_path / "all").exists()
+
+
+def test_resized_intrinsics_follow_the_stored_png(
+    processed_set: ProcessedSet, tmp_path: Path
+) -> None:
+    """cameras.json's width and height are not what the K is rescaled from: the PNG is."""
+    episode = load_processed(processed_set.processed[0])
+    claimed = [replace(c, width=2 * c.width, height=3 * c.height) for c in episode.cameras]
+    options = ExportOptions(format="webdataset", future_steps=5, resize=(48, 64))
+    write_shards([episode], tmp_path / "true", options, {})
+    write_shards([replace(episode, cameras=claimed)], tmp_path / "off", options, {})
+    true, off = _samples(tmp_path / "true"), _samples(tmp_path / "off")
+    assert set(true) == set(off)
+    for key, fields in off.items():
+        for camera in episode.cameras:
+            assert np.allclose(
+                _intrinsics(fields, camera.name), _intrinsics(true[key], camera.name)
+            )
+
+
+def test_content_keys_with_the_options_off_are_those_of_earlier_releases() -> None:
+    """The digests releases built before the shard options existed have (computed at
+    cf6342d): a change that alters them makes every existing release out of date."""
+    episode = SelectedEpisode(uuid.UUID(int=1), "pick_cube", "pick", 0, "rig", "p/x", "c" * 64)
+    pinned = {
+        "lerobot": "9082a20f5364654b2c7f8f8e038e03f5b172021a9c97e5005d0ede7b0e7a6913",
+        "webdataset": "88edba5757bb0d52c83fcc38c0512cb34c12411ab6831a7fa85ce242c5270d08",
+    }
+    for fmt, digest in pinned.items():
+        parameters = ExportOptions.model_validate({"format": fmt}).parameters()
+        assert content_key(fmt, parameters, writer_version(fmt), [episode]) == digest, fmt
