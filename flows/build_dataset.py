@@ -40,8 +40,8 @@ from raiden_platform.datasets.lerobot_release import ReleaseInfo, WrittenRelease
 from raiden_platform.datasets.options import ExportOptions, parse_options
 from raiden_platform.datasets.parts import EpisodePart, load_part, manifest_sha256
 from raiden_platform.datasets.processed import load_processed
-from raiden_platform.datasets.verify import Report, verify_dataset
-from raiden_platform.datasets.verify_media import check_against_processed, still_to_compare
+from raiden_platform.datasets.release_verify import verify_built_release
+from raiden_platform.datasets.verify import Report
 from raiden_platform.datasets.webdataset import ShardSet, verify_shards, write_shards
 from raiden_platform.db import release_trust, releases
 from raiden_platform.db.datasets import get_dataset
@@ -128,9 +128,11 @@ class ReleaseJob:
         return f"{self.name}@{self.built.version}"
 
 
-def _verifier_table(job: ReleaseJob, rows: list[dict[str, Any]]) -> None:
+def _verifier_table(job: ReleaseJob, rows: list[dict[str, Any]], notes: list[str]) -> None:
+    """The checks as a table; the notes (what they relied on) in its description."""
     key = artifact_key("dataset-verify", job.name, f"v{job.built.version}")
-    _artifact("table", key, json.dumps(rows), f"verifier of {job.ref}")
+    said = "".join(f"; {n}" for n in notes)
+    _artifact("table", key, json.dumps(rows), f"verifier of {job.ref}{said}")
 
 
 @task(name="write-release", task_run_name="write-{job.name}-v{job.built.version}",
@@ -155,18 +157,17 @@ def aggregate(job: ReleaseJob, parts: list[EpisodePart]) -> WrittenRelease:
 def verify(job: ReleaseJob, parts: list[EpisodePart]) -> Report:
     ctx, built = job.ctx, job.built
     sources = {str(e.episode_id): e for e in built.episodes}
-    # The frames of each episode were checked against its PNGs by its own export run (on
-    # whichever worker), or passed in a published release: those are counted by packet, and
-    # only an episode with neither (a part exported before its export verified) is decoded
-    # and compared here. Every structural check runs on every episode.
     with session_scope(ctx.sessions) as session:
         untrusted = release_trust.positions_to_check(session, built.export_keys)
-    report = Report(job.target)
-    deep = still_to_compare(report, [p.meta for p in parts], built.export_keys, untrusted)
-    report = verify_dataset(job.target, deep=deep, report=report)
-    check_against_processed(report, job.target, lambda i: processed_dir(ctx, sources[i]), deep=deep)
+    report = verify_built_release(
+        job.target, parts, built.export_keys, untrusted, lambda i: processed_dir(ctx, sources[i])
+    )
+    for note in report.notes:
+        get_run_logger().info("%s: %s", job.ref, note)
     _verifier_table(
-        job, [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks]
+        job,
+        [{"check": c.name, "passed": c.passed, "detail": c.detail} for c in report.checks],
+        report.notes,
     )
     return report
 
@@ -195,7 +196,7 @@ def shards(job: ReleaseJob) -> ShardSet:
     )
     problems = verify_shards(job.target)
     detail = "; ".join(problems[:3]) or f"{written.samples} samples"
-    _verifier_table(job, [{"check": "shards", "passed": not problems, "detail": detail}])
+    _verifier_table(job, [{"check": "shards", "passed": not problems, "detail": detail}], [])
     if problems:
         raise DatasetError(f"{job.ref} failed verification: {problems[0]}")
     return written
@@ -285,8 +286,7 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
             written = aggregate(job, parts)
             report = verify(job, parts)
             if not report.passed:
-                failed = report.failed()[0]
-                raise DatasetError(f"{ref} failed verification: {failed.name}: {failed.detail}")
+                raise DatasetError(f"{ref} failed verification: {report.first_failure()}")
             uri = upload(ctx, target, name=name, version=built.version)
             rows = [
                 releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))

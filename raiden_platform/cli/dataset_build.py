@@ -114,8 +114,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
     from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
     from raiden_platform.datasets.parts import EpisodePart, load_part
     from raiden_platform.datasets.processed import load_processed
-    from raiden_platform.datasets.verify import Report, verify_dataset
-    from raiden_platform.datasets.verify_media import check_against_processed, still_to_compare
+    from raiden_platform.datasets.release_verify import verify_built_release
 
     data_dir = cli.settings.data_dir
     with session_scope(cli.sessions()) as session:
@@ -164,15 +163,13 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         written = write_release(parts, target, release_info)
         with session_scope(cli.sessions()) as session:
             untrusted = release_trust.positions_to_check(session, plan.export_keys)
-        report = Report(target)
-        deep = still_to_compare(report, [p.meta for p in parts], plan.export_keys, untrusted)
-        report = verify_dataset(target, deep=deep, report=report)
-        check_against_processed(report, target, sources.get, deep=deep)
+        report = verify_built_release(target, parts, plan.export_keys, untrusted, sources.get)
         if not report.passed:
-            failed = report.failed()[0]
             raise DatasetError(
-                f"{name}@{plan.version} failed verification: {failed.name}: {failed.detail}"
+                f"{name}@{plan.version} failed verification: {report.first_failure()}"
             )
+        for note in report.notes:
+            info(f"{name}@{plan.version}: {note}")
         rows = [
             releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
             for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))

@@ -258,10 +258,9 @@ def export_episode(
         if verify:
             report, record = verify_part(staging, meta, episode.path, min_psnr_db=min_psnr_db)
             if not report.passed:
-                failed = report.failed()[0]
                 raise DatasetError(
                     f"episode {episode.episode_id}: its export failed verification: "
-                    f"{failed.name}: {failed.detail}"
+                    f"{report.first_failure()}"
                 )
             meta["verification"] = record
         (staging / PART_FILE).write_text(json.dumps(meta, indent=1))

@@ -57,10 +57,18 @@ class Report:
     checks: list[Check] = field(default_factory=list)
     episodes: int = 0
     frames: int = 0
+    #: What the checks relied on (e.g. how many episodes their exports verified): said, not
+    #: checked, so never a check that cannot fail.
+    notes: list[str] = field(default_factory=list)
 
     @property
     def passed(self) -> bool:
         return all(c.passed for c in self.checks)
+
+    def first_failure(self) -> str | None:
+        """`<check>: <detail>` of the first failed check (None: every check passed)."""
+        failed = self.failed()
+        return f"{failed[0].name}: {failed[0].detail}" if failed else None
 
     def add(self, name: str, problems: list[str], ok: str) -> None:
         shown = "; ".join(problems[:_SHOWN])

@@ -246,17 +246,22 @@ def verify_part(
 
 def part_verified(meta: dict[str, Any], min_psnr_db: float = DEFAULT_MIN_PSNR_DB) -> bool:
     """Whether a part's own verification (made by its export) passed with checks at least as
-    strict as these: then a release's build need not decode and compare its frames again."""
-    record = meta.get("verification") or {}
+    strict as these: then a release's build need not decode and compare its frames again.
+    A verdict of another shape (no floor, a null or non-numeric one) is not taken."""
+    record = meta.get("verification")
+    if not isinstance(record, dict):
+        return False
+    floor = record.get("min_psnr_db")
     return (
         record.get("version") == PART_CHECKS_VERSION
         and record.get("passed") is True
-        and float(record.get("min_psnr_db", 0.0)) >= min_psnr_db
+        and isinstance(floor, int | float)
+        and not isinstance(floor, bool)
+        and float(floor) >= min_psnr_db
     )
 
 
 def still_to_compare(
-    report: Report,
     metas: list[dict[str, Any]],
     export_keys: list[str],
     untrusted: Collection[int],
@@ -267,25 +272,32 @@ def still_to_compare(
     part has no passing verification of its own (`part_verified`: an older part, or one
     exported without it) or is not the export the release has there (its part.json names
     another key than `export_keys[i]`: its verdict is another export's): a release's build
-    decodes and compares these itself. Adds the `export_media` check saying how many
-    episodes their exports verified."""
-    verified = [
+    decodes and compares these itself."""
+    return {
         i
         for i in untrusted
-        if metas[i].get("export_key") == export_keys[i] and part_verified(metas[i], min_psnr_db)
-    ]
-    rest = set(untrusted) - set(verified)
+        if metas[i].get("export_key") != export_keys[i] or not part_verified(metas[i], min_psnr_db)
+    }
+
+
+def export_media_note(
+    metas: list[dict[str, Any]],
+    untrusted: Collection[int],
+    deep: Collection[int],
+    *,
+    min_psnr_db: float = DEFAULT_MIN_PSNR_DB,
+) -> str:
+    """What a release's build took of its parts' verdicts (a note, not a check): how many
+    episodes their exports verified, how many it compares itself, how many passed before."""
+    verified = [i for i in untrusted if i not in deep]
     worst = [
         float(metas[i]["verification"]["lowest_psnr_db"])
         for i in verified
-        if metas[i]["verification"].get("lowest_psnr_db") is not None
+        if isinstance(metas[i]["verification"].get("lowest_psnr_db"), int | float)
     ]
     lowest = f", lowest RGB PSNR {min(worst):.1f} dB" if worst else ""
-    report.add(
-        "export_media",
-        [],
+    return (
         f"{len(verified)} of {len(metas)} episodes' frames checked against their processed "
         f"PNGs by their own export (frames, depth round trip, RGB PSNR >= {min_psnr_db} dB"
-        f"{lowest}); {len(rest)} compared here, {len(metas) - len(untrusted)} passed before",
+        f"{lowest}); {len(deep)} compared here, {len(metas) - len(untrusted)} passed before"
     )
-    return rest

@@ -15,7 +15,8 @@ from raiden_platform.datasets.lerobot_episode import export_episode
 from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
 from raiden_platform.datasets.parts import VIDEOS_DIR, load_part
 from raiden_platform.datasets.processed import load_processed
-from raiden_platform.datasets.verify import Report, verify_dataset
+from raiden_platform.datasets.release_verify import verify_built_release
+from raiden_platform.datasets.verify import verify_dataset
 from raiden_platform.datasets.verify_media import (
     check_against_processed,
     part_verified,
@@ -49,15 +50,18 @@ def test_exports_verify_their_frames_and_the_build_reads_the_verdicts(
         assert "part.json" in {f["path"] for f in listed}  # the verdict is in the manifest
     root = tmp_path / "release"
     write_release(built, root, ReleaseInfo("picks", 1, "c" * 64, "bimanual_yam"))
-    report = Report(root)
     keys = [p.export_key for p in built]
-    deep = still_to_compare(report, [p.meta for p in built], keys, [0, 1, 2])
-    assert deep == set()
-    report = verify_dataset(root, deep=deep, report=report)
-    check_against_processed(report, root, _by_id(sources).get, deep=deep)
+    report = verify_built_release(root, built, keys, [0, 1, 2], _by_id(sources).get)
     assert report.passed, [(c.name, c.detail) for c in report.failed()]
+    assert report.first_failure() is None
     details = {c.name: c.detail for c in report.checks}
-    assert details["export_media"].startswith("3 of 3 episodes' frames checked")
+    assert "export_media" not in details  # a note, not a check that cannot fail
+    assert report.notes == [
+        f"3 of 3 episodes' frames checked against their processed PNGs by their own export "
+        f"(frames, depth round trip, RGB PSNR >= 28.0 dB, lowest RGB PSNR "
+        f"{min(p.meta['verification']['lowest_psnr_db'] for p in built):.1f} dB); "
+        "0 compared here, 0 passed before"
+    ]
     assert (
         "0 frames decoded" in details["video_frames"]
         and "counted by packet" in details["video_frames"]
@@ -66,19 +70,33 @@ def test_exports_verify_their_frames_and_the_build_reads_the_verdicts(
     # checks, is compared by the build itself; one a published release holds is not.
     metas = [p.meta for p in built]
     older = [metas[0], {**metas[1], "verification": None}, metas[2]]
-    assert still_to_compare(Report(root), older, keys, [0, 1, 2]) == {1}
+    assert still_to_compare(older, keys, [0, 1, 2]) == {1}
     stale = {**metas[1]["verification"], "version": 0}
-    assert still_to_compare(Report(root), [metas[0], {**metas[1], "verification": stale},
-                                           metas[2]], keys, [0, 1, 2]) == {1}  # fmt: skip
-    assert still_to_compare(Report(root), older, keys, [0, 2]) == set()
+    assert still_to_compare([metas[0], {**metas[1], "verification": stale}, metas[2]], keys,
+                            [0, 1, 2]) == {1}  # fmt: skip
+    assert still_to_compare(older, keys, [0, 2]) == set()
     failed = {**metas[1]["verification"], "passed": False}
-    assert still_to_compare(Report(root), [metas[0], {**metas[1], "verification": failed},
-                                           metas[2]], keys, [0, 1, 2]) == {1}  # fmt: skip
+    assert still_to_compare([metas[0], {**metas[1], "verification": failed}, metas[2]], keys,
+                            [0, 1, 2]) == {1}  # fmt: skip
     # A part whose part.json is another export's (a stray or misplaced part): its passing
     # verdict is that export's, so the build compares the episode itself.
-    assert still_to_compare(Report(root), metas, ["v0", "other", "v2"], [0, 1, 2]) == {1}
-    assert still_to_compare(Report(root), [metas[0], {**metas[1], "export_key": "v0"},
-                                           metas[2]], keys, [0, 1, 2]) == {1}  # fmt: skip
+    assert still_to_compare(metas, ["v0", "other", "v2"], [0, 1, 2]) == {1}
+    assert still_to_compare([metas[0], {**metas[1], "export_key": "v0"}, metas[2]], keys,
+                            [0, 1, 2]) == {1}  # fmt: skip
+    # A verdict with a null, missing or non-numeric PSNR floor is not taken (no TypeError).
+    for floor in (None, "28", True):
+        odd = {**metas[1]["verification"], "min_psnr_db": floor}
+        assert not part_verified({**metas[1], "verification": odd})
+    missing = {k: v for k, v in metas[1]["verification"].items() if k != "min_psnr_db"}
+    assert not part_verified({**metas[1], "verification": missing})
+    assert not part_verified({**metas[1], "verification": ["passed"]})
+    # The deep comparison still runs on the positions left to compare.
+    deep = still_to_compare(older, keys, [0, 1, 2])
+    report = verify_dataset(root, deep=deep)
+    check_against_processed(report, root, _by_id(sources).get, deep=deep)
+    assert (
+        report.passed and "1 of 3 episodes" in {c.name: c.detail for c in report.checks}["rgb_psnr"]
+    )
 
 
 def test_an_export_that_fails_its_verification_leaves_no_part(

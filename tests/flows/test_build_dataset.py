@@ -88,11 +88,11 @@ def test_publish_rebuild_append_and_verify(processing: Processing) -> None:
     assert verdict is not None
     details = {row["check"]: row["detail"] for row in json.loads(str(verdict.data))}
     assert "counted by packet" in details["video_frames"], details
-    assert details["export_media"].startswith("1 of 3 episodes' frames checked"), details
-    assert (
-        "2 passed before" in details["export_media"]
-        and "0 compared here" in details["export_media"]
-    )
+    # What the verdicts spared is a note (in the table's description), not a check.
+    assert "export_media" not in details, details
+    note = str(verdict.description)
+    assert "1 of 3 episodes' frames checked" in note, note
+    assert "2 passed before" in note and "0 compared here" in note, note
     assert "checked by its export" in details["rgb_psnr"], details
     checked = run("dataset", "verify", str(_release(processing, "picks", 2).uri))
     assert checked.exit_code == 0, checked.output
