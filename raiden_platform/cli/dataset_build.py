@@ -134,7 +134,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
                 episode, key = plan.episodes[index], plan.export_keys[index]
                 part_dir = data_dir / "datasets" / "parts" / key
                 part = load_part(part_dir)
-                if part is None:
+                if part is None or part.export_key != key:  # another export's: redo it
                     task = bars.add_task(episode.label, total=None)
                     part = export_episode(
                         load_processed(data_dir / episode.processed_path),
