@@ -154,11 +154,11 @@ def aggregate(job: ReleaseJob, parts: list[EpisodePart]) -> WrittenRelease:
 
 @task(name="verify-release", task_run_name="verify-{job.name}-v{job.built.version}",
       persist_result=False)  # fmt: skip
-def verify(job: ReleaseJob, parts: list[EpisodePart]) -> Report:
+def verify(job: ReleaseJob, parts: list[EpisodePart], part_manifests: list[str]) -> Report:
     ctx, built = job.ctx, job.built
     sources = {str(e.episode_id): e for e in built.episodes}
     with session_scope(ctx.sessions) as session:
-        untrusted = release_trust.positions_to_check(session, built.export_keys)
+        untrusted = release_trust.positions_to_check(session, built.export_keys, part_manifests)
     report = verify_built_release(
         job.target, parts, built.export_keys, untrusted, lambda i: processed_dir(ctx, sources[i])
     )
@@ -283,14 +283,17 @@ def build_dataset(name: str, fmt: str | None = None) -> dict[str, Any]:
                 ]
                 exported = [f.result() for f in futures]
             parts = _parts(ctx, built.export_keys, [e.label for e in built.episodes])
+            part_manifests = [manifest_sha256(p.path) for p in parts]
             written = aggregate(job, parts)
-            report = verify(job, parts)
+            report = verify(job, parts, part_manifests)
             if not report.passed:
                 raise DatasetError(f"{ref} failed verification: {report.first_failure()}")
             uri = upload(ctx, target, name=name, version=built.version)
             rows = [
-                releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
-                for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))
+                releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]), digest)
+                for i, ((a, b), p, digest) in enumerate(
+                    zip(written.rows, parts, part_manifests, strict=True)
+                )
             ]
             _publish(ctx, built, target, uri, rows, written.size_bytes,
                      written.max_time_error_ns, written.filled_rows)  # fmt: skip

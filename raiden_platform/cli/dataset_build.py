@@ -112,7 +112,7 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
     from raiden_platform.cli.output import stderr
     from raiden_platform.datasets.lerobot_episode import export_episode
     from raiden_platform.datasets.lerobot_release import ReleaseInfo, write_release
-    from raiden_platform.datasets.parts import EpisodePart, load_part
+    from raiden_platform.datasets.parts import EpisodePart, load_part, manifest_sha256
     from raiden_platform.datasets.processed import load_processed
     from raiden_platform.datasets.release_verify import verify_built_release
 
@@ -160,9 +160,10 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
             options.video_files_size_in_mb,
             list(sources),
         )
+        part_manifests = [manifest_sha256(p.path) for p in parts]
         written = write_release(parts, target, release_info)
         with session_scope(cli.sessions()) as session:
-            untrusted = release_trust.positions_to_check(session, plan.export_keys)
+            untrusted = release_trust.positions_to_check(session, plan.export_keys, part_manifests)
         report = verify_built_release(target, parts, plan.export_keys, untrusted, sources.get)
         if not report.passed:
             raise DatasetError(
@@ -171,8 +172,10 @@ def _build_local(cli: CliState, name: str, options: ExportOptions, root: Path) -
         for note in report.notes:
             info(f"{name}@{plan.version}: {note}")
         rows = [
-            releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]))
-            for i, ((a, b), p) in enumerate(zip(written.rows, parts, strict=True))
+            releases.EpisodeRows(i, a, b, int(p.meta["source_frames"]), digest)
+            for i, ((a, b), p, digest) in enumerate(
+                zip(written.rows, parts, part_manifests, strict=True)
+            )
         ]
         _publish_local(cli, plan, target, rows, written.size_bytes,
                        written.max_time_error_ns, written.filled_rows)  # fmt: skip

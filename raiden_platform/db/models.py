@@ -176,6 +176,8 @@ class DatasetReleaseEpisode(Base):
     row_from: Mapped[int | None] = mapped_column(BigInteger)
     row_to: Mapped[int | None] = mapped_column(BigInteger)
     source_frames: Mapped[int | None] = mapped_column(Integer)
+    #: sha256 of the part's manifest.json the release was written from (NULL: not recorded)
+    part_manifest_sha256: Mapped[str | None] = mapped_column(String(64))
 
 
 #: The partial indexes' WHERE on PostgreSQL. `postgresql_where=` in the Index calls above

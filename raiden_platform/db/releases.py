@@ -206,6 +206,8 @@ class EpisodeRows:
     row_from: int
     row_to: int
     source_frames: int
+    #: sha256 of the manifest.json of the part written at `position` (`release_trust`)
+    part_manifest_sha256: str | None = None
 
 
 def publish_release(
@@ -247,7 +249,12 @@ def publish_release(
                 DatasetReleaseEpisode.release_id == release_id,
                 DatasetReleaseEpisode.position == row.position,
             )
-            .values(row_from=row.row_from, row_to=row.row_to, source_frames=row.source_frames)
+            .values(
+                row_from=row.row_from,
+                row_to=row.row_to,
+                source_frames=row.source_frames,
+                part_manifest_sha256=row.part_manifest_sha256,
+            )
         )
 
 

@@ -8,7 +8,7 @@ import pytest
 from sqlalchemy import inspect, text
 from sqlalchemy.orm import Session, sessionmaker
 
-from raiden_platform.db import datasets, releases, reviews
+from raiden_platform.db import datasets, release_trust, releases, reviews
 from raiden_platform.db.engine import session_scope
 from raiden_platform.db.models import Episode
 from raiden_platform.db.states import ProcessingState, Verdict
@@ -197,3 +197,35 @@ def test_curation_decides_what_new_releases_hold(sessions: sessionmaker[Session]
         reviews.review(session, eps[2].id, reviews.ReviewChange(excluded=False), reviewer="ada")
         back = _plan(session)
         assert back.up_to_date and back.version == 1 and back.content_key == first.content_key
+
+
+def test_a_build_trusts_a_published_position_only_with_the_same_part(
+    sessions: sessionmaker[Session],
+) -> None:
+    """A published episode is trusted by a later build only when the part it joins now has
+    the manifest the release was written from; a release recorded without it is not."""
+    with session_scope(sessions) as session:
+        _seed(session)
+        datasets.create_dataset(session, "picks", datasets.Selection(tasks=("pick_cube",)))
+        plan = _plan(session)
+        keys = plan.export_keys
+        digests = [f"{p + 10:064x}" for p in range(len(keys))]
+        rows = [
+            releases.EpisodeRows(p, p * 10, p * 10 + 10, 10, digests[p] if p else None)
+            for p in range(len(keys))
+        ]
+        releases.publish_release(session, plan.release_id, uri="file:///x/1",
+                                 manifest_sha256="0" * 64, rows=rows, size_bytes=1,
+                                 max_time_error_ns=5, filled_rows=0)  # fmt: skip
+        held = releases.release_episodes(session, plan.release_id)
+        assert [e.export_key for e in held] == keys
+        # Position 0 was recorded without a hash: decoded whatever its part is now.
+        assert release_trust.positions_to_check(session, keys, digests) == [0]
+        swapped = [digests[0], "f" * 64, *digests[2:]]  # position 1's part re-exported
+        assert release_trust.positions_to_check(session, keys, swapped) == [0, 1]
+        # Without parts (`raiden dataset verify PATH`): by export key, as before.
+        assert release_trust.positions_to_check(session, keys) == []
+        assert release_trust.positions_to_check(session, keys, digests,
+                                                except_content_key=plan.content_key) == list(
+            range(len(keys))
+        )  # fmt: skip
