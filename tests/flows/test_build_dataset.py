@@ -12,14 +12,20 @@ import time
 from pathlib import Path
 
 import pytest
+from sqlalchemy import select
 
 from flows import build_dataset as build_module
 from flows import dataset_store
 from flows.build_dataset import build_dataset
 from raiden_platform.datasets import lerobot_episode
+from raiden_platform.datasets.options import parse_options
+from raiden_platform.datasets.parts import manifest_sha256
+from raiden_platform.datasets.processed import load_processed
 from raiden_platform.datasets.verify import verify_dataset
 from raiden_platform.db import releases
+from raiden_platform.db.datasets import get_dataset
 from raiden_platform.db.engine import session_scope
+from raiden_platform.db.models import DatasetReleaseEpisode
 from raiden_platform.errors import DatasetError, StorageError, UserError
 from raiden_platform.storage import LocalObjectStore
 from raiden_platform.storage.configured import LOCAL_STORE_DIR
@@ -183,3 +189,53 @@ def test_bad_input_and_a_crash_leave_nothing_visible(
         assert releases.get_release(session, "other", 1).state == "failed"
     with pytest.raises(DatasetError, match="fails its manifest"):
         build_dataset("other")
+
+
+def _part_manifests(processing: Processing, name: str) -> list[str | None]:
+    with session_scope(processing.sessions) as session:
+        release = releases.get_release(session, name, 1)
+        rows = session.scalars(
+            select(DatasetReleaseEpisode)
+            .where(DatasetReleaseEpisode.release_id == release.id)
+            .order_by(DatasetReleaseEpisode.position)
+        )
+        return [r.part_manifest_sha256 for r in rows]
+
+
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
+def test_a_part_re_exported_under_a_published_key_is_decoded(processing: Processing) -> None:
+    """Issue #15: a published release vouches for the part it was written from, not for the
+    export key: a part re-exported under that key (here without its own verification) is
+    decoded and compared by the next build, while the unchanged one passed before."""
+    convert_as_uploaded(processing.sessions, processing.data_dir, processing.episodes[:2])
+    out = str(processing.data_dir / "out")
+    for name in ("picks", "again"):  # the same selection: the same export keys
+        created = run("dataset", "create", name, "--task", "pick_cube", "--vcodec", "h264")
+        assert created.exit_code == 0, created.output
+    first = run("dataset", "build", "picks", "--local", out)
+    assert first.exit_code == 0 and "0 compared here, 0 passed before" in first.stdout, first
+    parts = processing.data_dir / "datasets" / "parts"
+    with session_scope(processing.sessions) as session:
+        held = releases.release_episodes(session, releases.get_release(session, "picks", 1).id)
+        options = parse_options(dict(get_dataset(session, "picks").export_options))
+    recorded = _part_manifests(processing, "picks")
+    assert recorded == [manifest_sha256(parts / e.export_key) for e in held]
+    # Position 0's part made again under its key, unverified: its bytes and manifest are new
+    # and consistent (the release's writer checks the part against its manifest).
+    swapped = parts / held[0].export_key
+    shutil.rmtree(swapped)
+    processed = processing.episode(held[0].episode_id).processed_path
+    assert processed is not None
+    part = lerobot_episode.export_episode(
+        load_processed(processing.data_dir / processed),
+        swapped,
+        options,
+        held[0].export_key,
+        verify=False,
+    )
+    assert "verification" not in part.meta and manifest_sha256(swapped) != recorded[0]
+    second = run("dataset", "build", "again", "--local", out)
+    assert second.exit_code == 0, second.output
+    assert "again@1: 0 of 2 episodes' frames checked" in second.stdout, second.stdout
+    assert "1 compared here, 1 passed before" in second.stdout, second.stdout
+    assert _part_manifests(processing, "again") == [manifest_sha256(swapped), recorded[1]]
