@@ -240,12 +240,19 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=4.0, help="the long episode, s")
     parser.add_argument("--episodes", type=int, default=50, help="episodes before the append")
     parser.add_argument("--work", type=Path, help="keep everything here")
+    parser.add_argument("--throughput-only", type=int, metavar="PAIRS", help="only the "
+                        "export against PyAV alone, this many alternating pairs")  # fmt: skip
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="dataset-bench-"))
     work.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("SVT_LOG", "1")
     setup(work)
     long_episode = record_and_convert(work, "bench", args.duration)[0]
+    if args.throughput_only:
+        (work / "t").mkdir(exist_ok=True)
+        report = throughput(long_episode, work / "t", repeats=args.throughput_only)
+        print(json.dumps({"throughput": report}, indent=1))
+        return
     short_episode = record_and_convert(work, "short", 1.0)[0]
     result = {"throughput": throughput(long_episode, work / "t"),
               "workers": workers(short_episode, work / "w"),
