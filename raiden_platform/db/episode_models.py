@@ -55,26 +55,25 @@ class Task(Base):
     created_at: Mapped[datetime]
 
 
-class CameraConfig(Base):
+class _Snapshot:
+    """The columns of a content-addressed JSON snapshot table (`tables._snapshot`)."""
+
+    id: Mapped[int]
+    sha256: Mapped[str]
+    data: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime]
+
+
+class CameraConfig(_Snapshot, Base):
     """A snapshot of a rig's camera configuration, deduplicated by content hash."""
 
     __table__ = tables.CAMERA_CONFIGS
 
-    id: Mapped[int]
-    sha256: Mapped[str]
-    data: Mapped[dict[str, Any]]
-    created_at: Mapped[datetime]
 
-
-class Calibration(Base):
+class Calibration(_Snapshot, Base):
     """A snapshot of a calibration result, deduplicated by content hash."""
 
     __table__ = tables.CALIBRATIONS
-
-    id: Mapped[int]
-    sha256: Mapped[str]
-    data: Mapped[dict[str, Any]]
-    created_at: Mapped[datetime]
 
 
 class Episode(Base):

@@ -30,5 +30,8 @@ def test_annotations_name_every_column_and_nothing_else(cls: type) -> None:
     mapper = inspect(cls)
     columns = {column.key for column in cls.__table__.columns}  # type: ignore[attr-defined]
     relationships = set(mapper.relationships.keys())
-    assert set(cls.__annotations__) == columns | relationships
+    # Its own annotations and its mixins' (the snapshot tables share theirs), not Base's.
+    annotated = {name for klass in cls.__mro__ if klass not in episode_models.Base.__mro__
+                 for name in vars(klass).get("__annotations__", {})}  # fmt: skip
+    assert annotated == columns | relationships
     assert {prop.key for prop in mapper.column_attrs} == columns
