@@ -81,19 +81,22 @@ def interpolate(before: ArmObservation, after: ArmObservation, t_ns: int) -> Arm
         return after
     w = (t_ns - before.t_ns) / span
 
-    def mix(a: Vector | None, b: Vector | None) -> Vector | None:
-        return None if a is None or b is None else a + (b - a) * w
+    def mix(a: Vector, b: Vector) -> Vector:
+        return a + (b - a) * w
+
+    def mix_gripper(a: Vector | None, b: Vector | None) -> Vector | None:
+        return None if a is None or b is None else mix(a, b)
 
     return ArmObservation(
         t_ns=t_ns,
-        joint_pos=before.joint_pos + (after.joint_pos - before.joint_pos) * w,
-        joint_vel=before.joint_vel + (after.joint_vel - before.joint_vel) * w,
-        joint_eff=before.joint_eff + (after.joint_eff - before.joint_eff) * w,
-        gripper_pos=mix(before.gripper_pos, after.gripper_pos),
-        gripper_vel=mix(before.gripper_vel, after.gripper_vel),
-        gripper_eff=mix(before.gripper_eff, after.gripper_eff),
+        joint_pos=mix(before.joint_pos, after.joint_pos),
+        joint_vel=mix(before.joint_vel, after.joint_vel),
+        joint_eff=mix(before.joint_eff, after.joint_eff),
+        gripper_pos=mix_gripper(before.gripper_pos, after.gripper_pos),
+        gripper_vel=mix_gripper(before.gripper_vel, after.gripper_vel),
+        gripper_eff=mix_gripper(before.gripper_eff, after.gripper_eff),
         handle=before.handle,
-        rotor_temp_c=before.rotor_temp_c + (after.rotor_temp_c - before.rotor_temp_c) * w,
+        rotor_temp_c=mix(before.rotor_temp_c, after.rotor_temp_c),
     )
 
 

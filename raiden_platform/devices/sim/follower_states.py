@@ -116,18 +116,20 @@ class FollowerStates:
         """The latest instant every cycling motor has answered past (None: none is cycling).
         A motor is cycling when it answered within IDLE_NS of `now_ns`: one that stopped
         (its arm stopped, a fault) must not hold the others' frames back."""
-        counts = self._counts.copy()
-        written = np.flatnonzero(counts)
-        latest = self._times[written, (counts[written] - 1) % SLOTS]
+        latest = self._latest_answers()
         cycling = latest[latest >= now_ns - IDLE_NS]
         return int(cycling.min()) if len(cycling) else None
 
     def answered_past(self, host_ns: int) -> bool:
         """Every motor that ever answered has answered at or after `host_ns`."""
+        return bool(np.all(self._latest_answers() >= host_ns))
+
+    def _latest_answers(self) -> npt.NDArray[np.int64]:
+        """The host time of each ring's newest entry, for the rings written at all."""
         counts = self._counts.copy()
         written = np.flatnonzero(counts)
-        latest = self._times[written, (counts[written] - 1) % SLOTS]
-        return bool(np.all(latest >= host_ns))
+        latest: npt.NDArray[np.int64] = self._times[written, (counts[written] - 1) % SLOTS]
+        return latest
 
     def wait_past(self, host_ns: int) -> bool:
         """Wait until every cycling motor has answered past `host_ns` (at most MAX_WAIT_S;
