@@ -98,19 +98,17 @@ FETCH_THREADS = 4
 def _parts(ctx: FlowContext, export_keys: list[str], episodes: list[str]) -> list[EpisodePart]:
     """Every part of the release, in order, fetched from the store where this run lacks it.
     The first fetch that fails cancels those not started and is raised at once."""
-    pool = ThreadPoolExecutor(FETCH_THREADS, thread_name_prefix="fetch-part")
-    try:
+    with ThreadPoolExecutor(FETCH_THREADS, thread_name_prefix="fetch-part") as pool:
         futures = [
             pool.submit(_part, ctx, k, e) for k, e in zip(export_keys, episodes, strict=True)
         ]
-        for future in as_completed(futures):
-            future.result()
+        try:
+            for future in as_completed(futures):
+                future.result()
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
         return [f.result() for f in futures]
-    except BaseException:
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    finally:
-        pool.shutdown(wait=True)
 
 
 @dataclass(frozen=True)
